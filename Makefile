@@ -1,0 +1,34 @@
+# The two commands of the README:  make demo   and   make test
+# Each sets up everything (Debian libraries, a virtual environment) and is idempotent.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+export PYOPENGL_PLATFORM ?= osmesa
+
+.PHONY: demo test sysdeps bench clean
+
+sysdeps:
+	@bash scripts/sysdeps.sh
+
+$(STAMP): pyproject.toml scripts/sysdeps.sh Makefile
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "Python >= 3.11 is needed (PYTHON=$(PYTHON))")'
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[test]"
+	@# pyrender pins PyOpenGL 3.1.0, which cannot use OSMesa on Python 3.11; 3.1.10 works.
+	$(BIN)/python -m pip install -q "PyOpenGL==3.1.10" 2>&1 | grep -v "dependency resolver\|pyrender .* requires PyOpenGL" || true
+	$(BIN)/python -c "import OpenGL, pyrender, open3d, pymeshlab, numba; assert OpenGL.__version__ == '3.1.10'"
+	@touch $(STAMP)
+
+demo: sysdeps $(STAMP)
+	$(BIN)/python -m track.demo --out demo-out
+
+test: sysdeps $(STAMP)
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+bench: sysdeps $(STAMP)
+	$(BIN)/python benchmarks/synth_speed.py
+
+clean:
+	rm -rf $(VENV) demo-out .pytest_cache

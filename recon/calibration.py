@@ -1,0 +1,254 @@
+"""Calibration I/O.
+
+Native format: EasyMocap's ``intri.yml`` / ``extri.yml`` (OpenCV FileStorage)::
+
+    intri.yml: names (seq of str), K_<cam> (3x3), dist_<cam> (1x5), H_<cam>, W_<cam> (image size)
+    extri.yml: names, R_<cam> (3x1 Rodrigues), Rot_<cam> (3x3), T_<cam> (3x1)
+
+EasyMocap writes ``T`` in metres; so does this module (``units="m"``), and converts to
+the toolkit's millimetres on reading. ``Rot`` wins over ``R`` when both are present.
+Image sizes (``H_``/``W_``) are an extension EasyMocap ignores; without them the size
+must be given or comes from the images.
+
+Importers: Anipose / Pose2Sim ``calibration.toml`` and Middlebury ``*_par.txt``.
+"""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from .camera import Camera, rotation_is_valid
+from .errors import InputError
+from .fileio import atomic_path
+
+UNIT_MM = {"m": 1000.0, "mm": 1.0, "cm": 10.0}
+
+
+def _unit(units: str) -> float:
+    if units not in UNIT_MM:
+        raise ValueError(f"units must be one of {sorted(UNIT_MM)}, got {units!r}")
+    return UNIT_MM[units]
+
+
+def _fs_open(path: Path):
+    if not path.is_file():
+        raise InputError(path, "calibration file is missing")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error as e:
+        raise InputError(path, f"not an OpenCV FileStorage file ({e.msg.strip() if hasattr(e, 'msg') else e})") from None
+    if not fs.isOpened():
+        raise InputError(path, "cannot be opened as an OpenCV FileStorage file")
+    return fs
+
+
+def _names(fs, path: Path) -> list[str]:
+    node = fs.getNode("names")
+    if node.empty() or not node.isSeq() or node.size() == 0:
+        raise InputError(path, "has no 'names' sequence of camera names")
+    return [node.at(i).string() for i in range(node.size())]
+
+
+def _mat(fs, key: str, path: Path, shape: tuple[int, ...] | None = None, required: bool = True):
+    node = fs.getNode(key)
+    if node.empty():
+        if required:
+            raise InputError(path, f"missing '{key}'")
+        return None
+    if node.isReal() or node.isInt():
+        m = np.array([node.real()])
+    else:
+        m = node.mat() if node.isMap() else None
+        if m is None:
+            raise InputError(path, f"'{key}' is not a matrix")
+    m = np.asarray(m, dtype=np.float64)
+    if shape is not None and m.size != int(np.prod(shape)):
+        raise InputError(path, f"'{key}' has {m.size} values, expected {int(np.prod(shape))}")
+    return m.reshape(shape) if shape is not None else m
+
+
+def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
+                   image_size: tuple[int, int] | None = None) -> list[Camera]:
+    """Cameras from EasyMocap ``intri.yml`` and ``extri.yml`` (``T`` in ``units``)."""
+    intri, extri = Path(intri), Path(extri)
+    scale = _unit(units)
+    fi, fe = _fs_open(intri), _fs_open(extri)
+    try:
+        names = _names(fi, intri)
+        enames = _names(fe, extri)
+        if sorted(names) != sorted(enames):
+            raise InputError(extri, f"camera names {enames} differ from those in {intri.name}: {names}")
+        cams = []
+        for n in names:
+            K = _mat(fi, f"K_{n}", intri, (3, 3))
+            dist = _mat(fi, f"dist_{n}", intri, None, required=False)
+            dist = np.zeros(5) if dist is None else dist.ravel()
+            H = _mat(fi, f"H_{n}", intri, None, required=False)
+            W = _mat(fi, f"W_{n}", intri, None, required=False)
+            if H is not None and W is not None:
+                size = (int(np.asarray(W).ravel()[0]), int(np.asarray(H).ravel()[0]))
+            elif image_size is not None:
+                size = image_size
+            else:
+                raise InputError(intri, f"camera {n!r} has no image size (H_{n}, W_{n}) and none was given")
+            Rot = _mat(fe, f"Rot_{n}", extri, (3, 3), required=False)
+            if Rot is None:
+                rvec = _mat(fe, f"R_{n}", extri, (3,))
+                Rot = cv2.Rodrigues(rvec)[0]
+            T = _mat(fe, f"T_{n}", extri, (3,))
+            if not rotation_is_valid(Rot, tol=1e-4):
+                raise InputError(extri, f"camera {n!r}: Rot is not a rotation matrix (R R^T != I or det != 1)")
+            Rot = _orthonormalise(Rot)
+            try:
+                cams.append(Camera(n, K, Rot, T * scale, size[0], size[1], dist))
+            except ValueError as e:
+                raise InputError(intri, str(e)) from None
+    finally:
+        fi.release()
+        fe.release()
+    return cams
+
+
+def _orthonormalise(R: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
+def write_easymocap(cameras: Sequence[Camera], folder: str | Path, *, units: str = "m") -> tuple[Path, Path]:
+    """Write ``intri.yml`` and ``extri.yml`` into ``folder`` (atomically); returns their paths."""
+    folder = Path(folder)
+    scale = _unit(units)
+    names = [c.name for c in cameras]
+    if len(set(names)) != len(names):
+        raise ValueError(f"camera names must be unique, got {names}")
+    out = []
+    for fname, writer in (("intri.yml", _write_intri), ("extri.yml", _write_extri)):
+        path = folder / fname
+        with atomic_path(path) as tmp:
+            fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+            fs.startWriteStruct("names", cv2.FileNode_SEQ)
+            for n in names:
+                fs.write("", n)
+            fs.endWriteStruct()
+            for c in cameras:
+                writer(fs, c, scale)
+            fs.release()
+        out.append(path)
+    return out[0], out[1]
+
+
+def _write_intri(fs, c: Camera, scale: float) -> None:
+    fs.write(f"K_{c.name}", np.asarray(c.K, dtype=np.float64))
+    fs.write(f"dist_{c.name}", np.asarray(c.dist, dtype=np.float64).reshape(1, 5))
+    fs.write(f"H_{c.name}", int(c.height))
+    fs.write(f"W_{c.name}", int(c.width))
+
+
+def _write_extri(fs, c: Camera, scale: float) -> None:
+    fs.write(f"R_{c.name}", cv2.Rodrigues(np.asarray(c.R, dtype=np.float64))[0])
+    fs.write(f"Rot_{c.name}", np.asarray(c.R, dtype=np.float64))
+    fs.write(f"T_{c.name}", (np.asarray(c.t, dtype=np.float64) / scale).reshape(3, 1))
+
+
+def read_toml(path: str | Path, *, units: str = "m") -> list[Camera]:
+    """Anipose / Pose2Sim ``calibration.toml``: one ``[cam_*]`` table per camera.
+
+    Keys: ``name``, ``size = [w, h]``, ``matrix`` (3x3), ``distortions`` (4 or 5),
+    ``rotation`` (Rodrigues 3), ``translation`` (3, in ``units``; Pose2Sim writes metres).
+    Other tables (``[metadata]``) are ignored.
+    """
+    path = Path(path)
+    scale = _unit(units)
+    if not path.is_file():
+        raise InputError(path, "calibration file is missing")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(path, f"not valid TOML ({e})") from None
+    cams = []
+    for key, tab in doc.items():
+        if not isinstance(tab, dict) or key == "metadata" or "matrix" not in tab:
+            continue
+        name = str(tab.get("name", key))
+        try:
+            K = np.asarray(tab["matrix"], dtype=np.float64).reshape(3, 3)
+            dist = np.asarray(tab.get("distortions", [0, 0, 0, 0]), dtype=np.float64).ravel()
+            rvec = np.asarray(tab["rotation"], dtype=np.float64).reshape(3)
+            tvec = np.asarray(tab["translation"], dtype=np.float64).reshape(3)
+            w, h = (int(v) for v in tab["size"])
+        except (KeyError, ValueError, TypeError) as e:
+            raise InputError(path, f"camera table [{key}] is incomplete or malformed ({e})") from None
+        R = cv2.Rodrigues(rvec)[0]
+        try:
+            cams.append(Camera(name, K, R, tvec * scale, w, h, dist))
+        except ValueError as e:
+            raise InputError(path, str(e)) from None
+    if not cams:
+        raise InputError(path, "contains no camera tables (with 'matrix', 'rotation', 'translation', 'size')")
+    return cams
+
+
+def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = None,
+                    units: str = "m") -> list[Camera]:
+    """Middlebury multi-view ``*_par.txt``: ``name k11..k33 r11..r33 t1 t2 t3`` per line, P = K [R t].
+
+    The image size is read from each image beside the file unless ``image_size`` is given;
+    the Middlebury scenes are in metres.
+    """
+    path = Path(path)
+    scale = _unit(units)
+    if not path.is_file():
+        raise InputError(path, "calibration file is missing")
+    lines = [l.split() for l in path.read_text().splitlines() if l.strip()]
+    if not lines:
+        raise InputError(path, "is empty")
+    try:
+        count = int(lines[0][0]) if len(lines[0]) == 1 else None
+    except ValueError:
+        raise InputError(path, "first line should be the number of cameras") from None
+    rows = lines[1:] if count is not None else lines
+    if count is not None and len(rows) != count:
+        raise InputError(path, f"says {count} cameras but lists {len(rows)}")
+    cams = []
+    for i, row in enumerate(rows, start=2 if count is not None else 1):
+        if len(row) != 22:
+            raise InputError(path, f"line {i}: expected 22 fields (name + 21 numbers), got {len(row)}")
+        name = row[0]
+        try:
+            vals = np.array([float(x) for x in row[1:]])
+        except ValueError:
+            raise InputError(path, f"line {i}: non-numeric calibration value") from None
+        K, R, t = vals[:9].reshape(3, 3), vals[9:18].reshape(3, 3), vals[18:]
+        if not rotation_is_valid(R, tol=1e-4):
+            raise InputError(path, f"line {i} ({name}): R is not a rotation matrix")
+        if image_size is None:
+            img = path.parent / name
+            im = cv2.imread(str(img), cv2.IMREAD_UNCHANGED)
+            if im is None:
+                raise InputError(img, "image named in the calibration is missing or unreadable")
+            size = (im.shape[1], im.shape[0])
+        else:
+            size = image_size
+        try:
+            cams.append(Camera(Path(name).stem, K / K[2, 2], _orthonormalise(R), t * scale, size[0], size[1]))
+        except ValueError as e:
+            raise InputError(path, f"line {i}: {e}") from None
+    return cams
+
+
+def read_any(path: str | Path, *, units: str | None = None) -> list[Camera]:
+    """Read a calibration by its kind: a folder with intri/extri.yml, a .toml, or a Middlebury _par.txt."""
+    path = Path(path)
+    if path.is_dir():
+        return read_easymocap(path / "intri.yml", path / "extri.yml", units=units or "m")
+    if path.name in ("intri.yml", "extri.yml"):
+        return read_easymocap(path.parent / "intri.yml", path.parent / "extri.yml", units=units or "m")
+    if path.suffix == ".toml":
+        return read_toml(path, units=units or "m")
+    if path.name.endswith("_par.txt"):
+        return read_middlebury(path, units=units or "m")
+    raise InputError(path, "unknown calibration kind (want a folder with intri.yml/extri.yml, a .toml or a *_par.txt)")

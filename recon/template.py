@@ -1,0 +1,230 @@
+"""The subject template: skin mesh, vertex colours, rest skeleton and skin weights.
+
+File format (``.npz``, NumPy's zip of arrays, documented in ``docs/template-format.md``):
+
+=================  ===========  =======================================================
+key                shape/dtype  meaning
+=================  ===========  =======================================================
+``format``         str          ``"gsmocap-template"``
+``version``        int          1
+``vertices``       (V, 3) f4    rest (T-pose) vertex positions, mm, world frame z-up
+``faces``          (F, 3) i4    triangles, counter-clockwise seen from outside
+``colors``         (V, 3) u1    RGB vertex colours
+``weights``        (V, 10) f4   SSD skin weights over ``segment_names``, rows sum to 1
+``rest_joints``    (15, 3) f8   the 15 joint centres at rest, mm, in ``joint_names`` order
+``bone_lengths``   (10,) f8     origin-to-end length of each segment, mm (derived, checked)
+``joint_names``    (15,) str    must equal ``recon.skeleton.JOINTS``
+``segment_names``  (10,) str    must equal ``recon.skeleton.SEGMENT_NAMES``
+``name``           str          free text (subject or asset name)
+=================  ===========  =======================================================
+"""
+from __future__ import annotations
+
+import io
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .fileio import atomic_path, write_bytes
+from .skeleton import JOINTS, SEGMENT_NAMES, SEGMENTS, Skeleton
+from .skinning import check_weights, skin
+
+FORMAT = "gsmocap-template"
+VERSION = 1
+
+
+@dataclass
+class Template:
+    vertices: np.ndarray   # (V, 3) mm, rest pose
+    faces: np.ndarray      # (F, 3) int
+    colors: np.ndarray     # (V, 3) uint8
+    weights: np.ndarray    # (V, 10)
+    skeleton: Skeleton
+    name: str = "template"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.vertices = np.asarray(self.vertices, dtype=np.float64)
+        self.faces = np.asarray(self.faces, dtype=np.int64)
+        self.colors = np.asarray(self.colors, dtype=np.uint8)
+        v = len(self.vertices)
+        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise ValueError(f"vertices must be (V, 3), got {self.vertices.shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or self.faces.min() < 0 or self.faces.max() >= v:
+            raise ValueError(f"faces must be (F, 3) indices into {v} vertices")
+        if self.colors.shape != (v, 3):
+            raise ValueError(f"colors must be ({v}, 3) uint8, got {self.colors.shape}")
+        self.weights = check_weights(self.weights, v)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    def posed_vertices(self, poses) -> np.ndarray:
+        """(N, V, 3) mm: the skin deformed to each pose (N, 25)."""
+        return skin(self.skeleton, self.vertices, self.weights, poses)
+
+    def to_trimesh(self, vertices=None):
+        import trimesh
+
+        return trimesh.Trimesh(
+            vertices=self.vertices if vertices is None else vertices,
+            faces=self.faces,
+            vertex_colors=np.c_[self.colors, np.full(len(self.colors), 255, np.uint8)],
+            process=False,
+        )
+
+
+# ---------------------------------------------------------------------------------
+def save(template: Template, path: str | Path) -> None:
+    """Write the template to ``path`` (.npz) atomically."""
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf,
+        format=np.array(FORMAT),
+        version=np.array(VERSION),
+        vertices=template.vertices.astype(np.float32),
+        faces=template.faces.astype(np.int32),
+        colors=template.colors.astype(np.uint8),
+        weights=template.weights.astype(np.float32),
+        rest_joints=template.skeleton.rest_joints,
+        bone_lengths=np.array([template.skeleton.bone_lengths()[s] for s in SEGMENT_NAMES]),
+        joint_names=np.array(JOINTS),
+        segment_names=np.array(SEGMENT_NAMES),
+        name=np.array(template.name),
+        meta=np.array(json.dumps(template.meta)),
+    )
+    write_bytes(path, buf.getvalue())
+
+
+def load(path: str | Path) -> Template:
+    """Read a template written by :func:`save`; InputError naming the file on any problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "template file is missing")
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as e:  # zipfile/format errors
+        raise InputError(path, f"not a template file ({e.__class__.__name__}: {e})") from None
+    with z:
+        keys = set(z.files)
+        need = {"format", "version", "vertices", "faces", "colors", "weights", "rest_joints", "joint_names", "segment_names"}
+        if not need <= keys:
+            raise InputError(path, f"template is missing {sorted(need - keys)}")
+        if str(z["format"]) != FORMAT:
+            raise InputError(path, f"format is {str(z['format'])!r}, expected {FORMAT!r}")
+        if int(z["version"]) > VERSION:
+            raise InputError(path, f"template version {int(z['version'])} is newer than this toolkit ({VERSION})")
+        if tuple(z["joint_names"].tolist()) != JOINTS or tuple(z["segment_names"].tolist()) != SEGMENT_NAMES:
+            raise InputError(path, "the template's skeleton does not match this toolkit's 10-segment, 15-joint skeleton")
+        try:
+            skel = Skeleton(z["rest_joints"])
+            t = Template(
+                vertices=z["vertices"], faces=z["faces"], colors=z["colors"], weights=z["weights"],
+                skeleton=skel, name=str(z["name"]) if "name" in keys else path.stem,
+                meta=json.loads(str(z["meta"])) if "meta" in keys else {},
+            )
+        except ValueError as e:
+            raise InputError(path, str(e)) from None
+        if "bone_lengths" in keys:
+            stored = np.asarray(z["bone_lengths"], dtype=np.float64)
+            derived = np.array([skel.bone_lengths()[s] for s in SEGMENT_NAMES])
+            if stored.shape != derived.shape or not np.allclose(stored, derived, atol=1e-3):
+                raise InputError(path, "bone_lengths disagree with rest_joints (file edited by hand?)")
+    return t
+
+
+# ---------------------------------------------------------------------------------
+def export_ply(template: Template, path: str | Path, *, vertices=None) -> None:
+    """PLY with per-vertex colours (opens in MeshLab)."""
+    mesh = template.to_trimesh(vertices)
+    with atomic_path(path) as tmp:
+        mesh.export(tmp, file_type="ply")
+
+
+# glTF is metres, +Y up, +Z forward, -X right: ours (x right, y forward, z up, mm) maps by
+_TO_GLTF = np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]]) * 1e-3
+
+
+def export_glb(template: Template, path: str | Path) -> None:
+    """Binary glTF 2.0 with the skin: 10 joints, weights, inverse bind matrices (opens in Blender)."""
+    V = (template.vertices @ _TO_GLTF.T).astype(np.float32)
+    colors = (template.colors.astype(np.float32) / 255.0)
+    # glTF allows at most 4 influences per vertex in JOINTS_0/WEIGHTS_0: keep the 4 largest.
+    order = np.argsort(-template.weights, axis=1)[:, :4]
+    wts = np.take_along_axis(template.weights, order, axis=1).astype(np.float32)
+    wts /= wts.sum(1, keepdims=True)
+    joints = order.astype(np.uint8)
+    faces = template.faces.astype(np.uint32).ravel()
+
+    origins = template.skeleton.rest_origins @ _TO_GLTF.T
+    ibm = np.zeros((len(SEGMENTS), 4, 4), np.float32)
+    for s in range(len(SEGMENTS)):
+        m = np.eye(4)
+        m[:3, 3] = -origins[s]
+        ibm[s] = m.T  # glTF matrices are column-major
+
+    blobs: list[bytes] = []
+    views, accessors = [], []
+
+    def add(arr: np.ndarray, ctype: int, atype: str, target: int | None, minmax: bool = False):
+        data = np.ascontiguousarray(arr).tobytes()
+        offset = sum(len(b) for b in blobs)
+        blobs.append(data + b"\0" * ((-len(data)) % 4))
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        views.append(view)
+        acc = {"bufferView": len(views) - 1, "componentType": ctype, "count": int(arr.shape[0]), "type": atype}
+        if minmax:
+            acc["min"] = arr.min(0).astype(float).tolist()
+            acc["max"] = arr.max(0).astype(float).tolist()
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    FLOAT, UBYTE, UINT = 5126, 5121, 5125
+    a_pos = add(V, FLOAT, "VEC3", 34962, minmax=True)
+    a_col = add(colors, FLOAT, "VEC3", 34962)
+    a_jnt = add(joints, UBYTE, "VEC4", 34962)
+    a_wts = add(wts, FLOAT, "VEC4", 34962)
+    a_idx = add(faces, UINT, "SCALAR", 34963)
+    a_ibm = add(ibm.reshape(len(SEGMENTS), 16), FLOAT, "MAT4", None)
+
+    nodes = []
+    for s, seg in enumerate(SEGMENTS):
+        t = origins[s] - (origins[seg.parent] if seg.parent >= 0 else 0.0)
+        nodes.append({"name": seg.name, "translation": t.tolist(),
+                      "children": [c for c, cs in enumerate(SEGMENTS) if cs.parent == s]})
+    for n in nodes:
+        if not n["children"]:
+            del n["children"]
+    body = len(nodes)
+    nodes.append({"name": template.name, "mesh": 0, "skin": 0})
+    doc = {
+        "asset": {"version": "2.0", "generator": "gsmocap recon.template"},
+        "scene": 0,
+        "scenes": [{"nodes": [0, body]}],
+        "nodes": nodes,
+        "meshes": [{"name": template.name, "primitives": [{
+            "attributes": {"POSITION": a_pos, "COLOR_0": a_col, "JOINTS_0": a_jnt, "WEIGHTS_0": a_wts},
+            "indices": a_idx, "material": 0}]}],
+        "materials": [{"name": "vertex_colour", "pbrMetallicRoughness": {
+            "baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0, "roughnessFactor": 1.0}}],
+        "skins": [{"name": "skeleton", "joints": list(range(len(SEGMENTS))), "skeleton": 0,
+                   "inverseBindMatrices": a_ibm}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": sum(len(b) for b in blobs)}],
+    }
+    js = json.dumps(doc, separators=(",", ":")).encode()
+    js += b" " * ((-len(js)) % 4)
+    binary = b"".join(blobs)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    out = struct.pack("<III", 0x46546C67, 2, total)
+    out += struct.pack("<II", len(js), 0x4E4F534A) + js
+    out += struct.pack("<II", len(binary), 0x004E4942) + binary
+    write_bytes(path, out)

@@ -1,0 +1,149 @@
+import itertools
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from recon.calibration import read_any, read_easymocap, read_middlebury, read_toml, write_easymocap
+from recon.camera import ring
+from recon.errors import InputError
+
+from conftest import shared
+
+
+@pytest.fixture
+def cams():
+    c = ring(3, width=640, height=480)
+    return [replace(c[0], dist=np.array([-0.2, 0.05, 0.001, -0.002, 0.0]))] + c[1:]
+
+
+def test_easymocap_round_trip(cams, tmp_path):
+    intri, extri = write_easymocap(cams, tmp_path)
+    back = read_easymocap(intri, extri)
+    assert [c.name for c in back] == [c.name for c in cams]
+    for a, b in zip(cams, back):
+        assert np.allclose(a.K, b.K) and np.allclose(a.R, b.R, atol=1e-12)
+        assert np.allclose(a.t, b.t, atol=1e-9) and np.allclose(a.dist, b.dist)
+        assert (a.width, a.height) == (b.width, b.height)
+    # T is stored in metres, as EasyMocap does
+    fs = cv2.FileStorage(str(extri), cv2.FILE_STORAGE_READ)
+    assert np.allclose(fs.getNode(f"T_{cams[0].name}").mat().ravel() * 1000, cams[0].t)
+
+
+def test_easymocap_with_rodrigues_only(tmp_path):
+    """An EasyMocap file as its own tools write it: YAML 1.0, R as a Rodrigues vector, no Rot."""
+    (tmp_path / "intri.yml").write_text("""%YAML:1.0
+---
+names:
+   - "01"
+K_01: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 1000., 0., 320., 0., 1000., 240., 0., 0., 1. ]
+dist_01: !!opencv-matrix
+   rows: 5
+   cols: 1
+   dt: d
+   data: [ 0.1, 0., 0., 0., 0. ]
+""")
+    (tmp_path / "extri.yml").write_text("""%YAML:1.0
+---
+names:
+   - "01"
+R_01: !!opencv-matrix
+   rows: 3
+   cols: 1
+   dt: d
+   data: [ 0., 0.5, 0. ]
+T_01: !!opencv-matrix
+   rows: 3
+   cols: 1
+   dt: d
+   data: [ 0.1, -0.2, 3.0 ]
+""")
+    with pytest.raises(InputError, match="no image size"):
+        read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")
+    (c,) = read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml", image_size=(640, 480))
+    assert np.allclose(c.R, cv2.Rodrigues(np.array([0, 0.5, 0.0]))[0])
+    assert np.allclose(c.t, [100, -200, 3000])
+    assert c.dist[0] == 0.1
+
+
+def test_bad_rotation_names_the_file(cams, tmp_path):
+    write_easymocap(cams, tmp_path)
+    fs = cv2.FileStorage(str(tmp_path / "extri.yml"), cv2.FILE_STORAGE_WRITE)
+    fs.startWriteStruct("names", cv2.FileNode_SEQ)
+    for c in cams:
+        fs.write("", c.name)
+    fs.endWriteStruct()
+    for c in cams:
+        fs.write(f"Rot_{c.name}", c.R * 1.5)  # scaled: not a rotation
+        fs.write(f"T_{c.name}", c.t.reshape(3, 1) / 1000)
+    fs.release()
+    with pytest.raises(InputError, match=r"extri\.yml.*not a rotation"):
+        read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")
+
+
+def test_missing_and_mismatched_files(cams, tmp_path):
+    with pytest.raises(InputError, match="missing"):
+        read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")
+    write_easymocap(cams, tmp_path)
+    write_easymocap(cams[:2], tmp_path / "two")
+    with pytest.raises(InputError, match="differ"):
+        read_easymocap(tmp_path / "intri.yml", tmp_path / "two" / "extri.yml")
+
+
+def test_anipose_toml(tmp_path, cams):
+    c = cams[0]
+    rvec = cv2.Rodrigues(c.R)[0].ravel()
+    text = "\n".join([
+        "[cam_0]", 'name = "A"', f"size = [ {c.width}, {c.height},]",
+        f"matrix = {np.round(c.K, 6).tolist()}", f"distortions = {c.dist[:4].tolist()}",
+        f"rotation = {rvec.tolist()}", f"translation = {(c.t / 1000).tolist()}",
+        "", "[metadata]", "adjusted = false", "error = 0.3", ""])
+    (tmp_path / "calibration.toml").write_text(text)
+    (a,) = read_toml(tmp_path / "calibration.toml")
+    assert a.name == "A" and np.allclose(a.R, c.R, atol=1e-9) and np.allclose(a.t, c.t, atol=1e-6)
+    X = np.array([[100.0, -50.0, 1200.0]])
+    assert np.allclose(a.project(X), replace(c, dist=np.r_[c.dist[:4], 0]).project(X), atol=1e-3)
+    assert read_any(tmp_path / "calibration.toml")[0].name == "A"
+    (tmp_path / "broken.toml").write_text("[cam_0]\nmatrix = [[1,0,0],[0,1,0],[0,0,1]]\n")
+    with pytest.raises(InputError, match="broken.toml"):
+        read_toml(tmp_path / "broken.toml")
+
+
+def _dino_bbox():
+    lo = np.array([-0.061897, -0.018874, -0.057845]) * 1000  # README, metres -> mm
+    hi = np.array([0.010897, 0.068227, 0.015495]) * 1000
+    return np.array(list(itertools.product(*zip(lo, hi))))
+
+
+def test_middlebury_bbox_covers_foreground_in_every_view():
+    folder = shared("middlebury", "dinoSparseRing")
+    cams = read_middlebury(folder / "dinoSR_par.txt")
+    assert len(cams) == 16 and all((c.width, c.height) == (640, 480) for c in cams)
+    corners = _dino_bbox()
+    centre = corners.mean(0)
+    for c in cams:
+        img = cv2.imread(str(folder / f"{c.name}.png"))
+        # the README's recipe: threshold at 0.19, dilate by 10 px, erode by 7 px
+        fg = (img.max(axis=2) / 255.0 > 0.19).astype(np.uint8)
+        fg = cv2.erode(cv2.dilate(fg, np.ones((21, 21), np.uint8)), np.ones((15, 15), np.uint8)).astype(bool)
+        uv = c.project(corners)
+        assert c.in_image(c.project(centre)), c.name
+        box = np.zeros(fg.shape, np.uint8)
+        cv2.fillConvexPoly(box, cv2.convexHull(np.rint(uv).astype(np.int32)), 1)
+        box = box.astype(bool)
+        assert box.sum() > 0.5 * cv2.contourArea(cv2.convexHull(uv.astype(np.float32)))  # mostly inside the image
+        covered = (fg & box).sum() / fg.sum()
+        assert covered > 0.995, (c.name, covered)
+        # and it is tight: the object fills a good part of its projected box
+        assert (fg & box).sum() / box.sum() > 0.25, c.name
+
+
+def test_middlebury_bad_line(tmp_path):
+    (tmp_path / "x_par.txt").write_text("1\nimg.png 1 0 0\n")
+    with pytest.raises(InputError, match="line 2"):
+        read_middlebury(tmp_path / "x_par.txt", image_size=(10, 10))

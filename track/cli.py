@@ -1,0 +1,142 @@
+"""`track`: stage two of the toolkit — sequences, the synthetic benchmark, motion."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from recon.cli import run
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 656x490, got {text!r}") from None
+    return w, h
+
+
+def _cmd_synth(a) -> int:
+    from .synth import SynthConfig, synthesize
+
+    cfg = SynthConfig(frames=a.frames, cameras=a.cameras, width=a.size[0], height=a.size[1], fov_deg=a.fov,
+                      radius=a.radius, camera_height=a.camera_height, fps=a.fps, motion=a.motion,
+                      motion_start=a.start, seed=a.seed, illumination_change=not a.no_illumination_change,
+                      camera_gain=not a.no_gain, noise_sigma=a.noise, jpeg_quality=0 if a.png else a.jpeg_quality)
+    figures = synthesize(cfg, a.out, progress=not a.quiet, overwrite=a.overwrite)
+    print(json.dumps({"out": str(a.out), **figures}))
+    return 0
+
+
+def _cmd_overview(a) -> int:
+    from recon.fileio import write_image
+
+    from .overview import sequence_overview
+    from .sequence import open_sequence
+
+    seq = open_sequence(a.sequence)
+    out = Path(a.out) if a.out else Path(a.sequence) / "overview.png"
+    write_image(out, sequence_overview(seq, a.frame))
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_info(a) -> int:
+    from .sequence import open_sequence
+
+    seq = open_sequence(a.sequence)
+    print(json.dumps({
+        "root": str(seq.root), "frames": seq.n_frames, "fps": seq.fps,
+        "cameras": {c.name: {"size": [c.width, c.height], "fov_deg": [round(v, 1) for v in c.fov_deg()],
+                             "centre_mm": c.centre.round(1).tolist()} for c in seq.cameras},
+        "ground_truth": {"joints": seq.gt_joints is not None, "poses": seq.gt_poses is not None},
+        "tpose": seq.has_tpose(),
+    }, indent=1))
+    return 0
+
+
+def _cmd_retarget(a) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from recon.generic import default_template
+    from recon.template import load
+
+    from . import bvh, posefile
+    from .motion import place, retarget
+
+    skel = (default_template() if a.template == "default" else load(a.template)).skeleton
+    bar = tqdm(desc="retarget", unit="frame", disable=a.quiet)
+
+    def progress(done, total):
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    poses, fps, rms = retarget(a.bvh, skel, fps=a.fps, start=a.start, n_frames=a.frames, progress=progress)
+    bar.close()
+    if a.centre:
+        poses = place(poses, skel)
+    out = Path(a.out)
+    bvh.write_poses(out, skel, poses, fps=fps)
+    posefile.write_poses(out.with_suffix(".poses.csv"), range(len(poses)), poses)
+    print(json.dumps({"frames": len(poses), "fps": round(fps, 3), "rms_mm_mean": float(np.mean(rms)),
+                      "rms_mm_max": float(np.max(rms)), "out": str(out)}))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="track", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synth", help="render a synthetic multi-view sequence with exact ground truth")
+    s.add_argument("-o", "--out", required=True, help="output sequence folder")
+    s.add_argument("--frames", type=int, default=60)
+    s.add_argument("--cameras", type=int, default=4)
+    s.add_argument("--size", type=_size, default=(656, 490), help="WxH (default 656x490, like HumanEva-II)")
+    s.add_argument("--fov", type=float, default=50.0, help="horizontal field of view, degrees")
+    s.add_argument("--radius", type=float, default=4000.0, help="camera ring radius, mm")
+    s.add_argument("--camera-height", type=float, default=2000.0, help="mm")
+    s.add_argument("--fps", type=float, default=60.0)
+    s.add_argument("--motion", default="walk", help="'walk' (procedural) or a BVH clip to retarget")
+    s.add_argument("--start", type=float, default=1.0, help="seconds skipped at the start of a BVH clip")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--no-illumination-change", action="store_true")
+    s.add_argument("--no-gain", action="store_true", help="identical cameras (no per-camera gain/colour)")
+    s.add_argument("--noise", type=float, default=2.0, help="sensor noise sigma, grey levels (0: none)")
+    s.add_argument("--jpeg-quality", type=int, default=90)
+    s.add_argument("--png", action="store_true", help="lossless PNG frames instead of JPEG")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_synth)
+
+    s = sub.add_parser("overview", help="picture of every camera's frame with the ground-truth skeleton")
+    s.add_argument("sequence")
+    s.add_argument("-o", "--out", help="PNG (default <sequence>/overview.png)")
+    s.add_argument("--frame", type=int, default=0)
+    s.set_defaults(func=_cmd_overview)
+
+    s = sub.add_parser("info", help="validate a sequence folder and summarise it")
+    s.add_argument("sequence")
+    s.set_defaults(func=_cmd_info)
+
+    s = sub.add_parser("retarget", help="retarget a BVH clip onto the 25-DOF skeleton; writes BVH and poses CSV")
+    s.add_argument("bvh")
+    s.add_argument("-o", "--out", required=True, help="output .bvh (poses go beside it as .poses.csv)")
+    s.add_argument("--template", default="default", help="template whose skeleton to use")
+    s.add_argument("--fps", type=float, default=None)
+    s.add_argument("--start", type=float, default=0.0)
+    s.add_argument("--frames", type=int, default=None)
+    s.add_argument("--centre", action="store_true", help="centre the clip and stand it on the floor")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_retarget)
+    return p
+
+
+def main(argv=None) -> int:
+    return run(argv, build_parser(), "track")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""Per-frame tables: 25-DOF poses and 15 joint centres as CSV (header row, one frame a row).
+
+``poses.csv``:  ``frame,root_tx,...,r_knee``   (mm and radians, ``recon.skeleton.DOF_NAMES``)
+``joints.csv``: ``frame,pelvis_x,pelvis_y,pelvis_z,...``  (mm, ``recon.skeleton.JOINTS``)
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from recon.errors import InputError
+from recon.fileio import write_text
+from recon.skeleton import DOF_NAMES, JOINTS
+
+POSE_COLUMNS = ("frame",) + DOF_NAMES
+JOINT_COLUMNS = ("frame",) + tuple(f"{j}_{a}" for j in JOINTS for a in "xyz")
+
+
+def _write(path, columns, frames, values, fmt):
+    buf = io.StringIO()
+    buf.write(",".join(columns) + "\n")
+    for f, row in zip(frames, values):
+        buf.write(f"{int(f)}," + ",".join(fmt % v for v in row) + "\n")
+    write_text(path, buf.getvalue())
+
+
+def _read(path, columns) -> tuple[np.ndarray, np.ndarray]:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file is missing")
+    lines = path.read_text().splitlines()
+    if not lines or tuple(lines[0].strip().split(",")) != columns:
+        raise InputError(path, f"header should be {','.join(columns[:4])},... ({len(columns)} columns)")
+    try:
+        data = np.array([[float(x) for x in l.split(",")] for l in lines[1:] if l.strip()], dtype=np.float64)
+    except ValueError:
+        raise InputError(path, "non-numeric value") from None
+    if data.size == 0:
+        return np.zeros(0, int), np.zeros((0, len(columns) - 1))
+    if data.ndim != 2 or data.shape[1] != len(columns):
+        raise InputError(path, f"every row needs {len(columns)} values")
+    return data[:, 0].astype(int), data[:, 1:]
+
+
+def write_poses(path, frames, poses) -> None:
+    poses = np.asarray(poses)
+    if poses.ndim != 2 or poses.shape[1] != len(DOF_NAMES):
+        raise ValueError(f"poses must be (F, {len(DOF_NAMES)}), got {poses.shape}")
+    _write(path, POSE_COLUMNS, frames, poses, "%.9g")
+
+
+def read_poses(path) -> tuple[np.ndarray, np.ndarray]:
+    """(frames (F,), poses (F, 25))."""
+    return _read(path, POSE_COLUMNS)
+
+
+def write_joints(path, frames, joints) -> None:
+    joints = np.asarray(joints)
+    if joints.ndim != 3 or joints.shape[1:] != (len(JOINTS), 3):
+        raise ValueError(f"joints must be (F, {len(JOINTS)}, 3), got {joints.shape}")
+    _write(path, JOINT_COLUMNS, frames, joints.reshape(len(joints), -1), "%.4f")
+
+
+def read_joints(path) -> tuple[np.ndarray, np.ndarray]:
+    """(frames (F,), joints (F, 15, 3) mm)."""
+    f, v = _read(path, JOINT_COLUMNS)
+    return f, v.reshape(len(v), len(JOINTS), 3)

@@ -1,0 +1,214 @@
+"""A multi-view sequence on disk, and the one type that reads it.
+
+Layout (see ``docs/sequence-layout.md``)::
+
+    <seq>/intri.yml, <seq>/extri.yml       calibration (EasyMocap; T in metres)
+    <seq>/images/<cam>/000000.jpg ...      frames (or <seq>/videos/<cam>.mp4)
+    <seq>/background/<cam>.png             mean static background of each camera
+    <seq>/tpose/<cam>.png                  optional: the subject in a T-pose, for recon build
+    <seq>/gt/joints.csv                    optional: frame, then x,y,z (mm) of the 15 joints
+    <seq>/gt/poses.csv                     optional: frame, then the 25 DOF
+    <seq>/meta.json                        fps, units, camera names, frame count
+
+Frame ``k`` of every camera and row ``k`` of the ground truth are the same instant.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from recon.calibration import read_easymocap
+from recon.camera import Camera
+from recon.errors import InputError
+from recon.fileio import read_image
+
+from . import posefile
+
+FORMAT = "gsmocap-sequence"
+IMAGE_EXTS = (".jpg", ".jpeg", ".png")
+
+
+@dataclass
+class Sequence:
+    root: Path
+    cameras: list[Camera]
+    n_frames: int
+    fps: float
+    meta: dict = field(default_factory=dict)
+    gt_joints: np.ndarray | None = None    # (F, 15, 3) mm
+    gt_poses: np.ndarray | None = None     # (F, 25)
+    _videos: dict = field(default_factory=dict, repr=False)
+
+    # -- cameras ---------------------------------------------------------------------
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def camera(self, cam: int | str) -> Camera:
+        return self.cameras[self._index(cam)]
+
+    def _index(self, cam: int | str) -> int:
+        if isinstance(cam, (int, np.integer)):
+            if not 0 <= cam < len(self.cameras):
+                raise IndexError(f"camera index {cam} out of range (0..{len(self.cameras) - 1})")
+            return int(cam)
+        try:
+            return self.camera_names.index(cam)
+        except ValueError:
+            raise KeyError(f"no camera {cam!r} in {self.root} (cameras: {self.camera_names})") from None
+
+    # -- images ----------------------------------------------------------------------
+    def image_path(self, cam: int | str, frame: int) -> Path:
+        name = self.camera(cam).name
+        return self.root / "images" / name / f"{frame:06d}{self.meta.get('image_ext', '.jpg')}"
+
+    def image(self, cam: int | str, frame: int) -> np.ndarray:
+        """(H, W, 3) uint8 RGB of ``frame`` from camera ``cam``; InputError naming the file if bad."""
+        if not 0 <= frame < self.n_frames:
+            raise IndexError(f"frame {frame} out of range (0..{self.n_frames - 1})")
+        c = self.camera(cam)
+        if c.name in self._videos:
+            img = self._read_video_frame(c.name, frame)
+            where = self._videos[c.name]["path"]
+        else:
+            where = self.image_path(cam, frame)
+            img = read_image(where)
+        _check_size(where, img, c)
+        return img
+
+    def frame(self, frame: int) -> np.ndarray:
+        """(C, H, W, 3) uint8: one frame from every camera (all cameras must share a size)."""
+        return np.stack([self.image(i, frame) for i in range(len(self.cameras))])
+
+    def background(self, cam: int | str) -> np.ndarray:
+        c = self.camera(cam)
+        p = self.root / "background" / f"{c.name}.png"
+        img = read_image(p)
+        _check_size(p, img, c)
+        return img
+
+    def has_tpose(self) -> bool:
+        return all((self.root / "tpose" / f"{c.name}.png").is_file() for c in self.cameras)
+
+    def tpose(self, cam: int | str) -> np.ndarray:
+        c = self.camera(cam)
+        p = self.root / "tpose" / f"{c.name}.png"
+        img = read_image(p)
+        _check_size(p, img, c)
+        return img
+
+    # -- videos ----------------------------------------------------------------------
+    def _read_video_frame(self, name: str, frame: int) -> np.ndarray:
+        import cv2
+
+        v = self._videos[name]
+        cap = v.get("cap")
+        if cap is None:
+            cap = v["cap"] = cv2.VideoCapture(str(v["path"]))
+            v["next"] = 0
+        if v["next"] != frame:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
+        ok, bgr = cap.read()
+        if not ok:
+            raise InputError(v["path"], f"cannot decode frame {frame}")
+        v["next"] = frame + 1
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        for v in self._videos.values():
+            if v.get("cap") is not None:
+                v["cap"].release()
+                v["cap"] = None
+
+
+def _check_size(path, img: np.ndarray, cam: Camera) -> None:
+    if img.shape[:2] != (cam.height, cam.width):
+        raise InputError(path, f"image is {img.shape[1]}x{img.shape[0]} but the calibration of camera "
+                               f"{cam.name!r} says {cam.width}x{cam.height}")
+
+
+def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequence:
+    """Read and validate a sequence folder (see the module docstring).
+
+    Checks: meta.json, calibration and its camera names, every camera's frames present
+    (``check_all_frames``), the first image's size against the calibration, backgrounds,
+    and that ground truth, when present, has one row per frame.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(root, "sequence folder does not exist")
+    meta_path = root / "meta.json"
+    if not meta_path.is_file():
+        raise InputError(meta_path, "sequence has no meta.json (is the folder complete?)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(meta_path, f"not valid JSON ({e})") from None
+    for key in ("fps", "cameras", "frames"):
+        if key not in meta:
+            raise InputError(meta_path, f"missing '{key}'")
+    if meta.get("units", "mm") != "mm":
+        raise InputError(meta_path, f"units must be 'mm', got {meta['units']!r}")
+    n_frames, fps = int(meta["frames"]), float(meta["fps"])
+    if n_frames < 1 or fps <= 0:
+        raise InputError(meta_path, f"frames ({n_frames}) and fps ({fps}) must be positive")
+    cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"))
+    by_name = {c.name: c for c in cams}
+    missing = [n for n in meta["cameras"] if n not in by_name]
+    if missing:
+        raise InputError(root / "intri.yml", f"has no calibration for camera(s) {missing} listed in meta.json")
+    cameras = [by_name[n] for n in meta["cameras"]]
+    ext = meta.get("image_ext", ".jpg")
+    if ext not in IMAGE_EXTS:
+        raise InputError(meta_path, f"image_ext must be one of {IMAGE_EXTS}")
+    meta["image_ext"] = ext
+    videos = {}
+    for c in cameras:
+        folder = root / "images" / c.name
+        video = root / "videos" / f"{c.name}.mp4"
+        if folder.is_dir():
+            if check_all_frames:
+                have = {p.name for p in folder.iterdir()}
+                absent = [k for k in range(n_frames) if f"{k:06d}{ext}" not in have]
+                if len(absent) == n_frames:
+                    raise InputError(folder, f"camera {c.name!r} has no images")
+                if absent:
+                    raise InputError(folder, f"camera {c.name!r} is missing {len(absent)} of {n_frames} frames "
+                                             f"(first: {absent[0]:06d}{ext})")
+        elif video.is_file():
+            import cv2
+
+            cap = cv2.VideoCapture(str(video))
+            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+            cap.release()
+            if count < n_frames:
+                raise InputError(video, f"video has {count} frames, meta.json says {n_frames}")
+            videos[c.name] = {"path": video}
+        else:
+            raise InputError(folder, f"camera {c.name!r} has no images (no {folder} and no {video})")
+    seq = Sequence(root, cameras, n_frames, fps, meta, _videos=videos)
+    # the first frame of each camera must match its calibrated size
+    for i in range(len(cameras)):
+        seq.image(i, 0)
+    bg = root / "background"
+    for c in cameras:
+        if not (bg / f"{c.name}.png").is_file():
+            raise InputError(bg / f"{c.name}.png", f"camera {c.name!r} has no background image")
+    gt = root / "gt"
+    if (gt / "joints.csv").is_file():
+        frames, joints = posefile.read_joints(gt / "joints.csv")
+        _check_frames(gt / "joints.csv", frames, n_frames)
+        seq.gt_joints = joints
+    if (gt / "poses.csv").is_file():
+        frames, poses = posefile.read_poses(gt / "poses.csv")
+        _check_frames(gt / "poses.csv", frames, n_frames)
+        seq.gt_poses = poses
+    return seq
+
+
+def _check_frames(path: Path, frames: np.ndarray, n_frames: int) -> None:
+    if len(frames) != n_frames or not np.array_equal(frames, np.arange(n_frames)):
+        raise InputError(path, f"needs one row per frame 0..{n_frames - 1}, has {len(frames)} rows")

@@ -1,0 +1,462 @@
+"""`track synth`: a synthetic multi-view benchmark with exact ground truth.
+
+The subject is the full-resolution MakeHuman body reshaped to other proportions (longer
+legs and arms, broader torso and limbs) and dressed by vertex colour (striped shirt,
+trousers with side stripes and a belt, skin, hair, shoes), so it is *not* the generic
+template. It moves by a retargeted BVH clip or the procedural walk, and is rendered
+with pyrender (lit, shaded; OpenGL offscreen, OSMesa or EGL) inside a textured room,
+with per-camera gain and colour cast, a slow change of illumination, sensor noise and
+JPEG compression, each switchable. The output is the layout read by
+``track.sequence.open_sequence``, plus ``gt/masks`` (the subject's true silhouettes),
+``gt/subject_tpose.ply`` and ``gt/subject.npz`` (the true mesh and rest skeleton).
+
+Everything random is drawn from ``numpy.random.default_rng`` seeded by ``seed``;
+sensor noise of frame ``k``, camera ``c`` uses the seed ``(seed, k, c)``, so a resumed
+run writes the same bytes as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from recon.camera import Camera, ring
+from recon.calibration import write_easymocap
+from recon.errors import InputError
+from recon.fileio import write_image, write_text
+from recon.skeleton import JOINT_INDEX, JOINT_SEGMENT, SEGMENT_INDEX, SEGMENTS, Skeleton
+from recon.template import Template, export_ply, save
+
+from . import posefile
+
+
+@dataclass
+class SynthConfig:
+    frames: int = 60
+    cameras: int = 4
+    width: int = 656
+    height: int = 490
+    fov_deg: float = 50.0
+    radius: float = 4000.0          # mm, camera ring
+    camera_height: float = 2000.0   # mm
+    fps: float = 60.0
+    motion: str = "walk"            # "walk" or a BVH path
+    motion_start: float = 1.0       # s skipped at the start of a BVH clip
+    seed: int = 0
+    illumination_change: bool = True
+    camera_gain: bool = True
+    noise_sigma: float = 2.0        # grey levels; 0 switches noise off
+    jpeg_quality: int = 90          # 0 writes PNG frames instead
+
+    def check(self) -> None:
+        if self.frames < 1 or self.cameras < 1:
+            raise ValueError("frames and cameras must be at least 1")
+        if self.width < 16 or self.height < 16:
+            raise ValueError("image size must be at least 16x16")
+        if not 0 <= self.jpeg_quality <= 100:
+            raise ValueError("jpeg_quality must be 0 (PNG) to 100")
+        if self.motion != "walk" and not Path(self.motion).is_file():
+            raise InputError(self.motion, "motion must be 'walk' or an existing BVH file")
+
+    def digest(self) -> str:
+        d = asdict(self)
+        if d["motion"] != "walk":
+            p = Path(d["motion"])
+            d["motion"] = hashlib.sha1(p.read_bytes()).hexdigest()
+        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# --- the subject ---------------------------------------------------------------------
+# per segment: (length factor along the bone, girth factor across it)
+SUBJECT_SHAPE = {
+    "torso": (1.05, 1.12), "head": (1.02, 1.04),
+    "l_upperarm": (1.07, 1.12), "r_upperarm": (1.07, 1.12),
+    "l_forearm": (1.05, 1.08), "r_forearm": (1.05, 1.08),
+    "l_thigh": (1.07, 1.12), "r_thigh": (1.07, 1.12),
+    "l_shin": (1.05, 1.06), "r_shin": (1.05, 1.06),
+}
+
+
+def reshape(template: Template, shape: dict[str, tuple[float, float]]) -> Template:
+    """Change limb lengths and girths: each segment scales its rest geometry by ``length``
+    along its bone and ``girth`` across it; the skin weights blend the segment maps."""
+    rest = template.skeleton.rest_joints
+    origins = template.skeleton.rest_origins
+    new_origins = origins.copy()
+    maps = []  # per segment: (old origin, new origin, axis, length, girth)
+
+    def apply(m, p):
+        o, o2, d, L, G = m
+        r = p - o
+        along = (r @ d)[..., None] * d
+        return o2 + L * along + G * (r - along)
+
+    for s, seg in enumerate(SEGMENTS):
+        d = rest[JOINT_INDEX[seg.end]] - rest[JOINT_INDEX[seg.origin]]
+        d = d / np.linalg.norm(d)
+        L, G = shape.get(seg.name, (1.0, 1.0))
+        if seg.parent >= 0:
+            new_origins[s] = apply(maps[seg.parent], origins[s])
+        maps.append((origins[s], new_origins[s], d, L, G))
+    per_seg = np.stack([apply(m, template.vertices) for m in maps])            # (S, V, 3)
+    verts = np.einsum("vs,svc->vc", template.weights, per_seg)
+    joints = np.array([apply(maps[SEGMENT_INDEX[JOINT_SEGMENT[j]]], rest[i]) for j, i in JOINT_INDEX.items()])
+    floor = verts[:, 2].min()
+    verts[:, 2] -= floor
+    joints[:, 2] -= floor
+    return Template(verts, template.faces, template.colors, template.weights, Skeleton(joints),
+                    name="synthetic-subject", meta=dict(template.meta, shape=shape))
+
+
+def dress(template: Template, rng: np.random.Generator) -> np.ndarray:
+    """Clothing-like vertex colours (V, 3) uint8 with stripes, so colour carries structure."""
+    v = template.vertices
+    J = template.skeleton.rest_joints
+    seg = np.argmax(template.weights, axis=1)
+    names = np.array([SEGMENTS[s].name for s in seg])
+    z = v[:, 2]
+    skin = np.array([214, 170, 140])
+    shirt_a, shirt_b = np.array([170, 35, 45]), np.array([235, 225, 195])
+    trousers, seam = np.array([38, 52, 98]), np.array([200, 200, 210])
+    belt, shoes, hair = np.array([90, 55, 30]), np.array([35, 28, 26]), np.array([55, 38, 22])
+    out = np.tile(skin, (len(v), 1)).astype(np.float64)
+
+    pelvis_z = J[JOINT_INDEX["pelvis"], 2]
+    belt_z = pelvis_z + 70
+    legs = np.isin(names, ["l_thigh", "r_thigh", "l_shin", "r_shin"]) | ((names == "torso") & (z < belt_z))
+    out[legs] = trousers
+    hip_x = abs(J[JOINT_INDEX["l_hip"], 0])
+    side = legs & (np.abs(v[:, 0]) > hip_x + 55) & (z < belt_z - 40)   # outer side stripes
+    out[side] = seam
+    out[(names == "torso") & (z >= belt_z - 30) & (z < belt_z)] = belt
+    # shirt: torso above the belt and the upper half of the upper arms (short sleeves)
+    shirt = (names == "torso") & (z >= belt_z)
+    for sname, sh in (("l_upperarm", "l_shoulder"), ("r_upperarm", "r_shoulder")):
+        o = J[JOINT_INDEX[sh]]
+        e = J[JOINT_INDEX[sname[0] + "_elbow"]]
+        t = ((v - o) @ (e - o)) / np.dot(e - o, e - o)
+        shirt |= (names == sname) & (t < 0.55)
+    stripes = (np.floor((z - belt_z) / 45.0).astype(int) % 2) == 0
+    out[shirt & stripes] = shirt_a
+    out[shirt & ~stripes] = shirt_b
+    # hair: top and back of the head
+    head = names == "head"
+    top = J[JOINT_INDEX["head"], 2]
+    neck_y = J[JOINT_INDEX["thorax"], 1]
+    out[head & ((z > top - 95) | ((v[:, 1] < neck_y - 20) & (z > top - 190)))] = hair
+    # shoes
+    ankle_z = max(J[JOINT_INDEX["l_ankle"], 2], J[JOINT_INDEX["r_ankle"], 2])
+    out[np.isin(names, ["l_shin", "r_shin"]) & (z < ankle_z + 25)] = shoes
+    out += rng.normal(0, 5, out.shape)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def make_subject(seed: int = 0, *, subdivide: bool = True) -> Template:
+    """The synthetic subject: MakeHuman body, reshaped, dressed, optionally subdivided once."""
+    from recon.generic import default_body
+
+    body = reshape(default_body(), SUBJECT_SHAPE)
+    if subdivide:
+        import trimesh
+
+        v, f, attr = trimesh.remesh.subdivide(body.vertices, body.faces, vertex_attributes={"w": body.weights})
+        w = attr["w"] / attr["w"].sum(1, keepdims=True)
+        body = Template(v, f, np.zeros((len(v), 3), np.uint8), w, body.skeleton, name=body.name, meta=body.meta)
+    body.colors = dress(body, np.random.default_rng([seed, 1]))
+    return body
+
+
+# --- the room ------------------------------------------------------------------------
+def _texture(kind: str, rng: np.random.Generator, size: int = 512) -> np.ndarray:
+    import cv2
+
+    img = np.zeros((size, size, 3), np.float64)
+    if kind == "floor":
+        n = 4
+        t = size // n
+        for i in range(n):
+            for j in range(n):
+                img[i * t:(i + 1) * t, j * t:(j + 1) * t] = rng.uniform(120, 170) * np.array([1.0, 0.97, 0.9])
+        img[::t, :] = img[:, ::t] = 60
+        for k in range(1, 3):
+            img[k::t, :] = img[:, k::t] = 70
+    else:
+        base = rng.uniform(90, 200, 3)
+        img[:] = base
+        x = 0
+        while x < size:  # vertical panels
+            w = int(rng.integers(30, 120))
+            img[:, x:x + w] = np.clip(base + rng.normal(0, 25, 3), 0, 255)
+            x += w
+        for _ in range(6):  # posters
+            h, w = rng.integers(40, 140, 2)
+            y0, x0 = rng.integers(0, size - 140, 2)
+            img[y0:y0 + h, x0:x0 + w] = rng.uniform(20, 240, 3)
+    img += rng.normal(0, 8, img.shape)
+    img = cv2.GaussianBlur(img, (0, 0), 0.8)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _quad(corners: np.ndarray, uv_repeat: tuple[float, float], image: np.ndarray):
+    import trimesh
+    from PIL import Image
+
+    uv = np.array([[0, 0], [uv_repeat[0], 0], [uv_repeat[0], uv_repeat[1]], [0, uv_repeat[1]]], dtype=np.float64)
+    m = trimesh.Trimesh(corners, [[0, 1, 2], [0, 2, 3]], process=False)
+    m.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(image))
+    return m
+
+
+def make_room(rng: np.random.Generator, *, half: float = 6000.0, height: float = 3200.0) -> list:
+    """Floor and four walls (trimesh meshes with tiled textures), mm."""
+    h = half
+    floor = _quad(np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], float), (6, 6), _texture("floor", rng))
+    walls = []
+    corners = [(-h, -h), (h, -h), (h, h), (-h, h)]
+    for k in range(4):
+        (x0, y0), (x1, y1) = corners[k], corners[(k + 1) % 4]
+        # counter-clockwise seen from inside the room
+        c = np.array([[x1, y1, 0], [x0, y0, 0], [x0, y0, height], [x1, y1, height]], float)
+        walls.append(_quad(c, (2, 0.5 * height / h * 2), _texture("wall", rng)))
+    return [floor] + walls
+
+
+# --- rendering -----------------------------------------------------------------------
+def _ensure_gl_platform() -> None:
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
+class SceneRenderer:
+    """pyrender scene of the room, a light rig and (optionally) the subject mesh."""
+
+    RECREATE_EVERY = 40  # pyrender under OSMesa leaks unless the renderer is remade now and then
+
+    def __init__(self, room: list, width: int, height: int):
+        _ensure_gl_platform()
+        import pyrender
+
+        self._pr = pyrender
+        self.width, self.height = width, height
+        self.scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
+        for m in room:
+            self.scene.add(pyrender.Mesh.from_trimesh(m, smooth=False))
+        self.key = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=10.0)
+        self.fill = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=4.0)
+        self.key_node = self.scene.add(self.key, pose=_light_pose(35, 55))
+        self.fill_node = self.scene.add(self.fill, pose=_light_pose(-140, 30))
+        self.subject_node = None
+        self.cam_node = None
+        self._renderer = None
+        self._count = 0
+        self.material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.85,
+                                                           baseColorFactor=[1, 1, 1, 1])
+
+    def set_lighting(self, factor: float, warmth: float, azimuth: float) -> None:
+        colour = np.array([1.0, 1.0 - 0.10 * warmth, 1.0 - 0.22 * warmth])
+        self.key.intensity = 10.0 * factor
+        self.key.color = colour
+        self.fill.intensity = 4.0 * factor
+        self.scene.ambient_light = np.array([1.0, 1.0, 1.0]) * factor
+        self.scene.set_pose(self.key_node, _light_pose(azimuth, 55))
+
+    def set_subject(self, vertices: np.ndarray | None, template: Template | None = None) -> None:
+        import trimesh
+
+        if self.subject_node is not None:
+            self.scene.remove_node(self.subject_node)
+            self.subject_node = None
+        if vertices is None:
+            return
+        normals = trimesh.Trimesh(vertices, template.faces, process=False).vertex_normals
+        prim = self._pr.Primitive(positions=vertices.astype(np.float32), normals=normals.astype(np.float32),
+                                  color_0=_srgb_to_linear(template.colors),
+                                  indices=template.faces.astype(np.uint32), material=self.material)
+        self.subject_node = self.scene.add(self._pr.Mesh([prim]))
+
+    def render(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W, 3) float RGB in [0, 255] and (H, W) depth in mm (0 where nothing)."""
+        if cam.has_distortion:
+            raise ValueError(f"camera {cam.name}: the pyrender backend cannot render lens distortion")
+        if (cam.width, cam.height) != (self.width, self.height):
+            raise ValueError("all cameras of one renderer must share an image size")
+        pr = self._pr
+        K = cam.K
+        # pyrender's principal point is in window coordinates: OpenCV's + 0.5 (pixel centres)
+        pc = pr.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=50.0, zfar=40000.0)
+        pose = np.eye(4)
+        pose[:3, :3] = cam.R.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV -> OpenGL camera axes
+        pose[:3, 3] = cam.centre
+        if self.cam_node is not None:
+            self.scene.remove_node(self.cam_node)
+        self.cam_node = self.scene.add(pc, pose=pose)
+        if self._renderer is None or self._count >= self.RECREATE_EVERY:
+            if self._renderer is not None:
+                self._renderer.delete()
+            self._renderer = pr.OffscreenRenderer(self.width, self.height)
+            self._count = 0
+        self._count += 1
+        colour, depth = self._renderer.render(self.scene)
+        return colour.astype(np.float64), depth.astype(np.float64)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.delete()
+            self._renderer = None
+
+
+def _srgb_to_linear(colors: np.ndarray) -> np.ndarray:
+    """pyrender multiplies the *linear* shaded colour by COLOR_0, then gamma-encodes: so pass linear."""
+    c = colors.astype(np.float32) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def _light_pose(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
+    """Pose of a directional light shining down towards the centre from (azimuth, elevation)."""
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+    d = -np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])  # direction of travel
+    z = -d
+    x = np.cross([0, 0, 1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    p = np.eye(4)
+    p[:3, :3] = np.stack([x, y, z], axis=1)
+    return p
+
+
+# --- the pipeline --------------------------------------------------------------------
+def camera_gains(n: int, rng: np.random.Generator, enabled: bool) -> np.ndarray:
+    """(n, 3) per-camera, per-channel gain (a different sensor and white balance each)."""
+    if not enabled:
+        return np.ones((n, 3))
+    return rng.uniform(0.82, 1.15, (n, 1)) * rng.uniform(0.93, 1.07, (n, 3))
+
+
+def lighting_at(cfg: SynthConfig, frame: int) -> tuple[float, float, float]:
+    """(intensity factor, warmth, key-light azimuth) of a frame: a slow change over ~8 s."""
+    if not cfg.illumination_change:
+        return 1.0, 0.0, 35.0
+    t = frame / cfg.fps
+    return (1.0 - 0.3 * np.sin(2 * np.pi * t / 8.0) ** 2,
+            0.5 + 0.5 * np.sin(2 * np.pi * t / 11.0),
+            35.0 + 25.0 * np.sin(2 * np.pi * t / 9.0))
+
+
+def finish(image: np.ndarray, gain: np.ndarray, noise_sigma: float, rng: np.random.Generator | None) -> np.ndarray:
+    """Camera response: gain, sensor noise, quantisation -> uint8."""
+    img = image * gain
+    if rng is not None and noise_sigma > 0:
+        img = img + rng.normal(0.0, noise_sigma, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def subject_mask(depth: np.ndarray, room_depth: np.ndarray) -> np.ndarray:
+    """Pixels where the subject is in front of the room."""
+    return (depth > 0) & ((room_depth == 0) | (depth < room_depth - 1.0))
+
+
+def make_motion(cfg: SynthConfig, skeleton: Skeleton, progress=None) -> np.ndarray:
+    from .motion import place, retarget, walk
+
+    if cfg.motion == "walk":
+        return walk(skeleton, cfg.frames, fps=cfg.fps, seed=cfg.seed)
+    poses, fps, _ = retarget(cfg.motion, skeleton, fps=cfg.fps, start=cfg.motion_start,
+                             n_frames=cfg.frames, progress=progress)
+    if len(poses) < cfg.frames:
+        raise InputError(cfg.motion, f"clip gives only {len(poses)} frames at {fps:.0f} fps after "
+                                     f"{cfg.motion_start} s; {cfg.frames} asked")
+    return place(poses, skeleton)
+
+
+def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, overwrite: bool = False) -> dict:
+    """Write a synthetic sequence to ``out``; resumes a run with the same config that was stopped.
+
+    Returns timing figures: seconds per frame for rendering and writing.
+    """
+    from tqdm import tqdm
+
+    cfg.check()
+    out = Path(out)
+    state = out / ".synth-config.json"
+    digest = cfg.digest()
+    if out.exists() and any(out.iterdir()):
+        same = state.is_file() and json.loads(state.read_text()).get("digest") == digest
+        if (out / "meta.json").is_file() and same and not overwrite:
+            return {"resumed": True, "frames_rendered": 0, "s_per_frame": 0.0}
+        if not same and not overwrite:
+            raise InputError(out, "folder exists with other content or settings; use --overwrite or another folder")
+        if overwrite:
+            import shutil
+
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(state, json.dumps({"digest": digest, "config": asdict(cfg)}, indent=1))
+
+    rng = np.random.default_rng(cfg.seed)
+    subject = make_subject(cfg.seed)
+    cams = ring(cfg.cameras, radius=cfg.radius, height=cfg.camera_height, width=cfg.width,
+                height_px=cfg.height, fov_deg=cfg.fov_deg)
+    gains = camera_gains(cfg.cameras, np.random.default_rng([cfg.seed, 2]), cfg.camera_gain)
+    room = make_room(np.random.default_rng([cfg.seed, 3]))
+    poses = make_motion(cfg, subject.skeleton)
+    joints = subject.skeleton.joint_centres(poses)
+
+    write_easymocap(cams, out)
+    posefile.write_poses(out / "gt" / "poses.csv", range(cfg.frames), poses)
+    posefile.write_joints(out / "gt" / "joints.csv", range(cfg.frames), joints)
+    save(subject, out / "gt" / "subject.npz")
+    export_ply(subject, out / "gt" / "subject_tpose.ply")
+
+    ext = ".jpg" if cfg.jpeg_quality > 0 else ".png"
+    r = SceneRenderer(room, cfg.width, cfg.height)
+    try:
+        # empty room: background images and the depth that tells the subject's silhouette
+        r.set_lighting(*lighting_at(SynthConfig(illumination_change=False), 0))
+        room_depth = []
+        for c, cam in enumerate(cams):
+            colour, depth = r.render(cam)
+            room_depth.append(depth)
+            bg = out / "background" / f"{cam.name}.png"
+            if not bg.is_file():
+                write_image(bg, finish(colour, gains[c], 0.0, None))
+        # T-pose capture (for recon build)
+        r.set_subject(subject.vertices, subject)
+        for c, cam in enumerate(cams):
+            p = out / "tpose" / f"{cam.name}.png"
+            if p.is_file():
+                continue
+            colour, depth = r.render(cam)
+            write_image(out / "gt" / "tpose_masks" / f"{cam.name}.png", subject_mask(depth, room_depth[c]).astype(np.uint8) * 255)
+            write_image(p, finish(colour, gains[c], cfg.noise_sigma, np.random.default_rng([cfg.seed, 10**6, c])))
+        # the sequence
+        todo = [f for f in range(cfg.frames)
+                if not all((out / "images" / cam.name / f"{f:06d}{ext}").is_file() for cam in cams)]
+        t0 = time.perf_counter()
+        bar = tqdm(todo, desc="synth", unit="frame", disable=not progress, initial=cfg.frames - len(todo),
+                   total=cfg.frames)
+        for f in bar:
+            verts = subject.posed_vertices(poses[f:f + 1])[0]
+            r.set_lighting(*lighting_at(cfg, f))
+            r.set_subject(verts, subject)
+            for c, cam in enumerate(cams):
+                colour, depth = r.render(cam)
+                write_image(out / "gt" / "masks" / cam.name / f"{f:06d}.png",
+                            subject_mask(depth, room_depth[c]).astype(np.uint8) * 255)
+                img = finish(colour, gains[c], cfg.noise_sigma, np.random.default_rng([cfg.seed, f, c]))
+                # the frame goes last: its presence marks the (frame, camera) as done
+                write_image(out / "images" / cam.name / f"{f:06d}{ext}", img, jpeg_quality=cfg.jpeg_quality)
+        elapsed = time.perf_counter() - t0
+    finally:
+        r.close()
+    meta = {
+        "format": "gsmocap-sequence", "version": 1, "fps": cfg.fps, "units": "mm", "calibration_units": "m",
+        "cameras": [c.name for c in cams], "frames": cfg.frames, "image_ext": ext,
+        "synthetic": {"config": asdict(cfg), "subject": subject.name, "gains": gains.tolist()},
+    }
+    write_text(out / "meta.json", json.dumps(meta, indent=1))
+    return {"resumed": len(todo) < cfg.frames, "frames_rendered": len(todo),
+            "s_per_frame": elapsed / max(len(todo), 1)}
