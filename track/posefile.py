@@ -48,7 +48,7 @@ def write_poses(path, frames, poses) -> None:
     poses = np.asarray(poses)
     if poses.ndim != 2 or poses.shape[1] != len(DOF_NAMES):
         raise ValueError(f"poses must be (F, {len(DOF_NAMES)}), got {poses.shape}")
-    _write(path, POSE_COLUMNS, frames, poses, "%.9g")
+    _write(path, POSE_COLUMNS, frames, poses, "%.12g")
 
 
 def read_poses(path) -> tuple[np.ndarray, np.ndarray]:

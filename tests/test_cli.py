@@ -1,0 +1,78 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from recon.cli import main as recon_main
+from track.cli import main as track_main
+
+from conftest import shared
+
+
+def test_console_scripts_have_help():
+    for mod in ("recon.cli", "track.cli"):
+        r = subprocess.run([sys.executable, "-m", mod, "--help"], capture_output=True, text=True)
+        assert r.returncode == 0 and "usage" in r.stdout
+
+
+def test_recon_export_and_info(tmp_path, capsys):
+    assert recon_main(["export", "default", "--ply", str(tmp_path / "t.ply"), "--glb", str(tmp_path / "t.glb")]) == 0
+    assert (tmp_path / "t.ply").stat().st_size > 10000 and (tmp_path / "t.glb").stat().st_size > 10000
+    capsys.readouterr()
+    assert recon_main(["info", "default"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["watertight"] and 6000 <= info["faces"] <= 10000
+    assert recon_main(["dofs"]) == 0
+    assert capsys.readouterr().out.count("| rad |") == 22
+
+
+def test_recon_calib_converts_middlebury(tmp_path, capsys):
+    par = shared("middlebury", "templeSparseRing", "templeSR_par.txt")
+    assert recon_main(["calib", str(par), "-o", str(tmp_path)]) == 0
+    from recon.calibration import read_easymocap, read_middlebury
+
+    a = read_middlebury(par)
+    b = read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")
+    assert len(a) == len(b) == 16
+    assert max(np.abs(x.P - y.P).max() for x, y in zip(a, b)) < 1e-6
+
+
+def test_bad_input_gives_clear_error_and_exit_code(tmp_path, capsys):
+    (tmp_path / "nothing").mkdir()
+    assert track_main(["info", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err
+    assert "meta.json" in err and "error" in err
+    assert recon_main(["info", str(tmp_path / "absent.npz")]) == 2
+    assert "absent.npz: template file is missing" in capsys.readouterr().err
+    assert track_main(["synth", "-o", str(tmp_path / "s"), "--motion", str(tmp_path / "no.bvh")]) == 2
+    assert "no.bvh" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()  # nothing half-written
+
+
+def test_track_overview_and_info(synth_seq, tmp_path, capsys):
+    root, cfg = synth_seq
+    out = tmp_path / "ov.png"
+    assert track_main(["overview", str(root), "-o", str(out)]) == 0
+    import cv2
+
+    img = cv2.imread(str(out))
+    assert img.shape == (2 * cfg.height, 2 * cfg.width, 3)
+    assert track_main(["info", str(root)]) == 0
+    info = json.loads(capsys.readouterr().out.split("\n", 1)[1])
+    assert info["frames"] == cfg.frames and info["ground_truth"]["joints"]
+
+
+def test_track_retarget_writes_bvh(tmp_path, capsys):
+    clip = shared("cmu-mocap", "131_02.bvh")
+    assert track_main(["retarget", str(clip), "-o", str(tmp_path / "m.bvh"), "--fps", "30", "--frames", "10",
+                       "--start", "2", "--quiet"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["frames"] == 10 and res["rms_mm_mean"] < 15
+    from track.bvh import read_poses
+    from track.posefile import read_poses as read_csv
+
+    p, _, fps = read_poses(tmp_path / "m.bvh")
+    f, q = read_csv(tmp_path / "m.poses.csv")
+    assert np.abs(p - q).max() < 1e-6 and fps == pytest.approx(30, rel=1e-3)
