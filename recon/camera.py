@@ -169,7 +169,7 @@ def look_at(name: str, centre, target, *, width: int, height: int, fov_deg: floa
     return Camera(name, K, R, -R @ c, width, height)
 
 
-def ring(n: int = 4, *, radius: float = 4000.0, height: float = 2000.0, target=(0.0, 0.0, 1000.0),
+def ring(n: int = 4, *, radius: float = 4000.0, height: float = 2000.0, target=(0.0, 0.0, 800.0),
          width: int = 656, height_px: int = 490, fov_deg: float = 50.0, phase_deg: float = 45.0) -> list[Camera]:
     """``n`` cameras evenly on a circle of ``radius`` mm at ``height`` mm, all looking at ``target``."""
     if n < 1:

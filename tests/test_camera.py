@@ -51,7 +51,7 @@ def test_scaled_camera_matches_resized_image(cam):
 def test_ring_looks_at_the_centre():
     cams = ring(4)
     for c in cams:
-        uv = c.project(np.array([0, 0, 1000.0]))
+        uv = c.project(np.array([0, 0, 800.0]))
         assert np.allclose(uv, [(c.width - 1) / 2, (c.height - 1) / 2])
         assert np.linalg.norm(c.centre[:2]) == pytest.approx(4000)
         assert c.centre[2] == pytest.approx(2000)

@@ -17,6 +17,15 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _start(text: str):
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"start must be seconds or 'auto', got {text!r}") from None
+
+
 def _cmd_synth(a) -> int:
     from .synth import SynthConfig, synthesize
 
@@ -100,7 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--camera-height", type=float, default=2000.0, help="mm")
     s.add_argument("--fps", type=float, default=60.0)
     s.add_argument("--motion", default="walk", help="'walk' (procedural) or a BVH clip to retarget")
-    s.add_argument("--start", type=float, default=1.0, help="seconds skipped at the start of a BVH clip")
+    s.add_argument("--start", type=_start, default="auto",
+                   help="seconds skipped at the start of a BVH clip, or 'auto' (default): the window where it walks")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--no-illumination-change", action="store_true")
     s.add_argument("--no-gain", action="store_true", help="identical cameras (no per-camera gain/colour)")
@@ -126,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--out", required=True, help="output .bvh (poses go beside it as .poses.csv)")
     s.add_argument("--template", default="default", help="template whose skeleton to use")
     s.add_argument("--fps", type=float, default=None)
-    s.add_argument("--start", type=float, default=0.0)
+    s.add_argument("--start", type=_start, default=0.0, help="seconds to skip, or 'auto'")
     s.add_argument("--frames", type=int, default=None)
     s.add_argument("--centre", action="store_true", help="centre the clip and stand it on the floor")
     s.add_argument("--quiet", action="store_true")

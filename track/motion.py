@@ -157,22 +157,35 @@ def fit_poses(skeleton: Skeleton, targets: np.ndarray, *, smooth_mm_per_rad: flo
     return poses, rms
 
 
-def retarget(path: str | Path, skeleton: Skeleton, *, fps: float | None = None, start: float = 0.0,
+def most_travel_start(bvh: Bvh, n_frames: int | None, step: int, unit_mm: float = CMU_UNIT_MM) -> int:
+    """The first clip frame of the window of ``n_frames`` (every ``step``-th) in which the
+    pelvis travels furthest: the walking part of a "start, walk, stop" clip."""
+    pos, _ = bvh.global_positions(unit_mm)
+    pelvis = pos[:, 0, :2]
+    span = (n_frames or 1) * step
+    if span >= len(pelvis):
+        return 0
+    travel = np.linalg.norm(pelvis[span:] - pelvis[:-span], axis=1)
+    return int(np.argmax(travel))
+
+
+def retarget(path: str | Path, skeleton: Skeleton, *, fps: float | None = None, start: float | str = 0.0,
              n_frames: int | None = None, unit_mm: float = CMU_UNIT_MM, progress=None) -> tuple[np.ndarray, float, np.ndarray]:
     """Poses (F, 25) for ``skeleton`` from a BVH clip, resampled to ``fps`` (default: the clip's).
 
-    ``start`` (seconds) skips the beginning; ``n_frames`` limits the length. A BVH written by
+    ``start`` (seconds) skips the beginning, or ``"auto"`` picks the window in which the
+    performer travels furthest (the walk of a "start, walk, stop" clip); ``n_frames`` limits the length. A BVH written by
     this toolkit is decoded exactly instead of fitted. Returns (poses, fps, rms residual mm).
     """
     bvh = read(path)
     if is_own_skeleton(bvh):
         poses, _, clip_fps = read_poses(path)
         step = 1 if fps is None else max(1, int(round(clip_fps / fps)))
-        first = int(round(start * clip_fps))
+        first = 0 if start == "auto" else int(round(float(start) * clip_fps))
         sel = poses[first::step][:n_frames]
         return sel, clip_fps / step, np.zeros(len(sel))
     step = 1 if fps is None else max(1, int(round(bvh.fps / fps)))
-    first = int(round(start * bvh.fps))
+    first = most_travel_start(bvh, n_frames, step, unit_mm) if start == "auto" else int(round(float(start) * bvh.fps))
     frames = np.arange(first, bvh.n_frames, step)[:n_frames]
     if len(frames) == 0:
         raise InputError(path, f"no frames left after skipping {start} s of a {bvh.n_frames / bvh.fps:.1f} s clip")

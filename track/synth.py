@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -46,7 +47,7 @@ class SynthConfig:
     camera_height: float = 2000.0   # mm
     fps: float = 60.0
     motion: str = "walk"            # "walk" or a BVH path
-    motion_start: float = 1.0       # s skipped at the start of a BVH clip
+    motion_start: float | str = "auto"  # s skipped at the start of a BVH clip, or "auto": its walk
     seed: int = 0
     illumination_change: bool = True
     camera_gain: bool = True
@@ -367,8 +368,8 @@ def make_motion(cfg: SynthConfig, skeleton: Skeleton, progress=None) -> np.ndarr
     poses, fps, _ = retarget(cfg.motion, skeleton, fps=cfg.fps, start=cfg.motion_start,
                              n_frames=cfg.frames, progress=progress)
     if len(poses) < cfg.frames:
-        raise InputError(cfg.motion, f"clip gives only {len(poses)} frames at {fps:.0f} fps after "
-                                     f"{cfg.motion_start} s; {cfg.frames} asked")
+        raise InputError(cfg.motion, f"clip gives only {len(poses)} frames at {fps:.0f} fps from "
+                                     f"start {cfg.motion_start}; {cfg.frames} asked")
     return place(poses, skeleton)
 
 
@@ -436,6 +437,7 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
         todo = [f for f in range(cfg.frames)
                 if not all((out / "images" / cam.name / f"{f:06d}{ext}").is_file() for cam in cams)]
         t0 = time.perf_counter()
+        clipped: dict[str, list[int]] = {}
         bar = tqdm(todo, desc="synth", unit="frame", disable=not progress, initial=cfg.frames - len(todo),
                    total=cfg.frames)
         for f in bar:
@@ -444,12 +446,17 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
             r.set_subject(verts, subject)
             for c, cam in enumerate(cams):
                 colour, depth = r.render(cam)
-                write_image(out / "gt" / "masks" / cam.name / f"{f:06d}.png",
-                            subject_mask(depth, room_depth[c]).astype(np.uint8) * 255)
+                mask = subject_mask(depth, room_depth[c])
+                if mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+                    clipped.setdefault(cam.name, []).append(f)
+                write_image(out / "gt" / "masks" / cam.name / f"{f:06d}.png", mask.astype(np.uint8) * 255)
                 img = finish(colour, gains[c], cfg.noise_sigma, np.random.default_rng([cfg.seed, f, c]))
                 # the frame goes last: its presence marks the (frame, camera) as done
                 write_image(out / "images" / cam.name / f"{f:06d}{ext}", img, jpeg_quality=cfg.jpeg_quality)
         elapsed = time.perf_counter() - t0
+        for name, frames in clipped.items():
+            warnings.warn(f"the subject touches the edge of {name}'s image in {len(frames)} frame(s) "
+                          f"({frames[0]}..{frames[-1]}); move the cameras out or shorten the motion")
     finally:
         r.close()
     meta = {
@@ -458,5 +465,5 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
         "synthetic": {"config": asdict(cfg), "subject": subject.name, "gains": gains.tolist()},
     }
     write_text(out / "meta.json", json.dumps(meta, indent=1))
-    return {"resumed": len(todo) < cfg.frames, "frames_rendered": len(todo),
+    return {"resumed": len(todo) < cfg.frames, "frames_rendered": len(todo), "clipped": clipped,
             "s_per_frame": elapsed / max(len(todo), 1)}
