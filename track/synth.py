@@ -131,8 +131,11 @@ def dress(template: Template, rng: np.random.Generator) -> np.ndarray:
     belt_z = pelvis_z + 70
     legs = np.isin(names, ["l_thigh", "r_thigh", "l_shin", "r_shin"]) | ((names == "torso") & (z < belt_z))
     out[legs] = trousers
-    hip_x = abs(J[JOINT_INDEX["l_hip"], 0])
-    side = legs & (np.abs(v[:, 0]) > hip_x + 55) & (z < belt_z - 40)   # outer side stripes
+    import trimesh
+
+    normals = trimesh.Trimesh(v, template.faces, process=False).vertex_normals
+    outward = normals[:, 0] * np.sign(v[:, 0])          # lateral component, away from the midline
+    side = legs & (outward > 0.98) & (z < belt_z - 40)  # a stripe down the outer seam of each leg
     out[side] = seam
     out[(names == "torso") & (z >= belt_z - 30) & (z < belt_z)] = belt
     # shirt: torso above the belt and the upper half of the upper arms (short sleeves)
@@ -243,11 +246,11 @@ class SceneRenderer:
 
         self._pr = pyrender
         self.width, self.height = width, height
-        self.scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
+        self.scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.45, 0.45, 0.45])
         for m in room:
             self.scene.add(pyrender.Mesh.from_trimesh(m, smooth=False))
-        self.key = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=10.0)
-        self.fill = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=4.0)
+        self.key = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=4.0)
+        self.fill = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=1.5)
         self.key_node = self.scene.add(self.key, pose=_light_pose(35, 55))
         self.fill_node = self.scene.add(self.fill, pose=_light_pose(-140, 30))
         self.subject_node = None
@@ -256,13 +259,14 @@ class SceneRenderer:
         self._count = 0
         self.material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.85,
                                                            baseColorFactor=[1, 1, 1, 1])
+        self.color_scale = _vertex_colour_scale(pyrender)
 
     def set_lighting(self, factor: float, warmth: float, azimuth: float) -> None:
         colour = np.array([1.0, 1.0 - 0.10 * warmth, 1.0 - 0.22 * warmth])
-        self.key.intensity = 10.0 * factor
+        self.key.intensity = 4.0 * factor
         self.key.color = colour
-        self.fill.intensity = 4.0 * factor
-        self.scene.ambient_light = np.array([1.0, 1.0, 1.0]) * factor
+        self.fill.intensity = 1.5 * factor
+        self.scene.ambient_light = np.array([0.45, 0.45, 0.45]) * factor
         self.scene.set_pose(self.key_node, _light_pose(azimuth, 55))
 
     def set_subject(self, vertices: np.ndarray | None, template: Template | None = None) -> None:
@@ -275,7 +279,7 @@ class SceneRenderer:
             return
         normals = trimesh.Trimesh(vertices, template.faces, process=False).vertex_normals
         prim = self._pr.Primitive(positions=vertices.astype(np.float32), normals=normals.astype(np.float32),
-                                  color_0=_srgb_to_linear(template.colors),
+                                  color_0=_srgb_to_linear(template.colors) * self.color_scale,
                                   indices=template.faces.astype(np.uint32), material=self.material)
         self.subject_node = self.scene.add(self._pr.Mesh([prim]))
 
@@ -308,6 +312,28 @@ class SceneRenderer:
         if self._renderer is not None:
             self._renderer.delete()
             self._renderer = None
+
+
+def _vertex_colour_scale(pr) -> float:
+    """pyrender 0.1.45 with PyOpenGL 3.1.10 divides COLOR_0 by 255 on the way to the shader.
+
+    Render a quad of vertex colour 0.5 under pure ambient light once and return the factor
+    that makes it come out as 0.5 (1.0 where vertex colours work as documented)."""
+    quad = np.array([[-1, -1, -5], [1, -1, -5], [1, 1, -5], [-1, 1, -5]], np.float32)
+    scene = pr.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
+    mat = pr.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=1.0, baseColorFactor=[1, 1, 1, 1])
+    prim = pr.Primitive(positions=quad, normals=np.tile([0, 0, 1.0], (4, 1)).astype(np.float32),
+                        color_0=np.full((4, 3), 0.5, np.float32), indices=np.array([[0, 1, 2], [0, 2, 3]], np.uint32),
+                        material=mat)
+    scene.add(pr.Mesh([prim]))
+    scene.add(pr.PerspectiveCamera(yfov=1.0), pose=np.eye(4))
+    r = pr.OffscreenRenderer(8, 8)
+    try:
+        colour, _ = r.render(scene)
+    finally:
+        r.delete()
+    linear = (colour[4, 4, 0] / 255.0) ** 2.2 / 0.96  # the shader's gamma and (1 - min_roughness)
+    return 255.0 if linear < 0.05 else 1.0
 
 
 def _srgb_to_linear(colors: np.ndarray) -> np.ndarray:
