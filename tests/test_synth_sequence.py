@@ -148,3 +148,16 @@ def test_video_layout(synth_seq, tmp_path):
         diff = np.abs(seq2.image("cam1", f).astype(int) - frames[f].astype(int)).mean()
         assert diff < 6.0  # lossy codec, same picture
     seq2.close()
+
+
+def test_subject_is_rendered_in_its_colours(synth_seq):
+    """The dressed subject shows up lit and coloured (a broken vertex-colour path renders it black)."""
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    img = seq.image("cam1", 0).astype(float)
+    mask = cv2.imread(str(root / "gt" / "masks" / "cam1" / "000000.png"), cv2.IMREAD_GRAYSCALE) > 0
+    px = img[mask]
+    assert px.mean() > 70
+    red = (px[:, 0] > 1.6 * px[:, 1]) & (px[:, 0] > 100)     # the shirt's red stripes
+    blue = (px[:, 2] > 1.3 * px[:, 0]) & (px[:, 2] > 60)     # the trousers
+    assert red.mean() > 0.05 and blue.mean() > 0.05

@@ -207,7 +207,7 @@ def place(poses: np.ndarray, skeleton: Skeleton, *, centre=(0.0, 0.0), floor: fl
 
 
 def walk(skeleton: Skeleton, n_frames: int, *, fps: float = 60.0, speed: float = 1100.0,
-         radius: float = 1000.0, cadence: float = 1.8, seed: int | None = None) -> np.ndarray:
+         radius: float = 800.0, cadence: float = 1.8, seed: int | None = None) -> np.ndarray:
     """A procedural walk (F, 25) on a circle of ``radius`` mm at ``speed`` mm/s.
 
     ``cadence`` is steps per second; a seed adds a little per-cycle variation.

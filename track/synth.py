@@ -413,7 +413,8 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
     if out.exists() and any(out.iterdir()):
         same = state.is_file() and json.loads(state.read_text()).get("digest") == digest
         if (out / "meta.json").is_file() and same and not overwrite:
-            return {"resumed": True, "frames_rendered": 0, "s_per_frame": 0.0}
+            return {"resumed": True, "frames_rendered": 0, "clipped": {}, "s_per_frame": 0.0,
+                    "median_s_per_frame": 0.0}
         if not same and not overwrite:
             raise InputError(out, "folder exists with other content or settings; use --overwrite or another folder")
         if overwrite:
@@ -466,7 +467,9 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
         clipped: dict[str, list[int]] = {}
         bar = tqdm(todo, desc="synth", unit="frame", disable=not progress, initial=cfg.frames - len(todo),
                    total=cfg.frames)
+        frame_seconds = []
         for f in bar:
+            tf = time.perf_counter()
             verts = subject.posed_vertices(poses[f:f + 1])[0]
             r.set_lighting(*lighting_at(cfg, f))
             r.set_subject(verts, subject)
@@ -479,6 +482,7 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
                 img = finish(colour, gains[c], cfg.noise_sigma, np.random.default_rng([cfg.seed, f, c]))
                 # the frame goes last: its presence marks the (frame, camera) as done
                 write_image(out / "images" / cam.name / f"{f:06d}{ext}", img, jpeg_quality=cfg.jpeg_quality)
+            frame_seconds.append(time.perf_counter() - tf)
         elapsed = time.perf_counter() - t0
         for name, frames in clipped.items():
             warnings.warn(f"the subject touches the edge of {name}'s image in {len(frames)} frame(s) "
@@ -492,4 +496,5 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
     }
     write_text(out / "meta.json", json.dumps(meta, indent=1))
     return {"resumed": len(todo) < cfg.frames, "frames_rendered": len(todo), "clipped": clipped,
-            "s_per_frame": elapsed / max(len(todo), 1)}
+            "s_per_frame": elapsed / max(len(todo), 1),
+            "median_s_per_frame": float(np.median(frame_seconds)) if frame_seconds else 0.0}
