@@ -41,11 +41,11 @@ def test_ground_truth_joints_fall_inside_the_subject(synth_seq):
             assert n == 15 and h == 15, (f, cam.name, h)
             inside += h
             total += n
-            # the test has teeth: joints moved 120 mm sideways mostly miss the body
-            sh, _ = hits(seq.gt_joints[f] + np.array([120.0, 120.0, 0.0]))
+            # the test has teeth: joints moved 280 mm sideways mostly miss the body
+            sh, _ = hits(seq.gt_joints[f] + np.array([200.0, 200.0, 0.0]))
             shifted_inside += sh
     assert inside == total
-    assert shifted_inside < 0.6 * total
+    assert shifted_inside < 0.5 * total
 
 
 def test_subject_is_not_the_template(synth_seq, template):
