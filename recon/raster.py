@@ -1,0 +1,185 @@
+"""A CPU z-buffer triangle rasteriser (numba), batched, with a plain NumPy reference.
+
+``rasterize(cameras, vertices, faces, colors)`` draws posed meshes into images:
+for each batch item ``b`` (a pose, a particle, a camera...), the vertices ``(B, V, 3)``
+world mm are projected by camera ``b`` and the triangles filled with a z-buffer.
+Outputs (``Raster``):
+
+=========  ==============  ==============================================
+``depth``  (B, H, W) f4    camera-frame depth of the nearest surface, mm (inf: empty)
+``face``   (B, H, W) i4    index of the nearest triangle (-1: empty)
+``image``  (B, H, W, 3) f4 perspective-correct interpolated vertex colour (0: empty)
+=========  ==============  ==============================================
+
+A pixel is covered when its centre (integer coordinates, OpenCV's convention) lies in
+the projected triangle. Distortion is applied to the vertices (straight edges between
+them), which is exact enough for triangles a few pixels across.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .camera import Camera
+
+
+class Raster(NamedTuple):
+    depth: np.ndarray
+    face: np.ndarray
+    image: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.face >= 0
+
+
+def _kernel():
+    """Compile the numba kernel on first use (importing recon compiles nothing)."""
+    global _raster_batch
+    if _raster_batch is not None:
+        return _raster_batch
+    import numba as nb
+
+    @nb.njit(parallel=True, cache=True, fastmath=False)
+    def raster_batch(uv, z, faces, colors, depth, face_id, image):
+        B = uv.shape[0]
+        H, W = depth.shape[1], depth.shape[2]
+        F = faces.shape[0]
+        for b in nb.prange(B):
+            for f in range(F):
+                i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+                z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
+                if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6:
+                    continue
+                x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
+                x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
+                x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
+                area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+                if abs(area) < 1e-12:
+                    continue
+                xmin = max(int(np.ceil(min(x0, min(x1, x2)))), 0)
+                xmax = min(int(np.floor(max(x0, max(x1, x2)))), W - 1)
+                ymin = max(int(np.ceil(min(y0, min(y1, y2)))), 0)
+                ymax = min(int(np.floor(max(y0, max(y1, y2)))), H - 1)
+                if xmin > xmax or ymin > ymax:
+                    continue
+                inv = 1.0 / area
+                iz0, iz1, iz2 = 1.0 / z0, 1.0 / z1, 1.0 / z2
+                for py in range(ymin, ymax + 1):
+                    for px in range(xmin, xmax + 1):
+                        w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
+                        w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+                        w2 = 1.0 - w0 - w1
+                        if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                            continue
+                        izp = w0 * iz0 + w1 * iz1 + w2 * iz2
+                        d = 1.0 / izp
+                        if d < depth[b, py, px]:
+                            depth[b, py, px] = d
+                            face_id[b, py, px] = f
+                            a0, a1, a2 = w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d
+                            for c in range(3):
+                                image[b, py, px, c] = a0 * colors[i0, c] + a1 * colors[i1, c] + a2 * colors[i2, c]
+
+    _raster_batch = raster_batch
+    return raster_batch
+
+
+_raster_batch = None
+
+
+def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray | None,
+                        height: int, width: int) -> Raster:
+    """Rasterise already-projected vertices: uv (B, V, 2) pixels, z (B, V) mm depth."""
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
+        raise ValueError(f"uv must be (B, V, 2) and z (B, V), got {uv.shape} and {z.shape}")
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
+        raise ValueError("faces must be (F, 3) indices into the vertices")
+    col = np.zeros((uv.shape[1], 3), np.float32) if colors is None else np.ascontiguousarray(colors, dtype=np.float32)
+    if col.shape != (uv.shape[1], 3):
+        raise ValueError(f"colors must be (V, 3), got {col.shape}")
+    B = uv.shape[0]
+    uv = np.where(np.isfinite(uv), uv, -1e9)
+    depth = np.full((B, height, width), np.inf, np.float32)
+    face = np.full((B, height, width), -1, np.int32)
+    image = np.zeros((B, height, width, 3), np.float32)
+    _kernel()(uv, z, faces, col, depth, face, image)
+    return Raster(depth, face, image)
+
+
+def rasterize(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, faces: np.ndarray,
+              colors: np.ndarray | None = None) -> Raster:
+    """Rasterise meshes: vertices (B, V, 3) or (V, 3) world mm, one camera per batch item
+    (or one camera for all). All cameras must share an image size."""
+    V = np.asarray(vertices, dtype=np.float64)
+    if V.ndim == 2:
+        V = V[None]
+    if V.ndim != 3 or V.shape[2] != 3:
+        raise ValueError(f"vertices must be (B, V, 3) or (V, 3), got {np.shape(vertices)}")
+    cams = [cameras] * len(V) if isinstance(cameras, Camera) else list(cameras)
+    if len(cams) != len(V):
+        raise ValueError(f"{len(cams)} cameras for {len(V)} vertex sets")
+    H, W = cams[0].height, cams[0].width
+    if any((c.height, c.width) != (H, W) for c in cams):
+        raise ValueError("all cameras must share an image size")
+    uv = np.empty(V.shape[:2] + (2,))
+    z = np.empty(V.shape[:2])
+    for b, c in enumerate(cams):
+        uv[b], z[b] = c.project(V[b], return_depth=True)
+    return rasterize_projected(uv, z, faces, colors, H, W)
+
+
+def rasterize_reference(camera: Camera, vertices: np.ndarray, faces: np.ndarray,
+                        colors: np.ndarray | None = None) -> Raster:
+    """The same as :func:`rasterize` for one mesh, in plain NumPy (slow; for tests)."""
+    uv, z = camera.project(np.asarray(vertices, dtype=np.float64), return_depth=True)
+    H, W = camera.height, camera.width
+    depth = np.full((H, W), np.inf)
+    face = np.full((H, W), -1, np.int64)
+    image = np.zeros((H, W, 3))
+    col = np.zeros((len(uv), 3)) if colors is None else np.asarray(colors, dtype=np.float64)
+    for f, (i0, i1, i2) in enumerate(np.asarray(faces)):
+        if min(z[i0], z[i1], z[i2]) <= 1e-6:
+            continue
+        p = uv[[i0, i1, i2]]
+        xs = np.arange(max(int(np.ceil(p[:, 0].min())), 0), min(int(np.floor(p[:, 0].max())), W - 1) + 1)
+        ys = np.arange(max(int(np.ceil(p[:, 1].min())), 0), min(int(np.floor(p[:, 1].max())), H - 1) + 1)
+        if len(xs) == 0 or len(ys) == 0:
+            continue
+        X, Y = np.meshgrid(xs, ys)
+        T = np.array([[p[0, 0] - p[2, 0], p[1, 0] - p[2, 0]], [p[0, 1] - p[2, 1], p[1, 1] - p[2, 1]]])
+        if abs(np.linalg.det(T)) < 1e-12:
+            continue
+        l01 = np.linalg.solve(T, np.stack([X.ravel() - p[2, 0], Y.ravel() - p[2, 1]]))
+        w = np.vstack([l01, 1 - l01.sum(0)])  # barycentrics of vertices 0, 1, 2
+        inside = np.all(w >= 0, axis=0)
+        iz = w[0] / z[i0] + w[1] / z[i1] + w[2] / z[i2]
+        d = 1.0 / iz
+        for k in np.flatnonzero(inside):
+            y, x = Y.ravel()[k], X.ravel()[k]
+            if d[k] < depth[y, x]:
+                depth[y, x] = d[k]
+                face[y, x] = f
+                a = w[:, k] / np.array([z[i0], z[i1], z[i2]]) * d[k]
+                image[y, x] = a @ col[[i0, i1, i2]]
+    return Raster(depth[None], face[None], image[None])
+
+
+def vertex_visibility(camera: Camera, vertices: np.ndarray, faces: np.ndarray, *, tol_mm: float = 8.0,
+                      raster: Raster | None = None) -> np.ndarray:
+    """(V,) bool: vertices not hidden by the mesh itself from ``camera`` (z-buffer test)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    r = rasterize(camera, V, faces) if raster is None else raster
+    uv, z = camera.project(V, return_depth=True)
+    ok = camera.in_image(uv) & (z > 0)
+    vis = np.zeros(len(V), bool)
+    px = np.rint(uv[ok]).astype(int)
+    px[:, 0] = np.clip(px[:, 0], 0, camera.width - 1)
+    px[:, 1] = np.clip(px[:, 1], 0, camera.height - 1)
+    best = r.depth[0][px[:, 1], px[:, 0]]  # inf (empty) at a silhouette edge counts as visible
+    vis[np.flatnonzero(ok)] = z[ok] <= best + tol_mm
+    return vis

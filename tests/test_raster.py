@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+import trimesh
+
+from recon.camera import look_at, ring
+from recon.raster import rasterize, rasterize_reference, vertex_visibility
+
+
+@pytest.fixture(scope="module")
+def scene(template):
+    cam = ring(4, width=160, height=120)[1]
+    V = template.posed_vertices(template.skeleton.rest_pose())[0]
+    return cam, V
+
+
+def test_numba_matches_numpy_reference(template, scene):
+    cam, V = scene
+    cols = template.colors / 255.0
+    fast = rasterize(cam, V, template.faces, cols)
+    ref = rasterize_reference(cam, V, template.faces, cols)
+    assert fast.mask.sum() > 500
+    assert np.array_equal(fast.mask, ref.mask)
+    m = fast.mask
+    assert np.abs(fast.depth[m] - ref.depth[m]).max() < 1e-2
+    assert np.abs(fast.image[m] - ref.image[m]).max() < 1e-5
+
+
+def test_square_covers_its_area_and_depth():
+    cam = look_at("c", (0, -2000, 0), (0, 0, 0), width=200, height=200, fov_deg=60)
+    sq = np.array([[-300, 0, -300], [300, 0, -300], [300, 0, 300], [-300, 0, 300]], float)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    r = rasterize(cam, sq, faces, np.tile([1.0, 0.5, 0.25], (4, 1)))
+    uv = cam.project(sq)
+    area = np.ptp(uv[:, 0]) * np.ptp(uv[:, 1])
+    assert abs(r.mask.sum() - area) / area < 0.03
+    assert np.allclose(r.depth[r.mask], 2000, atol=1e-2)
+    assert np.allclose(r.image[r.mask], [1.0, 0.5, 0.25], atol=1e-6)
+    # batched: two cameras at once, one item each
+    cam2 = look_at("d", (0, -4000, 0), (0, 0, 0), width=200, height=200, fov_deg=60)
+    rb = rasterize([cam, cam2], np.stack([sq, sq]), faces)
+    assert rb.mask[0].sum() > 3.5 * rb.mask[1].sum()
+
+
+def test_visibility_of_a_sphere():
+    s = trimesh.creation.icosphere(subdivisions=3, radius=500.0)
+    cam = look_at("c", (0, -3000, 0), (0, 0, 0), width=320, height=240, fov_deg=50)
+    vis = vertex_visibility(cam, s.vertices, s.faces)
+    facing = (s.vertex_normals @ (cam.centre / np.linalg.norm(cam.centre))) > 0.3
+    behind = (s.vertex_normals @ (cam.centre / np.linalg.norm(cam.centre))) < -0.3
+    assert vis[facing].mean() > 0.98 and vis[behind].mean() < 0.02
