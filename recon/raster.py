@@ -180,6 +180,15 @@ def vertex_visibility(camera: Camera, vertices: np.ndarray, faces: np.ndarray, *
     px = np.rint(uv[ok]).astype(int)
     px[:, 0] = np.clip(px[:, 0], 0, camera.width - 1)
     px[:, 1] = np.clip(px[:, 1], 0, camera.height - 1)
-    best = r.depth[0][px[:, 1], px[:, 0]]  # inf (empty) at a silhouette edge counts as visible
+    # the farthest surface in the 3x3 neighbourhood: a vertex rounds to a pixel of a steep
+    # neighbouring triangle, while a real occluder covers the whole neighbourhood; an empty
+    # pixel (inf, at a silhouette edge) counts as visible
+    d = r.depth[0]
+    best = np.full(len(px), -np.inf)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            yy = np.clip(px[:, 1] + dy, 0, camera.height - 1)
+            xx = np.clip(px[:, 0] + dx, 0, camera.width - 1)
+            best = np.maximum(best, d[yy, xx])
     vis[np.flatnonzero(ok)] = z[ok] <= best + tol_mm
     return vis
