@@ -115,9 +115,19 @@ def dress(template: Template, rng: np.random.Generator) -> np.ndarray:
         e = J[JOINT_INDEX[sname[0] + "_elbow"]]
         t = ((v - o) @ (e - o)) / np.dot(e - o, e - o)
         shirt |= (names == sname) & (t < 0.55)
-    stripes = (np.floor((z - belt_z) / 45.0).astype(int) % 2) == 0
-    out[shirt & stripes] = shirt_a
-    out[shirt & ~stripes] = shirt_b
+    # a checked shirt (bands in height and around the body), so that colour carries structure
+    # across the body as well as along it; the sleeves check along and around the arm
+    thorax = J[JOINT_INDEX["thorax"]]
+    around = np.degrees(np.arctan2(v[:, 1] - thorax[1], v[:, 0] - thorax[0]))
+    along = z - belt_z
+    for sname, sh in (("l_upperarm", "l_shoulder"), ("r_upperarm", "r_shoulder")):
+        arm = names == sname
+        o = J[JOINT_INDEX[sh]]
+        along[arm] = np.abs(v[arm, 0] - o[0])
+        around[arm] = np.degrees(np.arctan2(v[arm, 2] - o[2], v[arm, 1] - o[1]))
+    checks = ((np.floor(along / 45.0) + np.floor((around + 180.0) / 30.0)).astype(int) % 2) == 0
+    out[shirt & checks] = shirt_a
+    out[shirt & ~checks] = shirt_b
     # hair: top and back of the head
     head = names == "head"
     top = J[JOINT_INDEX["head"], 2]

@@ -1,0 +1,59 @@
+"""Foreground silhouettes: background subtraction, or a threshold recipe for dark backgrounds."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def _clean(mask: np.ndarray, *, min_area_frac: float = 0.0005, close_px: int = 2) -> np.ndarray:
+    m = mask.astype(np.uint8)
+    if close_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1, 2 * close_px + 1))
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, k)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area_frac * m.size
+    m = keep[lab]
+    # fill holes: background not connected to the border is foreground
+    inv = (~m).astype(np.uint8)
+    n, lab = cv2.connectedComponents(inv, connectivity=4)
+    border = np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]])
+    return m | ~np.isin(lab, border)
+
+
+def subtract_background(image: np.ndarray, background: np.ndarray, *, threshold: float = 14.0,
+                        min_area_frac: float = 0.0005) -> np.ndarray:
+    """(H, W) bool: pixels whose CIELab colour differs from the background by more than ``threshold`` Delta E.
+
+    A per-image gain between image and background (a change of exposure) is removed first,
+    from the median ratio of the two, so that a brighter or darker frame is not all foreground.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    bg = np.asarray(background, dtype=np.float32)
+    if img.shape != bg.shape or img.ndim != 3:
+        raise ValueError(f"image {img.shape} and background {bg.shape} must be the same (H, W, 3)")
+    gain = np.median((img + 1) / (bg + 1), axis=(0, 1))
+    bg = np.clip(bg * gain, 0, 255)
+    lab_i = cv2.cvtColor(img / 255.0, cv2.COLOR_RGB2Lab)
+    lab_b = cv2.cvtColor(bg / 255.0, cv2.COLOR_RGB2Lab)
+    diff = np.linalg.norm(cv2.GaussianBlur(lab_i, (3, 3), 0) - cv2.GaussianBlur(lab_b, (3, 3), 0), axis=2)
+    return _clean(diff > threshold, min_area_frac=min_area_frac)
+
+
+def threshold_recipe(image: np.ndarray, *, threshold: float = 0.19, dilate: int = 10, erode: int = 7) -> np.ndarray:
+    """(H, W) bool: the Middlebury recipe for a dark background — brightness above ``threshold``
+    (0..1), dilated by ``dilate`` px then eroded by ``erode`` px."""
+    img = np.asarray(image)
+    fg = (img.max(axis=2) / 255.0 > threshold).astype(np.uint8)
+    if dilate:
+        fg = cv2.dilate(fg, np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8))
+    if erode:
+        fg = cv2.erode(fg, np.ones((2 * erode + 1, 2 * erode + 1), np.uint8))
+    return fg.astype(bool)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
