@@ -1,0 +1,304 @@
+"""Automatic registration of the generic template to a visual hull (T-pose capture).
+
+Steps, each reporting the template-to-hull distance (``distances``):
+
+1. **Proportions** from the hull, measured the same way on the hull and on the template (so the
+   definitions cancel): height (floor to crown), crotch height (the top of the gap between the
+   legs in the frontal projection), and arm span (extent along the lateral axis). They give
+   length factors for the legs, the torso and head, and the arms (``recon.shape.reshape``).
+2. **Global rigid alignment**: the hull's lateral axis (principal horizontal axis of a T-pose)
+   fixes the heading up to front/back; both are tried with Open3D's point-to-plane ICP and the
+   better fit kept.
+3. **Articulated ICP**: the 25 DOF are fitted by least squares to two-sided closest-point
+   residuals (template vertices to the hull surface, point-to-plane; hull points to the template),
+   segment group by segment group: root, then shoulders, hips and neck, then elbows and knees.
+4. **Non-rigid refinement**: per-vertex displacements towards the hull surface with a Laplacian
+   smoothness term (a sparse linear solve), pulled back into the rest pose through each vertex's
+   blended SSD transform, so the skin weights still apply. Vertices outside the hull are pulled in
+   fully, vertices inside pulled out by ``outward_weight`` (a visual hull from few views is fatter
+   than the body).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial import cKDTree
+
+from .shape import reshape
+from .skeleton import DOF_INDEX, LOWER, NDOF, UPPER
+from .skinning import skinning_matrices
+from .template import Template
+
+
+@dataclass
+class Registration:
+    template: Template          # reshaped and refined, rest pose = T-pose
+    pose: np.ndarray            # (25,) the capture's pose
+    distances: list = field(default_factory=list)   # per step: mean/RMS template-to-hull distance, mm
+    proportions: dict = field(default_factory=dict)
+
+    def posed_vertices(self) -> np.ndarray:
+        return self.template.posed_vertices(self.pose)[0]
+
+
+def _surface_stats(verts: np.ndarray, tree: cKDTree, hull_pts: np.ndarray) -> dict:
+    d1, _ = tree.query(verts)
+    d2, _ = cKDTree(verts).query(hull_pts)
+    return {"template_to_hull_mean_mm": float(d1.mean()), "template_to_hull_rms_mm": float(np.sqrt((d1 ** 2).mean())),
+            "hull_to_template_mean_mm": float(d2.mean()), "two_sided_mean_mm": float((d1.mean() + d2.mean()) / 2)}
+
+
+# --- 1. proportions ----------------------------------------------------------------------
+def _frontal_measures(points: np.ndarray, lateral: np.ndarray, *, cell: float = 10.0) -> dict:
+    """Height, crotch height and span of a T-posed body given as points (N, 3) mm."""
+    z0 = points[:, 2].min()
+    x = (points - points.mean(0)) @ lateral
+    z = points[:, 2] - z0
+    ix = np.floor((x - x.min()) / cell).astype(int)
+    iz = np.floor(z / cell).astype(int)
+    img = np.zeros((iz.max() + 1, ix.max() + 1), bool)
+    img[iz, ix] = True
+    # the legs' gap: the column through the middle between the two feet, from the floor up
+    low = img[: max(3, int(150 / cell))]
+    cols = np.flatnonzero(low.any(0))
+    left_foot, right_foot = cols[cols < img.shape[1] / 2], cols[cols >= img.shape[1] / 2]
+    crotch = np.nan
+    if len(left_foot) and len(right_foot):
+        mid = int(round((left_foot.max() + right_foot.min()) / 2))
+        column = img[:, max(mid - 1, 0): mid + 2].any(1)
+        below = np.flatnonzero(~column[: int(0.6 * len(column))])   # empty cells of the gap
+        if len(below):
+            crotch = (below.max() + 1) * cell
+    # the arms' height: centre of the filled cells beyond 70 % of the half span (T-pose arms)
+    half = np.ptp(x) / 2
+    centre_x = (x.max() + x.min()) / 2
+    arms = np.abs(x - centre_x) > 0.7 * half
+    arm_z = float(np.median(z[arms])) if arms.any() else np.nan
+    return {"height": float(np.ptp(points[:, 2])), "crotch": float(crotch), "span": float(np.ptp(x)), "arm_height": arm_z}
+
+
+def _lateral_axis(points: np.ndarray) -> np.ndarray:
+    xy = points[:, :2] - points[:, :2].mean(0)
+    w, v = np.linalg.eigh(xy.T @ xy)
+    a = v[:, np.argmax(w)]
+    return np.array([a[0], a[1], 0.0])
+
+
+def _dense(vertices: np.ndarray, faces: np.ndarray, n: int = 200_000) -> np.ndarray:
+    import trimesh
+
+    return trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=0)
+
+
+def proportions(template: Template, hull_vertices: np.ndarray, hull_faces: np.ndarray) -> dict:
+    """Length factors per segment from the hull's height, crotch height and arm span."""
+    t = _frontal_measures(_dense(template.vertices, template.faces), np.array([1.0, 0, 0]))
+    hull_pts = _dense(hull_vertices, hull_faces)
+    h = _frontal_measures(hull_pts, _lateral_axis(hull_pts))
+    # the arms' height is better defined than the crown, which a hull from cameras above the
+    # head leaves as a wedge
+    overall = h["arm_height"] / t["arm_height"] if np.isfinite(h["arm_height"]) else h["height"] / t["height"]
+    leg = h["crotch"] / t["crotch"] if np.isfinite(h["crotch"]) and np.isfinite(t["crotch"]) else np.nan
+    # a hull from few views fills the gap between the legs: then the crotch cannot be measured
+    crotch_ok = np.isfinite(leg) and 0.85 < leg / overall < 1.18
+    if crotch_ok:
+        upper = (h["arm_height"] - h["crotch"]) / (t["arm_height"] - t["crotch"])
+    else:
+        leg = upper = overall
+    J = template.skeleton.rest_joints
+    from .skeleton import JOINT_INDEX as JI
+
+    shoulders = abs(J[JI["r_shoulder"], 0] - J[JI["l_shoulder"], 0])
+    arm = (h["span"] - shoulders * upper) / (t["span"] - shoulders)
+    f = {"l_thigh": leg, "r_thigh": leg, "l_shin": leg, "r_shin": leg, "torso": upper, "head": upper,
+         "l_upperarm": arm, "r_upperarm": arm, "l_forearm": arm, "r_forearm": arm}
+    girth = float(np.sqrt(leg * upper))  # keep the body's build as the generic one's, scaled with it
+    return {"measures_hull": h, "measures_template": t, "crotch_measured": bool(crotch_ok),
+            "shape": {k: (float(v), girth) for k, v in f.items()}}
+
+
+# --- 2 and 3. rigid and articulated fitting -------------------------------------------------
+def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarray) -> tuple[np.ndarray, float]:
+    import open3d as o3d
+
+    lateral = _lateral_axis(hull_pts)
+    base = np.arctan2(lateral[1], lateral[0])  # template's lateral axis is +x
+    rest = template.skeleton.rest_pose()
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(hull_pts, dtype=np.float64)))
+    target.normals = o3d.utility.Vector3dVector(np.array(hull_normals, dtype=np.float64))
+    best = None
+    for heading in (base, base + np.pi):
+        p = rest.copy()
+        p[DOF_INDEX["root_rz"]] = heading
+        V = template.posed_vertices(p)[0]
+        p[:2] += hull_pts[:, :2].mean(0) - V[:, :2].mean(0)
+        p[2] += hull_pts[:, 2].min() - V[:, 2].min()
+        V = template.posed_vertices(p)[0]
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(V))
+        reg = o3d.pipelines.registration.registration_icp(
+            src, target, 80.0, np.eye(4), o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=40))
+        T = reg.transformation
+        # fold the rigid correction into the root DOFs: new root = T o old root
+        from scipy.spatial.transform import Rotation
+
+        R0 = Rotation.from_euler("ZXY", p[3:6]).as_matrix()
+        R = T[:3, :3] @ R0
+        pelvis = T[:3, :3] @ p[:3] + T[:3, 3]
+        q = p.copy()
+        q[:3] = pelvis
+        q[3:6] = Rotation.from_matrix(R).as_euler("ZXY")
+        score = reg.inlier_rmse if reg.fitness > 0.5 else np.inf
+        if best is None or score < best[1]:
+            best = (np.clip(q, LOWER, UPPER), score)
+    return best
+
+
+_GROUPS = (
+    ("root", [0, 1, 2, 3, 4, 5]),
+    ("shoulders, hips, neck", [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14, 15, 17, 18, 19, 21, 22, 23]),
+    ("elbows, knees", list(range(NDOF))),
+)
+
+
+def articulated_icp(template: Template, pose: np.ndarray, hull_pts: np.ndarray, hull_normals: np.ndarray, *,
+                    n_samples: int = 1500, iterations: int = 4, seed: int = 0,
+                    prior_mm_per_rad: float = 60.0) -> np.ndarray:
+    """Fit the 25 DOF to the hull by two-sided closest-point least squares, group by group.
+
+    The capture is a T-pose, so the joint angles are pulled weakly towards it
+    (``prior_mm_per_rad``); this keeps the legs from spreading into the fat a few-view hull
+    leaves between them."""
+    rng = np.random.default_rng(seed)
+    tree = cKDTree(hull_pts)
+    sv = rng.choice(template.n_vertices, min(n_samples, template.n_vertices), replace=False)
+    sh = rng.choice(len(hull_pts), min(n_samples, len(hull_pts)), replace=False)
+    rest_v, w = template.vertices[sv], template.weights[sv]
+    pose = pose.copy()
+    eps = 1e-5
+    prior = np.zeros(NDOF)  # rest angles (the root's rotation is free)
+    free = np.arange(NDOF) >= 6
+
+    def posed(P):
+        A = skinning_matrices(template.skeleton, P)
+        B = (w @ A.reshape(len(P), 10, 12)).reshape(len(P), len(sv), 3, 4)
+        return np.einsum("nvab,vb->nva", B[..., :3], rest_v) + B[..., 3]
+
+    for _, cols in _GROUPS:
+        cols = np.array(cols)
+        for _ in range(iterations):
+            V0 = posed(pose[None])[0]
+            _, ci = tree.query(V0)
+            tgt, nrm = hull_pts[ci], hull_normals[ci]
+            _, hv = cKDTree(V0).query(hull_pts[sh])   # hull points -> nearest template sample
+
+            def residual(x):
+                P = pose.copy()
+                P[cols] = x
+                V = posed(P[None])[0]
+                r1 = np.einsum("ij,ij->i", V - tgt, nrm)
+                r2 = (V[hv] - hull_pts[sh]).ravel() * 0.3
+                r3 = prior_mm_per_rad * (P - prior)[free] * np.sqrt(len(sv) / 100)
+                return np.concatenate([r1, r2, r3])
+
+            def jac(x):
+                P = np.repeat(pose[None], len(cols) + 1, axis=0)
+                P[:, cols] = x
+                P[1:, cols] += np.eye(len(cols)) * eps
+                V = posed(P)
+                r1 = np.einsum("nij,ij->ni", V - tgt, nrm)
+                r2 = (V[:, hv] - hull_pts[sh]).reshape(len(P), -1) * 0.3
+                r3 = prior_mm_per_rad * (P - prior)[:, free] * np.sqrt(len(sv) / 100)
+                R = np.concatenate([r1, r2, r3], axis=1)
+                return ((R[1:] - R[0]) / eps).T
+
+            res = least_squares(residual, pose[cols], jac=jac, bounds=(LOWER[cols], UPPER[cols]),
+                                loss="soft_l1", f_scale=30.0, max_nfev=30, x_scale="jac")
+            pose[cols] = res.x
+    return pose
+
+
+# --- 4. non-rigid ------------------------------------------------------------------------
+def _laplacian(n: int, faces: np.ndarray):
+    import scipy.sparse as sp
+
+    e = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.vstack([e, e[:, ::-1]])
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    A.data[:] = 1.0
+    deg = np.asarray(A.sum(1)).ravel()
+    return sp.diags(np.ones(n)) - sp.diags(1.0 / np.maximum(deg, 1)) @ A
+
+
+def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, hull_normals: np.ndarray,
+                    inside_fn, *, smooth: float = 8.0, outward_weight: float = 0.3, max_step_mm: float = 40.0,
+                    iterations: int = 3) -> Template:
+    """Move vertices towards the hull surface (Laplacian-smoothed), keeping the skin weights."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    import trimesh
+
+    tree = cKDTree(hull_pts)
+    L = _laplacian(template.n_vertices, template.faces)
+    LtL = (L.T @ L).tocsc()
+    rest = template.vertices.copy()
+    A = skinning_matrices(template.skeleton, pose[None])[0]                        # (10, 3, 4)
+    Bv = np.einsum("vs,sab->vab", template.weights, A)                               # (V, 3, 4)
+    Rinv = np.linalg.inv(Bv[:, :, :3])
+    for _ in range(iterations):
+        V = np.einsum("vab,vb->va", Bv[:, :, :3], rest) + Bv[:, :, 3]
+        n = trimesh.Trimesh(V, template.faces, process=False).vertex_normals
+        dist, ci = tree.query(V)
+        target = hull_pts[ci]
+        # signed offset along the vertex normal to the hull surface
+        off = np.einsum("ij,ij->i", target - V, n)
+        off = np.clip(off, -max_step_mm, max_step_mm)
+        outside = ~inside_fn(V)
+        w = np.where(outside, 1.0, outward_weight) * (dist < max_step_mm * 2)
+        # solve (W + smooth * LtL) d = W * off * n, per coordinate
+        Wm = sp.diags(w)
+        M = (Wm + smooth * LtL).tocsc()
+        solve = spla.factorized(M)
+        rhs = (w * off)[:, None] * n
+        d = np.stack([solve(rhs[:, k]) for k in range(3)], axis=1)
+        rest = rest + np.einsum("vab,vb->va", Rinv, d)
+    return Template(rest, template.faces, template.colors, template.weights, template.skeleton,
+                    name=template.name, meta=dict(template.meta))
+
+
+def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
+             outward_weight: float | None = None, progress=None, seed: int = 0) -> Registration:
+    """All four steps to the hull's surface mesh (trimesh); ``inside_fn(points) -> bool`` tells
+    whether points lie inside the hull.
+
+    ``outward_weight=None`` chooses it from the hull's tightness: a hull more than 1.3 times the
+    fitted template's volume (typical of four views) is too fat to pull the skin out to, so only
+    vertices outside it move (weight 0); a tighter one (eight views) pulls with weight 0.3."""
+    hull_pts = np.array(hull_mesh.vertices, dtype=np.float64)
+    hull_normals = np.array(hull_mesh.vertex_normals, dtype=np.float64)
+    tree = cKDTree(hull_pts)
+    say = progress or (lambda *_: None)
+    props = proportions(generic, hull_pts, np.asarray(hull_mesh.faces))
+    t = reshape(generic, props["shape"])
+    t.name = "subject"
+    dists = []
+    pose, _ = _rigid_init(t, hull_pts, hull_normals)
+    dists.append({"step": "scale + rigid ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+    say(dists[-1])
+    pose = articulated_icp(t, pose, hull_pts, hull_normals, seed=seed)
+    dists.append({"step": "articulated ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+    say(dists[-1])
+    import trimesh
+
+    ratio = float(abs(hull_mesh.volume) / abs(trimesh.Trimesh(t.posed_vertices(pose)[0], t.faces, process=False).volume))
+    props["hull_to_template_volume"] = ratio
+    if outward_weight is None:
+        outward_weight = 0.0 if ratio > 1.3 else 0.3
+    props["outward_weight"] = outward_weight
+    if nonrigid:
+        t = nonrigid_refine(t, pose, hull_pts, hull_normals, inside_fn, outward_weight=outward_weight)
+        dists.append({"step": "non-rigid", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+        say(dists[-1])
+    return Registration(t, pose, dists, props)
