@@ -63,6 +63,84 @@ def _cmd_calib(a) -> int:
     return 0
 
 
+def _cmd_build(a) -> int:
+    from .build import build
+
+    report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
+                   nonrigid=not a.no_nonrigid, quiet=a.quiet)
+    print(json.dumps({"template": report["template"], "seconds": report["seconds"]["total"],
+                      "registration": report["registration"][-1],
+                      "template_silhouette_iou": report["template_silhouette_iou"]}, indent=1))
+    return 0
+
+
+def _cmd_hull(a) -> int:
+    from .build import reconstruct_hull
+    from .capture import load_capture
+    from .fileio import atomic_path, write_text
+    from .voxels import export_voxels_ply
+
+    cap = load_capture(a.capture, threshold=a.threshold)
+    hull, mesh = reconstruct_hull(cap, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
+                                  min_views=a.min_views, quiet=a.quiet)
+    out = Path(a.out)
+    export_voxels_ply(hull, out / "voxels.ply")
+    with atomic_path(out / "hull.ply") as tmp:
+        mesh.export(tmp, file_type="ply")
+    stats = {k: v for k, v in hull.stats.items() if k != "photo_iterations"}
+    stats["volume_mm3"] = hull.volume_mm3
+    write_text(out / "hull.json", json.dumps(stats, indent=1, default=float))
+    print(json.dumps({"voxels": stats["voxels"], "silhouette_iou": stats["silhouette_iou"],
+                      "min_iou": min(stats["silhouette_iou"].values()), "seconds": stats["seconds"]}, indent=1))
+    return 0
+
+
+def _cmd_check(a) -> int:
+    import numpy as np
+
+    from . import quality
+    from .generic import default_template
+    from .template import load
+
+    t = default_template() if a.template == "default" else load(a.template)
+    pose = np.array(t.meta["capture_pose"]) if "capture_pose" in t.meta else t.skeleton.rest_pose()
+    V = t.posed_vertices(pose)[0]
+    metrics = quality.topology(V, t.faces)
+    if a.reference:
+        import trimesh
+
+        ref_path = Path(a.reference)
+        if not ref_path.is_file():
+            raise InputError(ref_path, "reference mesh is missing")
+        ref = trimesh.load(ref_path, process=False)
+        if not isinstance(ref, trimesh.Trimesh) or len(ref.faces) == 0:
+            raise InputError(ref_path, "reference is not a triangle mesh")
+        metrics.update(quality.surface_distance(V, t.faces, ref.vertices, ref.faces))
+        if ref.visual.kind == "vertex":
+            seen = np.zeros(t.n_vertices, bool)
+            seen[t.meta.get("seen", list(range(t.n_vertices)))] = True
+            metrics.update(quality.colour_error(V, t.colors, ref, seen))
+    if a.images:
+        from .capture import load_capture
+
+        cap = load_capture(a.images)
+        ious = quality.silhouette_ious(V, t.faces, cap.cameras, cap.masks)
+        metrics["silhouette_iou"] = ious
+        metrics["silhouette_iou_min"] = min(ious.values())
+    print(json.dumps(metrics, indent=1))
+    if a.out:
+        from .fileio import write_text
+
+        write_text(a.out, json.dumps({"metrics": metrics}, indent=1))
+    if a.baseline:
+        problems = quality.compare(metrics, quality.load_baseline(a.baseline))
+        if problems:
+            print("regression against " + str(a.baseline) + ":\n  " + "\n  ".join(problems), file=sys.stderr)
+            return 1
+        print(f"no regression against {a.baseline}", file=sys.stderr)
+    return 0
+
+
 def _cmd_dofs(a) -> int:
     from .skeleton import limits_table_markdown
 
@@ -95,6 +173,37 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--out", required=True, help="output folder")
     s.add_argument("--units", choices=["m", "mm", "cm"], default=None, help="translation units of the source (default m)")
     s.set_defaults(func=_cmd_calib)
+
+    s = sub.add_parser("build", help="make a subject template from a calibrated T-pose capture")
+    s.add_argument("capture", help="sequence folder with tpose/ and background/, or intri/extri.yml + images")
+    s.add_argument("-o", "--out", required=True, help="template to write (.npz); sidecars go beside it")
+    s.add_argument("--voxel-mm", type=float, default=10.0, help="finest voxel size (default 10 mm)")
+    s.add_argument("--photo-threshold", type=float, default=8.0,
+                   help="RMS deviation of a voxel's chromaticity across views (0-255 scale) that carves it")
+    s.add_argument("--no-photo", action="store_true", help="silhouettes only (no photo-consistency)")
+    s.add_argument("--no-nonrigid", action="store_true", help="skip the non-rigid refinement")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_build)
+
+    s = sub.add_parser("hull", help="voxel colouring only: the coloured visual hull of a capture")
+    s.add_argument("capture", help="capture folder (also a Middlebury folder with *_par.txt)")
+    s.add_argument("-o", "--out", required=True, help="output folder (voxels.ply, hull.ply, hull.json)")
+    s.add_argument("--voxel-mm", type=float, default=10.0)
+    s.add_argument("--photo-threshold", type=float, default=8.0)
+    s.add_argument("--no-photo", action="store_true")
+    s.add_argument("--threshold", type=float, default=None,
+                   help="foreground by brightness threshold (0..1, dark backgrounds) instead of backgrounds")
+    s.add_argument("--min-views", type=int, default=None, help="views that must see a voxel (default all)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_hull)
+
+    s = sub.add_parser("check", help="mesh-quality metrics of a template as JSON; --baseline fails on regression")
+    s.add_argument("template", help="template .npz, or 'default'")
+    s.add_argument("--reference", help="true mesh (PLY with vertex colours) for surface distance and colour error")
+    s.add_argument("--images", help="capture folder: silhouette IoU of the template in each view")
+    s.add_argument("--baseline", help="metrics JSON to compare against (exit 1 on a regression)")
+    s.add_argument("-o", "--out", help="also write the metrics to this JSON file")
+    s.set_defaults(func=_cmd_check)
 
     s = sub.add_parser("dofs", help="print the 25-DOF table with joint limits")
     s.set_defaults(func=_cmd_dofs)

@@ -12,11 +12,13 @@ Steps, each reporting the template-to-hull distance (``distances``):
 3. **Articulated ICP**: the 25 DOF are fitted by least squares to two-sided closest-point
    residuals (template vertices to the hull surface, point-to-plane; hull points to the template),
    segment group by segment group: root, then shoulders, hips and neck, then elbows and knees.
+   Then the pose is refined against the silhouette cones (the surfaces the hull is cut from), which
+   a few-view hull's excess volume does not bias.
 4. **Non-rigid refinement**: per-vertex displacements towards the hull surface with a Laplacian
    smoothness term (a sparse linear solve), pulled back into the rest pose through each vertex's
    blended SSD transform, so the skin weights still apply. Vertices outside the hull are pulled in
-   fully, vertices inside pulled out by ``outward_weight`` (a visual hull from few views is fatter
-   than the body).
+   fully, vertices inside pulled out by ``outward_weight``. Only done when the hull is close to the
+   body (eight views, not four: see ``register``).
 """
 from __future__ import annotations
 
@@ -156,6 +158,14 @@ def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarr
     return best
 
 
+# How firmly each joint angle is held at the T-pose, relative to the prior's base weight:
+# twists (about a bone's own axis) are barely visible in silhouettes or a hull, so hold them hard.
+PRIOR_SCALE = np.ones(NDOF)
+for _name in ("neck_rz", "l_shoulder_rx", "r_shoulder_rx", "l_hip_rz", "r_hip_rz"):
+    PRIOR_SCALE[DOF_INDEX[_name]] = 5.0
+for _name in ("l_knee", "r_knee", "l_elbow", "r_elbow"):
+    PRIOR_SCALE[DOF_INDEX[_name]] = 2.0
+
 _GROUPS = (
     ("root", [0, 1, 2, 3, 4, 5]),
     ("shoulders, hips, neck", [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14, 15, 17, 18, 19, 21, 22, 23]),
@@ -165,7 +175,7 @@ _GROUPS = (
 
 def articulated_icp(template: Template, pose: np.ndarray, hull_pts: np.ndarray, hull_normals: np.ndarray, *,
                     n_samples: int = 1500, iterations: int = 4, seed: int = 0,
-                    prior_mm_per_rad: float = 60.0) -> np.ndarray:
+                    prior_mm_per_rad: float = 150.0) -> np.ndarray:
     """Fit the 25 DOF to the hull by two-sided closest-point least squares, group by group.
 
     The capture is a T-pose, so the joint angles are pulled weakly towards it
@@ -200,7 +210,7 @@ def articulated_icp(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
                 V = posed(P[None])[0]
                 r1 = np.einsum("ij,ij->i", V - tgt, nrm)
                 r2 = (V[hv] - hull_pts[sh]).ravel() * 0.3
-                r3 = prior_mm_per_rad * (P - prior)[free] * np.sqrt(len(sv) / 100)
+                r3 = prior_mm_per_rad * ((P - prior) * PRIOR_SCALE)[free] * np.sqrt(len(sv) / 100)
                 return np.concatenate([r1, r2, r3])
 
             def jac(x):
@@ -210,12 +220,114 @@ def articulated_icp(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
                 V = posed(P)
                 r1 = np.einsum("nij,ij->ni", V - tgt, nrm)
                 r2 = (V[:, hv] - hull_pts[sh]).reshape(len(P), -1) * 0.3
-                r3 = prior_mm_per_rad * (P - prior)[:, free] * np.sqrt(len(sv) / 100)
+                r3 = prior_mm_per_rad * ((P - prior) * PRIOR_SCALE)[:, free] * np.sqrt(len(sv) / 100)
                 R = np.concatenate([r1, r2, r3], axis=1)
                 return ((R[1:] - R[0]) / eps).T
 
             res = least_squares(residual, pose[cols], jac=jac, bounds=(LOWER[cols], UPPER[cols]),
                                 loss="soft_l1", f_scale=30.0, max_nfev=30, x_scale="jac")
+            pose[cols] = res.x
+    return pose
+
+
+def _signed_distance_maps(masks) -> list[np.ndarray]:
+    import cv2
+
+    out = []
+    for m in masks:
+        m8 = np.asarray(m, np.uint8)
+        out.append(cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5) - cv2.distanceTransform(m8, cv2.DIST_L2, 5))
+    return out
+
+
+def _outline_vertices(cam, V, faces, normals, *, contour_cos: float = 0.35, band_px: float = 2.0) -> np.ndarray:
+    """Indices of vertices on the mesh's outer outline in ``cam``: visible, nearly tangent to the
+    viewing ray, and within ``band_px`` of the edge of the mesh's own silhouette."""
+    import cv2
+
+    from .raster import rasterize, vertex_visibility
+
+    r = rasterize(cam, V, faces)
+    vis = vertex_visibility(cam, V, faces, raster=r)
+    ray = V - cam.centre
+    cos = np.einsum("ij,ij->i", normals, ray / np.linalg.norm(ray, axis=1, keepdims=True))
+    sel = np.flatnonzero(vis & (np.abs(cos) < contour_cos))
+    uv = cam.project(V[sel])
+    ok = cam.in_image(uv)
+    sel, uv = sel[ok], uv[ok]
+    own = r.mask[0].astype(np.uint8)
+    own_sdf = cv2.distanceTransform(1 - own, cv2.DIST_L2, 5) - cv2.distanceTransform(own, cv2.DIST_L2, 5)
+    px = np.rint(uv).astype(int)
+    return sel[np.abs(own_sdf[px[:, 1], px[:, 0]]) <= band_px]
+
+
+def _sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    from scipy.ndimage import map_coordinates
+
+    return map_coordinates(img, [uv[..., 1].ravel(), uv[..., 0].ravel()], order=1, mode="nearest").reshape(uv.shape[:-1])
+
+
+def silhouette_pose_fit(template: Template, pose: np.ndarray, cameras, masks, *, iterations: int = 3,
+                        prior_mm_per_rad: float = 150.0, max_vertices_per_view: int = 400, seed: int = 0) -> np.ndarray:
+    """Refine the 25 DOF so that the template's outline lies on every silhouette's outline.
+
+    This is ICP against the silhouette cones (the surfaces the visual hull is cut from): each
+    outline vertex's residual is the silhouette's signed distance at its projection, in mm at its
+    depth, i.e. its point-to-plane distance to the cone. Unlike the hull surface, the cones carry
+    no excess volume, so few views do not bias the fit."""
+    import trimesh
+
+    rng = np.random.default_rng(seed)
+    sdf = _signed_distance_maps(masks)
+    pose = pose.copy()
+    free = np.arange(NDOF) >= 6
+    eps = 1e-5
+    for _, cols in _GROUPS:
+        cols = np.array(cols)
+        for _ in range(iterations):
+            V0 = template.posed_vertices(pose)[0]
+            n0 = trimesh.Trimesh(V0, template.faces, process=False).vertex_normals
+            sets = []
+            for cam in cameras:
+                sel = _outline_vertices(cam, V0, template.faces, n0)
+                if len(sel) > max_vertices_per_view:
+                    sel = rng.choice(sel, max_vertices_per_view, replace=False)
+                sets.append(sel)
+            allv = np.unique(np.concatenate(sets))
+            pos = {v: i for i, v in enumerate(allv)}
+            rest_v, w = template.vertices[allv], template.weights[allv]
+            n_res = sum(len(x) for x in sets)
+
+            def posed(P):
+                A = skinning_matrices(template.skeleton, P)
+                B = (w @ A.reshape(len(P), 10, 12)).reshape(len(P), len(allv), 3, 4)
+                return np.einsum("nvab,vb->nva", B[..., :3], rest_v) + B[..., 3]
+
+            def residuals(P):
+                V = posed(P)
+                out = []
+                for cam, sel, f in zip(cameras, sets, sdf):
+                    idx = np.array([pos[v] for v in sel], dtype=int)
+                    uv, z = cam.project(V[:, idx], return_depth=True)
+                    out.append(_sample(f, np.nan_to_num(uv)) * z / cam.K[0, 0])
+                r = np.concatenate(out, axis=1) if out else np.zeros((len(P), 0))
+                prior = prior_mm_per_rad * (P * PRIOR_SCALE)[:, free] * np.sqrt(max(n_res, 1) / 100)
+                return np.concatenate([r, prior], axis=1)
+
+            def fun(x):
+                P = pose.copy()
+                P[cols] = x
+                return residuals(P[None])[0]
+
+            def jac(x):
+                P = np.repeat(pose[None], len(cols) + 1, axis=0)
+                P[:, cols] = x
+                P[1:, cols] += np.eye(len(cols)) * eps
+                R = residuals(P)
+                return ((R[1:] - R[0]) / eps).T
+
+            res = least_squares(fun, pose[cols], jac=jac, bounds=(LOWER[cols], UPPER[cols]), loss="soft_l1",
+                                f_scale=20.0, max_nfev=30, x_scale="jac")
             pose[cols] = res.x
     return pose
 
@@ -269,13 +381,15 @@ def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
 
 
 def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
-             outward_weight: float | None = None, progress=None, seed: int = 0) -> Registration:
+             outward_weight: float | None = None, cameras=None, masks=None, progress=None,
+             seed: int = 0) -> Registration:
     """All four steps to the hull's surface mesh (trimesh); ``inside_fn(points) -> bool`` tells
     whether points lie inside the hull.
 
-    ``outward_weight=None`` chooses it from the hull's tightness: a hull more than 1.3 times the
-    fitted template's volume (typical of four views) is too fat to pull the skin out to, so only
-    vertices outside it move (weight 0); a tighter one (eight views) pulls with weight 0.3."""
+    With ``cameras`` and ``masks`` the pose is refined against the silhouette cones after the hull
+    ICP. The non-rigid step needs a hull that is close to the body: one more than 1.3 times the
+    fitted template's volume (typical of four views) carries no shape beyond the silhouettes, so
+    the step is skipped (recorded in ``proportions["nonrigid"]``); ``outward_weight=None`` means 0.15."""
     hull_pts = np.array(hull_mesh.vertices, dtype=np.float64)
     hull_normals = np.array(hull_mesh.vertex_normals, dtype=np.float64)
     tree = cKDTree(hull_pts)
@@ -290,15 +404,22 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     pose = articulated_icp(t, pose, hull_pts, hull_normals, seed=seed)
     dists.append({"step": "articulated ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
     say(dists[-1])
+    if cameras is not None and masks is not None:
+        pose = silhouette_pose_fit(t, pose, cameras, masks, seed=seed)
+        dists.append({"step": "articulated ICP to the silhouette cones",
+                      **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+        say(dists[-1])
     import trimesh
 
     ratio = float(abs(hull_mesh.volume) / abs(trimesh.Trimesh(t.posed_vertices(pose)[0], t.faces, process=False).volume))
     props["hull_to_template_volume"] = ratio
     if outward_weight is None:
-        outward_weight = 0.0 if ratio > 1.3 else 0.3
+        outward_weight = 0.15
     props["outward_weight"] = outward_weight
-    if nonrigid:
+    props["nonrigid"] = bool(nonrigid and ratio <= 1.3)
+    if props["nonrigid"]:
         t = nonrigid_refine(t, pose, hull_pts, hull_normals, inside_fn, outward_weight=outward_weight)
         dists.append({"step": "non-rigid", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
         say(dists[-1])
+
     return Registration(t, pose, dists, props)

@@ -8,8 +8,9 @@
 2. **Photo-consistency (Seitz & Dyer's voxel colouring, iterated as in space carving).**
    Surface voxels are splatted into a z-buffer per view, so each voxel sees the pixels it
    owns; its colours in the views that see it are compared (after removing a per-camera
-   gain estimated from all surface voxels), and a voxel whose colours disagree by more than
-   ``photo_threshold`` is carved. Carving uncovers voxels behind it and changes visibility,
+   gain estimated from all surface voxels) by default as chromaticity, colour without
+   brightness, which shadows and shading do not change; a voxel whose colours disagree by
+   more than ``photo_threshold`` is carved. Carving uncovers voxels behind it and changes visibility,
    so this repeats until nothing more is carved.
 3. The result is a dense occupancy grid with a colour per surface voxel; ``to_mesh`` turns it
    into a surface mesh by marching cubes (scikit-image).
@@ -233,22 +234,22 @@ def estimate_gains(cols: np.ndarray, seen: np.ndarray, iterations: int = 5) -> n
     return np.exp(g)
 
 
-def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: float = 18.0,
-                min_views: int = 2, min_pixels: int = 2, max_iterations: int = 20, max_depth_mm: float = 60.0,
+def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: float = 8.0, measure: str = "chroma",
+                min_views: int = 2, min_pixels: int = 2, max_iterations: int = 20, max_depth_voxels: float = 6.0,
                 gains=None, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Space carving by photo-consistency; returns (occupancy, per-voxel colour grid, stats).
 
     A surface voxel is inconsistent when the RMS deviation of its (gain-corrected) colours
     exceeds ``threshold`` even after dropping its most deviant view (one outlier view, from a
     texture edge or a specular highlight, is tolerated when it is seen three or more times).
-    Voxels deeper than ``max_depth_mm`` inside the silhouette hull are kept, which stops the
+    Voxels deeper than ``max_depth_voxels`` inside the silhouette hull are kept, which stops the
     cascade that makes space carving eat into the true surface once it has made a hole.
     """
     from scipy.ndimage import distance_transform_edt
 
     occ = occ.copy()
     depth = distance_transform_edt(np.pad(occ, 1))[1:-1, 1:-1, 1:-1] * voxel_mm
-    deep = depth > max_depth_mm
+    deep = depth > max_depth_voxels * voxel_mm
     colors = np.zeros(occ.shape + (3,), np.uint8)
     carved_total = 0
     history = []
@@ -260,6 +261,12 @@ def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: flo
         if gains is None:
             gains = estimate_gains(cols, seen)
         norm = cols / gains[:, None, :]
+        if measure == "chroma":  # colour without brightness: shadows and shading change only the latter
+            lum = norm.sum(2, keepdims=True)
+            norm = 255.0 * norm / np.maximum(lum, 1.0)
+            seen = seen & (lum[..., 0] > 60)  # too dark for a reliable hue
+        elif measure != "rgb":
+            raise ValueError(f"measure must be 'rgb' or 'chroma', got {measure!r}")
         nview = seen.sum(0)
         mean = (norm * seen[..., None]).sum(0) / np.maximum(nview, 1)[:, None]
         sq = ((norm - mean) ** 2).sum(2) * seen                      # (C, N)
@@ -272,7 +279,10 @@ def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: flo
         mean2 = (norm * keep[..., None]).sum(0) / np.maximum(nk, 1)[:, None]
         dev2 = np.sqrt((((norm - mean2) ** 2).sum(2) * keep).sum(0) / np.maximum(nk, 1))
         robust = np.where(nview >= 3, dev2, dev)
-        colors[tuple(idx.T)] = np.clip(np.rint(np.where((nview >= 3)[:, None], mean2, mean)), 0, 255).astype(np.uint8)
+        rgb = cols / gains[:, None, :]
+        cnt_rgb = np.maximum((cnt >= min_pixels).sum(0), 1)
+        colors[tuple(idx.T)] = np.clip(np.rint((rgb * (cnt >= min_pixels)[..., None]).sum(0) / cnt_rgb[:, None]),
+                                       0, 255).astype(np.uint8)
         protected = deep[tuple(idx.T)]
         bad = (nview >= min_views) & (robust > threshold) & ~protected
         history.append({"iteration": it, "surface_voxels": len(idx), "carved": int(bad.sum())})
@@ -287,9 +297,9 @@ def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: flo
 
 
 def voxel_colouring(cameras: Sequence[Camera], images: Sequence[np.ndarray], masks: Sequence[np.ndarray], *,
-                    voxel_mm: float = 10.0, photo: bool = True, photo_threshold: float = 18.0,
-                    names: Sequence[str] | None = None, min_views: int | None = None, bounds=None,
-                    progress=None) -> Hull:
+                    voxel_mm: float = 10.0, photo: bool = True, photo_threshold: float = 8.0,
+                    photo_measure: str = "chroma", names: Sequence[str] | None = None, min_views: int | None = None,
+                    bounds=None, progress=None) -> Hull:
     """The coloured visual hull of the silhouettes, photo-consistent unless ``photo=False``."""
     origin, vs, occ = carve_silhouettes(cameras, masks, voxel_mm=voxel_mm, names=names, min_views=min_views,
                                         bounds=bounds)
@@ -297,7 +307,7 @@ def voxel_colouring(cameras: Sequence[Camera], images: Sequence[np.ndarray], mas
     imgs = [np.asarray(i) for i in images]
     if photo:
         occ, colors, st = carve_photo(origin, vs, occ, cameras, imgs, masks, threshold=photo_threshold,
-                                      progress=progress)
+                                      measure=photo_measure, progress=progress)
         stats.update(st)
     else:
         idx = np.argwhere(surface_mask(occ))

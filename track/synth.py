@@ -136,7 +136,7 @@ def dress(template: Template, rng: np.random.Generator) -> np.ndarray:
     # shoes
     ankle_z = max(J[JOINT_INDEX["l_ankle"], 2], J[JOINT_INDEX["r_ankle"], 2])
     out[np.isin(names, ["l_shin", "r_shin"]) & (z < ankle_z + 25)] = shoes
-    out += rng.normal(0, 5, out.shape)
+    out += rng.normal(0, 1.5, out.shape)  # a little fabric grain; more would be finer than the cameras resolve
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
@@ -216,6 +216,11 @@ def _ensure_gl_platform() -> None:
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
+# The light rig: a key and a fill directional light and ambient light (pyrender units). Soft,
+# like a capture studio: shading still shows the shape, without deep shadowed sides.
+KEY, FILL, AMBIENT = 2.2, 1.5, 0.9
+
+
 class SceneRenderer:
     """pyrender scene of the room, a light rig and (optionally) the subject mesh."""
 
@@ -227,11 +232,11 @@ class SceneRenderer:
 
         self._pr = pyrender
         self.width, self.height = width, height
-        self.scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.45, 0.45, 0.45])
+        self.scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[AMBIENT] * 3)
         for m in room:
             self.scene.add(pyrender.Mesh.from_trimesh(m, smooth=False))
-        self.key = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=4.0)
-        self.fill = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=1.5)
+        self.key = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=KEY)
+        self.fill = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=FILL)
         self.key_node = self.scene.add(self.key, pose=_light_pose(35, 55))
         self.fill_node = self.scene.add(self.fill, pose=_light_pose(-140, 30))
         self.subject_node = None
@@ -244,10 +249,10 @@ class SceneRenderer:
 
     def set_lighting(self, factor: float, warmth: float, azimuth: float) -> None:
         colour = np.array([1.0, 1.0 - 0.10 * warmth, 1.0 - 0.22 * warmth])
-        self.key.intensity = 4.0 * factor
+        self.key.intensity = KEY * factor
         self.key.color = colour
-        self.fill.intensity = 1.5 * factor
-        self.scene.ambient_light = np.array([0.45, 0.45, 0.45]) * factor
+        self.fill.intensity = FILL * factor
+        self.scene.ambient_light = np.array([AMBIENT] * 3) * factor
         self.scene.set_pose(self.key_node, _light_pose(azimuth, 55))
 
     def set_subject(self, vertices: np.ndarray | None, template: Template | None = None) -> None:

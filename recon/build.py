@@ -1,0 +1,146 @@
+"""`recon build`: from a calibrated T-pose capture to a baked subject template, automatically.
+
+    voxel colouring -> hull mesh -> proportions, rigid ICP, articulated ICP, non-rigid
+    -> colour baking -> template (.npz), PLY, GLB, hull PLYs, contact sheet, build report
+
+Every output is written atomically and the template last, so a build that fails part-way
+leaves no template behind.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .bake import bake_colours
+from .capture import Capture, load_capture
+from .errors import InputError
+from .fileio import atomic_path, write_image, write_text
+from .raster import rasterize
+from .register import register
+from .silhouette import iou
+from .template import Template, export_glb, export_ply, save
+from .voxels import Hull, export_voxels_ply, to_mesh, voxel_colouring
+
+PERSON_HEIGHT_MM = (1000.0, 2400.0)
+
+
+def _say(msg: str, quiet: bool) -> None:
+    if not quiet:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def hull_inside(hull: Hull):
+    def inside(p: np.ndarray) -> np.ndarray:
+        idx = np.rint((np.asarray(p) - hull.origin) / hull.voxel_mm).astype(int)
+        ok = np.all((idx >= 0) & (idx < np.array(hull.occupied.shape)), axis=1)
+        out = np.zeros(len(idx), bool)
+        out[ok] = hull.occupied[tuple(idx[ok].T)]
+        return out
+    return inside
+
+
+def reconstruct_hull(cap: Capture, *, voxel_mm: float = 10.0, photo: bool = True, photo_threshold: float = 8.0,
+                     min_views: int | None = None, quiet: bool = False):
+    """Voxel colouring of a capture: (hull, its surface mesh); the hull's stats gain the time and
+    the silhouette IoU of the mesh's projection in every view."""
+    t0 = time.perf_counter()
+
+    def progress(it, n, carved):
+        _say(f"  photo-consistency pass {it + 1}: {n} surface voxels, {carved} carved", quiet)
+
+    hull = voxel_colouring(cap.cameras, cap.images, cap.masks, voxel_mm=voxel_mm, photo=photo,
+                           photo_threshold=photo_threshold, names=[str(p) for p in cap.paths],
+                           min_views=min_views, progress=progress)
+    mesh = to_mesh(hull)
+    hull.stats["seconds"] = round(time.perf_counter() - t0, 2)
+    hull.stats["silhouette_iou"] = {c.name: round(iou(rasterize(c, mesh.vertices, mesh.faces).mask[0], m), 4)
+                                    for c, m in zip(cap.cameras, cap.masks)}
+    return hull, mesh
+
+
+def contact_sheet(cap: Capture, vertices: np.ndarray, template: Template, *, scale: float = 0.5) -> np.ndarray:
+    """Each view beside the baked template drawn over it, one row per view."""
+    rows = []
+    for cam, img in zip(cap.cameras, cap.images):
+        r = rasterize(cam, vertices, template.faces, template.colors.astype(np.float32))
+        over = img.copy()
+        m = r.mask[0]
+        over[m] = np.clip(r.image[0][m], 0, 255).astype(np.uint8)
+        edge = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+        over[edge] = (255, 255, 0)
+        pair = np.concatenate([img, over], axis=1)
+        pair = cv2.resize(pair, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        cv2.putText(pair, f"{cam.name}: input | template", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+        rows.append(pair)
+    w = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0))) for r in rows]
+    return np.concatenate(rows, axis=0)
+
+
+def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo: bool = True,
+          photo_threshold: float = 8.0, generic: Template | None = None, nonrigid: bool = True,
+          quiet: bool = False) -> dict:
+    """Run the whole of stage one; returns the build report (also written as <stem>_build.json)."""
+    from .generic import default_template
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    if out.suffix != ".npz":
+        raise InputError(out, "the template must be written to a .npz file")
+    stem = out.with_suffix("")
+    _say(f"[1/5] reading the capture {capture}", quiet)
+    cap = load_capture(capture)
+    _say(f"[2/5] voxel colouring: {len(cap.cameras)} views, {voxel_mm:g} mm voxels", quiet)
+    hull, mesh = reconstruct_hull(cap, voxel_mm=voxel_mm, photo=photo, photo_threshold=photo_threshold, quiet=quiet)
+    lo, hi = hull.bounds()
+    height = float(hi[2] - lo[2]) + voxel_mm
+    if not PERSON_HEIGHT_MM[0] <= height <= PERSON_HEIGHT_MM[1] or np.max(hi[:2] - lo[:2]) > 3000:
+        raise InputError(Path(capture), f"the visual hull is {height:.0f} mm tall and "
+                                        f"{np.max(hi[:2] - lo[:2]):.0f} mm wide: too "
+                                        f"{'small' if height < PERSON_HEIGHT_MM[0] else 'large'} for a person "
+                                        "(check the calibration units, the backgrounds and the T-pose images)")
+    _say(f"  hull: {hull.stats['voxels']} voxels ({hull.volume_mm3 / 1e6:.1f} L), "
+         f"{hull.stats.get('photo_carved_voxels', 0)} carved by photo-consistency, {hull.stats['seconds']} s", quiet)
+    _say("[3/5] registering the generic template (scale, rigid ICP, articulated ICP, non-rigid)", quiet)
+    t0 = time.perf_counter()
+    reg = register(generic or default_template(), mesh, hull_inside(hull), nonrigid=nonrigid,
+                   cameras=cap.cameras, masks=cap.masks,
+                   progress=lambda d: _say(f"  {d['step']}: template-to-hull {d['template_to_hull_mean_mm']:.1f} mm, "
+                                           f"hull-to-template {d['hull_to_template_mean_mm']:.1f} mm", quiet))
+    t_reg = time.perf_counter() - t0
+    _say("[4/5] baking vertex colours", quiet)
+    posed = reg.posed_vertices()
+    gains = np.array(hull.stats["camera_gains"]) if "camera_gains" in hull.stats else None
+    colours, seen = bake_colours(posed, reg.template.faces, cap.cameras, cap.images, cap.masks, gains=gains)
+    t = reg.template
+    t.colors = colours
+    t.meta = {**t.meta, "built_from": str(Path(capture).resolve()), "capture_pose": reg.pose.tolist(),
+              "seen": np.flatnonzero(seen).tolist(), "voxel_mm": voxel_mm, "photo_consistency": photo}
+    _say("[5/5] writing", quiet)
+    sil = {c.name: round(iou(rasterize(c, posed, t.faces).mask[0], m), 4) for c, m in zip(cap.cameras, cap.masks)}
+    report = {
+        "capture": str(capture), "views": cap.names, "template": str(out),
+        "hull": {k: v for k, v in hull.stats.items() if k != "photo_iterations"},
+        "hull_volume_l": round(hull.volume_mm3 / 1e6, 2),
+        "registration": reg.distances, "proportions": reg.proportions,
+        "template_silhouette_iou": sil, "seen_vertices": int(seen.sum()), "vertices": t.n_vertices,
+        "seconds": {"hull": hull.stats["seconds"], "registration": round(t_reg, 2)},
+    }
+    export_voxels_ply(hull, f"{stem}_voxels.ply")
+    with atomic_path(f"{stem}_hull.ply") as tmp:
+        mesh.export(tmp, file_type="ply")
+    export_ply(t, f"{stem}.ply", vertices=None)
+    export_glb(t, f"{stem}.glb")
+    write_image(f"{stem}_contact.png", contact_sheet(cap, posed, t))
+    report["seconds"]["total"] = round(time.perf_counter() - t_start, 2)
+    write_text(f"{stem}_build.json", json.dumps(report, indent=1, default=float))
+    save(t, out)  # last: its presence means the build finished
+    _say(f"wrote {out} (+ .ply, .glb, _voxels.ply, _hull.ply, _contact.png, _build.json) "
+         f"in {report['seconds']['total']:.1f} s", quiet)
+    return report

@@ -1,0 +1,117 @@
+"""A calibrated multi-view capture of the subject for ``recon build``: cameras, one image per
+camera, and a foreground mask per camera.
+
+Accepted folders:
+
+* a sequence (``docs/sequence-layout.md``) with ``tpose/<cam>.png`` and ``background/<cam>.png``;
+* ``intri.yml`` + ``extri.yml`` with ``images/<cam>.{png,jpg}`` or ``<cam>.{png,jpg}`` beside them,
+  and optionally ``background/<cam>.png``;
+* a Middlebury multi-view folder (``*_par.txt`` and its images; views restricted to
+  ``*_good_silhouette_images.txt`` when present).
+
+Masks come from background subtraction when backgrounds exist, otherwise from the
+threshold recipe for a dark background (``recon.silhouette.threshold_recipe``).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .calibration import read_easymocap, read_middlebury
+from .camera import Camera
+from .errors import InputError
+from .fileio import read_image
+from .silhouette import subtract_background, threshold_recipe
+
+
+@dataclass
+class Capture:
+    root: Path
+    cameras: list[Camera]
+    images: list[np.ndarray]             # (H, W, 3) uint8 each
+    masks: list[np.ndarray]              # (H, W) bool each
+    paths: list[Path]                    # the image file of each view (for messages)
+    backgrounds: list[np.ndarray] | None = None
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+
+def _find_image(folder: Path, stem: str) -> Path | None:
+    for ext in (".png", ".jpg", ".jpeg"):
+        p = folder / f"{stem}{ext}"
+        if p.is_file():
+            return p
+    return None
+
+
+def load_capture(path: str | Path, *, threshold: float | None = None, bg_threshold: float = 14.0,
+                 views: list[str] | None = None) -> Capture:
+    """Read a capture folder (see the module docstring); InputError naming the file on any problem."""
+    root = Path(path)
+    if not root.is_dir():
+        raise InputError(root, "capture folder does not exist")
+    pars = sorted(root.glob("*_par.txt"))
+    backgrounds = None
+    if (root / "intri.yml").is_file():
+        units = "m"
+        if (root / "meta.json").is_file():
+            try:
+                units = json.loads((root / "meta.json").read_text()).get("calibration_units", "m")
+            except json.JSONDecodeError as e:
+                raise InputError(root / "meta.json", f"not valid JSON ({e})") from None
+        cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=units)
+        paths = []
+        for c in cams:
+            p = None
+            for folder in (root / "tpose", root / "images", root):
+                p = _find_image(folder, c.name)
+                if p is not None:
+                    break
+            if p is None:
+                raise InputError(root / "tpose", f"no image for camera {c.name!r} (tpose/{c.name}.png, "
+                                                 f"images/{c.name}.png or {c.name}.png)")
+            paths.append(p)
+        bgs = [root / "background" / f"{c.name}.png" for c in cams]
+        if all(b.is_file() for b in bgs):
+            backgrounds = [read_image(b) for b in bgs]
+    elif pars:
+        cams = read_middlebury(pars[0])
+        paths = [pars[0].parent / f"{c.name}.png" for c in cams]
+        good = sorted(root.glob("*_good_silhouette_images.txt"))
+        if good and views is None:
+            keep = {Path(l.strip()).stem for l in good[0].read_text().splitlines() if l.strip()}
+            sel = [i for i, c in enumerate(cams) if c.name in keep]
+            cams, paths = [cams[i] for i in sel], [paths[i] for i in sel]
+    else:
+        raise InputError(root, "not a capture: no intri.yml/extri.yml and no Middlebury *_par.txt")
+    if views is not None:
+        sel = [i for i, c in enumerate(cams) if c.name in set(views)]
+        if not sel:
+            raise InputError(root, f"none of the views {views} is in the capture ({[c.name for c in cams]})")
+        cams, paths = [cams[i] for i in sel], [paths[i] for i in sel]
+        if backgrounds is not None:
+            backgrounds = [backgrounds[i] for i in sel]
+    images = []
+    for c, p in zip(cams, paths):
+        img = read_image(p)
+        if img.shape[:2] != (c.height, c.width):
+            raise InputError(p, f"image is {img.shape[1]}x{img.shape[0]} but the calibration of {c.name!r} "
+                                f"says {c.width}x{c.height}")
+        images.append(img)
+    masks = []
+    for k, (c, p, img) in enumerate(zip(cams, paths, images)):
+        if backgrounds is not None and threshold is None:
+            if backgrounds[k].shape != img.shape:
+                raise InputError(root / "background" / f"{c.name}.png", "background and image sizes differ")
+            m = subtract_background(img, backgrounds[k], threshold=bg_threshold)
+        else:
+            m = threshold_recipe(img, threshold=0.19 if threshold is None else threshold)
+        if not m.any():
+            raise InputError(p, "the foreground of this view is empty (nothing differs from the background)")
+        masks.append(m)
+    return Capture(root, cams, images, masks, paths, backgrounds)

@@ -1,0 +1,128 @@
+"""Mesh-quality metrics for ``recon check``, and comparison against a stored baseline.
+
+* topology (pymeshlab): two-manifold, holes, boundary edges, components, watertight;
+  self-intersecting faces; triangle quality ``4 sqrt(3) A / (a^2 + b^2 + c^2)`` (1 = equilateral);
+* against a reference mesh: the two-sided surface distance by pymeshlab's Hausdorff filter
+  (mean, RMS, max, each direction and both), and the colour error: mean CIELab Delta E (1976)
+  between each seen template vertex and the reference colour at its closest point — raw, and
+  after one global per-channel gain (an exposure difference between capture and reference);
+* against images: the silhouette IoU of the template's projection in each view.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from .errors import InputError
+
+
+def topology(vertices: np.ndarray, faces: np.ndarray) -> dict:
+    import pymeshlab as ml
+
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    t = ms.get_topological_measures()
+    ms.compute_selection_by_self_intersections_per_face()
+    selfx = ms.current_mesh().selected_face_number()
+    tri = np.asarray(vertices)[np.asarray(faces)]
+    a = np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1)
+    b = np.linalg.norm(tri[:, 2] - tri[:, 1], axis=1)
+    c = np.linalg.norm(tri[:, 0] - tri[:, 2], axis=1)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    q = 4 * np.sqrt(3) * area / np.maximum(a * a + b * b + c * c, 1e-12)
+    return {
+        "vertices": int(len(vertices)), "faces": int(len(faces)),
+        "two_manifold": bool(t["is_mesh_two_manifold"]),
+        "watertight": bool(t["is_mesh_two_manifold"] and t["boundary_edges"] == 0),
+        "boundary_edges": int(t["boundary_edges"]), "holes": int(t["number_holes"]),
+        "components": int(t["connected_components_number"]),
+        "self_intersecting_faces": int(selfx),
+        "face_quality_mean": float(q.mean()), "face_quality_p05": float(np.percentile(q, 5)),
+        "degenerate_faces": int((q < 1e-3).sum()),
+    }
+
+
+def surface_distance(vertices, faces, ref_vertices, ref_faces, *, samples: int = 50_000) -> dict:
+    """Two-sided surface distance (mm) by pymeshlab's Hausdorff filter."""
+    import pymeshlab as ml
+
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    ms.add_mesh(ml.Mesh(np.asarray(ref_vertices, np.float64), np.asarray(ref_faces, np.int32)))
+    ab = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplenum=samples, sampleface=True)
+    ba = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, samplenum=samples, sampleface=True)
+    return {
+        "template_to_reference_mean_mm": ab["mean"], "reference_to_template_mean_mm": ba["mean"],
+        "surface_mean_mm": (ab["mean"] + ba["mean"]) / 2,
+        "surface_rms_mm": float(np.sqrt((ab["RMS"] ** 2 + ba["RMS"] ** 2) / 2)),
+        "surface_max_mm": max(ab["max"], ba["max"]),
+    }
+
+
+def _lab(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.asarray(rgb, np.float32).reshape(-1, 1, 3) / 255.0, cv2.COLOR_RGB2Lab).reshape(-1, 3)
+
+
+def colour_error(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray | None = None) -> dict:
+    """Mean CIELab Delta E between vertex colours and the reference's at the closest points."""
+    V = np.asarray(vertices, np.float64)
+    sel = np.ones(len(V), bool) if seen is None else np.asarray(seen, bool)
+    closest, dist, tri = trimesh.proximity.closest_point(ref_mesh, V[sel])
+    bary = trimesh.triangles.points_to_barycentric(ref_mesh.triangles[tri], closest)
+    ref_rgb = np.einsum("vk,vkc->vc", np.clip(bary, 0, 1), ref_mesh.visual.vertex_colors[ref_mesh.faces[tri], :3].astype(float))
+    ours = np.asarray(colors, float)[sel]
+    raw = np.linalg.norm(_lab(ours) - _lab(ref_rgb), axis=1)
+    gain = (ours * ref_rgb).sum(0) / np.maximum((ours * ours).sum(0), 1e-9)   # least-squares gain per channel
+    corr = np.linalg.norm(_lab(np.clip(ours * gain, 0, 255)) - _lab(ref_rgb), axis=1)
+    return {"colour_delta_e_raw": float(raw.mean()), "colour_delta_e": float(corr.mean()),
+            "colour_gain": gain.round(4).tolist(), "colour_vertices": int(sel.sum())}
+
+
+def silhouette_ious(vertices, faces, cameras, masks) -> dict:
+    from .raster import rasterize
+    from .silhouette import iou
+
+    out = {}
+    for c, m in zip(cameras, masks):
+        r = rasterize(c, vertices, faces)
+        out[c.name] = iou(r.mask[0], m)
+    return out
+
+
+# --- baseline -------------------------------------------------------------------------
+# metric -> ("lower" | "higher" is better, absolute tolerance)
+DEFAULT_TOLERANCES = {
+    "surface_mean_mm": ("lower", 1.5), "surface_rms_mm": ("lower", 2.0),
+    "colour_delta_e": ("lower", 1.5), "self_intersecting_faces": ("lower", 20),
+    "face_quality_mean": ("higher", 0.03), "silhouette_iou_min": ("higher", 0.02),
+    "watertight": ("higher", 0),
+}
+
+
+def compare(metrics: dict, baseline: dict) -> list[str]:
+    """Regressions of ``metrics`` against ``baseline`` (its "metrics" and optional "tolerances")."""
+    base = baseline.get("metrics", baseline)
+    tol = {**DEFAULT_TOLERANCES, **{k: tuple(v) for k, v in baseline.get("tolerances", {}).items()}}
+    problems = []
+    for key, (better, t) in tol.items():
+        if key not in base or key not in metrics:
+            continue
+        now, then = float(metrics[key]), float(base[key])
+        worse = now - then if better == "lower" else then - now
+        if worse > t:
+            problems.append(f"{key}: {now:.4g} vs baseline {then:.4g} (tolerance {t})")
+    return problems
+
+
+def load_baseline(path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "baseline file is missing")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(path, f"not valid JSON ({e})") from None
