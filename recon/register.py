@@ -345,7 +345,7 @@ def _laplacian(n: int, faces: np.ndarray):
 
 
 def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, hull_normals: np.ndarray,
-                    inside_fn, *, smooth: float = 8.0, outward_weight: float = 0.3, max_step_mm: float = 40.0,
+                    inside_fn, *, smooth: float = 30.0, outward_weight: float = 0.3, max_step_mm: float = 8.0,
                     iterations: int = 3) -> Template:
     """Move vertices towards the hull surface (Laplacian-smoothed), keeping the skin weights."""
     import scipy.sparse as sp
@@ -389,7 +389,7 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     With ``cameras`` and ``masks`` the pose is refined against the silhouette cones after the hull
     ICP. The non-rigid step needs a hull that is close to the body: one more than 1.3 times the
     fitted template's volume (typical of four views) carries no shape beyond the silhouettes, so
-    the step is skipped (recorded in ``proportions["nonrigid"]``); ``outward_weight=None`` means 0.15."""
+    the step is skipped (recorded in ``proportions["nonrigid"]``); ``outward_weight=None`` means 0.3."""
     hull_pts = np.array(hull_mesh.vertices, dtype=np.float64)
     hull_normals = np.array(hull_mesh.vertex_normals, dtype=np.float64)
     tree = cKDTree(hull_pts)
@@ -414,7 +414,7 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     ratio = float(abs(hull_mesh.volume) / abs(trimesh.Trimesh(t.posed_vertices(pose)[0], t.faces, process=False).volume))
     props["hull_to_template_volume"] = ratio
     if outward_weight is None:
-        outward_weight = 0.15
+        outward_weight = 0.3
     props["outward_weight"] = outward_weight
     props["nonrigid"] = bool(nonrigid and ratio <= 1.3)
     if props["nonrigid"]:

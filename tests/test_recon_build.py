@@ -1,0 +1,136 @@
+"""Stage one on the synthetic benchmark: voxel colouring, registration, baking, mesh quality."""
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+import trimesh
+
+from recon.build import build, reconstruct_hull
+from recon.capture import load_capture
+from recon.cli import main as recon_main
+from recon.errors import InputError
+from recon.quality import compare
+from recon.template import load
+from recon.voxels import voxel_colouring
+
+from conftest import ROOT, shared
+
+BASELINE = ROOT / "tests" / "baselines" / "synth_seed7_4cams.json"
+
+
+def _inside_truth(truth: trimesh.Trimesh):
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(truth.vertices.astype(np.float32)), o3d.core.Tensor(truth.faces.astype(np.uint32)))
+    return lambda p: scene.compute_occupancy(o3d.core.Tensor(np.asarray(p, np.float32))).numpy() > 0
+
+
+@pytest.fixture(scope="module")
+def capture(synth_seq):
+    root, _ = synth_seq
+    return root, load_capture(root), trimesh.load(root / "gt" / "subject_tpose.ply", process=False)
+
+
+def test_hull_contains_the_subject_and_photo_consistency_carves_more(capture):
+    root, cap, truth = capture
+    inside = _inside_truth(truth)
+    sil = voxel_colouring(cap.cameras, cap.images, cap.masks, photo=False)
+    pho = voxel_colouring(cap.cameras, cap.images, cap.masks, photo=True)
+    # the silhouette hull keeps (nearly) all of the body: sample the true interior
+    lo, hi = truth.bounds
+    pts = np.random.default_rng(0).uniform(lo, hi, (200_000, 3))
+    pts = pts[inside(pts)]
+    idx = np.rint((pts - sil.origin) / sil.voxel_mm).astype(int)
+    ok = np.all((idx >= 0) & (idx < sil.occupied.shape), axis=1)
+    assert ok.mean() > 0.99 and sil.occupied[tuple(idx[ok].T)].mean() > 0.97
+    # photo-consistency removes volume that silhouettes alone keep, without eating the body
+    false_sil = (~inside(sil.centres())).sum()
+    false_pho = (~inside(pho.centres())).sum()
+    true_sil = inside(sil.centres()).sum()
+    true_pho = inside(pho.centres()).sum()
+    assert false_pho < false_sil - 1000            # voxels of 1 cm^3: more than a litre
+    assert true_pho > 0.98 * true_sil
+    assert pho.stats["photo_carved_voxels"] > 1000
+
+
+def test_build_meets_the_targets_and_writes_everything(capture, tmp_path):
+    root, cap, truth = capture
+    out = tmp_path / "subj" / "subject.npz"
+    report = build(root, out, quiet=True)
+    for suffix in (".npz", ".ply", ".glb", "_voxels.ply", "_hull.ply", "_contact.png", "_build.json"):
+        assert Path(str(out.with_suffix("")) + suffix).is_file(), suffix
+    t = load(out)
+    assert t.n_vertices == 4002 and len(report["registration"]) >= 3
+    assert report["seconds"]["total"] < 60
+    # its reconstruction of the capture against the true mesh (pymeshlab Hausdorff)
+    metrics_path = tmp_path / "m.json"
+    assert recon_main(["check", str(out), "--reference", str(root / "gt" / "subject_tpose.ply"),
+                       "--images", str(root), "-o", str(metrics_path)]) == 0
+    m = json.loads(metrics_path.read_text())["metrics"]
+    assert m["surface_mean_mm"] <= 15.0          # the issue's target for 4 cameras
+    assert m["watertight"] and m["silhouette_iou_min"] > 0.85
+    assert m["colour_delta_e"] < 20.0
+    # the mesh-quality regression test: no regression against the stored baseline
+    assert compare(m, json.loads(BASELINE.read_text())) == []
+    assert recon_main(["check", str(out), "--reference", str(root / "gt" / "subject_tpose.ply"),
+                       "--images", str(root), "--baseline", str(BASELINE)]) == 0
+
+
+def test_baseline_catches_a_worse_template(capture, tmp_path):
+    root, _, _ = capture
+    out = tmp_path / "subject.npz"
+    build(root, out, quiet=True, nonrigid=False)
+    t = load(out)
+    rng = np.random.default_rng(0)
+    t.vertices = t.vertices + rng.normal(0, 6.0, t.vertices.shape)   # a rougher, less accurate surface
+    from recon.template import save
+
+    save(t, tmp_path / "worse.npz")
+    assert recon_main(["check", str(tmp_path / "worse.npz"), "--reference", str(root / "gt" / "subject_tpose.ply"),
+                       "--images", str(root), "--baseline", str(BASELINE)]) == 1
+
+
+def test_middlebury_hull_matches_the_silhouettes():
+    folder = shared("middlebury", "dinoSparseRing")
+    cap = load_capture(folder)
+    assert len(cap.cameras) == 15  # the views listed as good
+    hull, _ = reconstruct_hull(cap, voxel_mm=0.5, quiet=True)
+    ious = hull.stats["silhouette_iou"]
+    assert min(ious.values()) >= 0.9, ious
+
+
+def test_bad_captures_are_refused_and_nothing_is_written(synth_seq, tmp_path):
+    root, _ = synth_seq
+    bad = tmp_path / "cap"
+    shutil.copytree(root, bad, ignore=shutil.ignore_patterns("images", "masks"))
+    # a view whose foreground is empty: its T-pose image is the background
+    shutil.copy(bad / "background" / "cam2.png", bad / "tpose" / "cam2.png")
+    out = tmp_path / "o" / "t.npz"
+    with pytest.raises(InputError, match=r"cam2\.png: the foreground of this view is empty"):
+        build(bad, out, quiet=True)
+    assert not out.exists()
+    # an image of another size than the calibration
+    import cv2
+
+    shutil.copy(root / "tpose" / "cam2.png", bad / "tpose" / "cam2.png")
+    cv2.imwrite(str(bad / "tpose" / "cam3.png"), np.zeros((100, 100, 3), np.uint8))
+    with pytest.raises(InputError, match=r"cam3\.png: image is 100x100"):
+        build(bad, out, quiet=True)
+    # cameras that see no common volume: shift one camera's calibration far away
+    shutil.copy(root / "tpose" / "cam3.png", bad / "tpose" / "cam3.png")
+    from recon.calibration import read_easymocap, write_easymocap
+    from dataclasses import replace
+
+    cams = read_easymocap(bad / "intri.yml", bad / "extri.yml")
+    cams[0] = replace(cams[0], t=cams[0].t + np.array([20000.0, 0, 0]))
+    write_easymocap(cams, bad)
+    with pytest.raises(InputError, match="no common volume"):
+        build(bad, out, quiet=True)
+    # calibration in the wrong units (millimetres read as metres): a hull far too large or none
+    cams = read_easymocap(root / "intri.yml", root / "extri.yml")
+    write_easymocap([replace(c, t=c.t * 0.5) for c in cams], bad)
+    with pytest.raises(InputError, match="for a person|no common volume"):
+        build(bad, out, quiet=True)
+    assert not out.exists() and not list((tmp_path / "o").glob("*.npz"))
