@@ -155,7 +155,7 @@ def _a_to_t_pose(verts, W, joints):
     return np.einsum("vs,sva->va", W, per_seg), new_joints
 
 
-def decimate(template: Template, target_faces: int = 8000) -> Template:
+def decimate(template: Template, target_faces: int = 8000, *, name: str | None = None) -> Template:
     """pymeshlab quadric edge collapse; weights carried over by closest-point barycentrics."""
     import pymeshlab
     import trimesh
@@ -176,14 +176,15 @@ def decimate(template: Template, target_faces: int = 8000) -> Template:
     W = np.einsum("vk,vks->vs", bary, template.weights[template.faces[tri]])
     C = np.einsum("vk,vkc->vc", bary, template.colors[template.faces[tri]].astype(float))
     return Template(v, f, np.clip(np.rint(C), 0, 255).astype(np.uint8), W / W.sum(1, keepdims=True),
-                    template.skeleton, name="generic", meta=dict(template.meta, decimated_from=len(template.faces)))
+                    template.skeleton, name=name or template.name,
+                    meta=dict(template.meta, decimated_from=len(template.faces)))
 
 
 def make_assets(makehuman: str | Path, out: str | Path, *, target_faces: int = 8000) -> dict:
     out = Path(out)
     body = load_makehuman(makehuman)
     save(body, out / "makehuman_body.npz")
-    generic = decimate(body, target_faces)
+    generic = decimate(body, target_faces, name="generic")
     save(generic, out / "generic_template.npz")
     return {"body_vertices": body.n_vertices, "body_faces": len(body.faces),
             "generic_vertices": generic.n_vertices, "generic_faces": len(generic.faces)}

@@ -42,7 +42,7 @@ def _kernel():
     import numba as nb
 
     @nb.njit(parallel=True, cache=True, fastmath=False)
-    def raster_batch(uv, z, faces, colors, depth, face_id, image):
+    def raster_batch(uv, z, faces, colors, depth, face_id, image, offset, cull):
         B = uv.shape[0]
         H, W = depth.shape[1], depth.shape[2]
         F = faces.shape[0]
@@ -56,7 +56,7 @@ def _kernel():
                 x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
                 x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
                 area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-                if abs(area) < 1e-12:
+                if abs(area) < 1e-12 or area * cull > 0.0:
                     continue
                 xmin = max(int(np.ceil(min(x0, min(x1, x2)))), 0)
                 xmax = min(int(np.floor(max(x0, max(x1, x2)))), W - 1)
@@ -80,7 +80,7 @@ def _kernel():
                             face_id[b, py, px] = f
                             a0, a1, a2 = w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d
                             for c in range(3):
-                                image[b, py, px, c] = a0 * colors[i0, c] + a1 * colors[i1, c] + a2 * colors[i2, c]
+                                image[b, py, px, c] = a0 * colors[i0, c] + a1 * colors[i1, c] + a2 * colors[i2, c] + offset
 
     _raster_batch = raster_batch
     return raster_batch
@@ -90,8 +90,14 @@ _raster_batch = None
 
 
 def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray | None,
-                        height: int, width: int) -> Raster:
-    """Rasterise already-projected vertices: uv (B, V, 2) pixels, z (B, V) mm depth."""
+                        height: int, width: int, *, background: np.ndarray | None = None,
+                        cull_back_faces: bool = False) -> Raster:
+    """Rasterise already-projected vertices: uv (B, V, 2) pixels, z (B, V) mm depth.
+
+    ``background`` (B, H, W, 3), float32 or uint8, initialises the image (then of that dtype, the
+    mesh drawn over it, uint8 rounded); without it the image is float32 zeros where empty.
+    ``cull_back_faces`` skips triangles facing away from the camera: the same picture for a
+    closed, consistently oriented (outward, counter-clockwise) mesh, in about half the time."""
     uv = np.ascontiguousarray(uv, dtype=np.float64)
     z = np.ascontiguousarray(z, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
@@ -106,8 +112,15 @@ def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors
     uv = np.where(np.isfinite(uv), uv, -1e9)
     depth = np.full((B, height, width), np.inf, np.float32)
     face = np.full((B, height, width), -1, np.int32)
-    image = np.zeros((B, height, width, 3), np.float32)
-    _kernel()(uv, z, faces, col, depth, face, image)
+    if background is None:
+        image = np.zeros((B, height, width, 3), np.float32)
+    else:
+        if background.shape != (B, height, width, 3) or background.dtype not in (np.uint8, np.float32):
+            raise ValueError(f"background must be ({B}, {height}, {width}, 3) uint8 or float32")
+        image = np.ascontiguousarray(background).copy()
+    # with y down, an outward counter-clockwise triangle facing the camera has negative area
+    _kernel()(uv, z, faces, col, depth, face, image, 0.5 if image.dtype == np.uint8 else 0.0,
+              1.0 if cull_back_faces else 0.0)
     return Raster(depth, face, image)
 
 

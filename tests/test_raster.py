@@ -48,3 +48,19 @@ def test_visibility_of_a_sphere():
     facing = (s.vertex_normals @ (cam.centre / np.linalg.norm(cam.centre))) > 0.3
     behind = (s.vertex_normals @ (cam.centre / np.linalg.norm(cam.centre))) < -0.3
     assert vis[facing].mean() > 0.98 and vis[behind].mean() < 0.02
+
+
+def test_back_face_culling_changes_nothing_on_a_closed_mesh(template, scene):
+    from recon.raster import rasterize_projected
+
+    cam, V = scene
+    uv, z = cam.project(V, return_depth=True)
+    a = rasterize_projected(uv[None], z[None], template.faces, template.colors / 255.0, cam.height, cam.width)
+    b = rasterize_projected(uv[None], z[None], template.faces, template.colors / 255.0, cam.height, cam.width,
+                            cull_back_faces=True)
+    assert a.mask.sum() > 500 and np.array_equal(a.face, b.face)
+    bg = np.full((1, cam.height, cam.width, 3), 7, np.uint8)
+    c = rasterize_projected(uv[None], z[None], template.faces, template.colors.astype(np.float32), cam.height,
+                            cam.width, background=bg)
+    assert c.image.dtype == np.uint8 and np.all(c.image[~c.mask] == 7)
+    assert np.abs(c.image[c.mask].astype(float) - a.image[a.mask] * 255.0).max() <= 0.5 + 1e-3

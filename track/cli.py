@@ -95,6 +95,58 @@ def _cmd_retarget(a) -> int:
     return 0
 
 
+def _cmd_run(a) -> int:
+    from recon.template import load
+
+    from .apf import APFConfig
+    from .run import run
+    from .sequence import open_sequence
+
+    cfg = APFConfig()
+    if a.config:
+        from recon.errors import InputError
+
+        p = Path(a.config)
+        if not p.is_file():
+            raise InputError(p, "config file is missing")
+        try:
+            over = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise InputError(p, f"not valid JSON ({e})") from None
+        for k, v in over.items():
+            if not hasattr(cfg, k):
+                raise InputError(p, f"unknown setting {k!r}")
+            setattr(cfg, k, v)
+    cfg.particles = a.particles if a.particles is not None else cfg.particles
+    cfg.layers = a.layers if a.layers is not None else cfg.layers
+    if a.scale is not None:
+        cfg.scale = a.scale
+    if a.no_gradual_sampling:
+        cfg.gradual = False
+    seq = open_sequence(a.sequence)
+    template = load(a.template)
+    stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
+    res = run(seq, template, a.out, config=cfg, likelihood=a.likelihood, seed=a.seed, frames=range(a.start, stop),
+              cameras=a.cameras.split(",") if a.cameras else None, init=a.init, resume=a.resume,
+              progress=not a.quiet, template_path=str(Path(a.template).resolve()))
+    print(json.dumps({"out": str(a.out), **res}))
+    return 0
+
+
+def _cmd_eval(a) -> int:
+    from recon.template import load
+
+    from .evaluate import evaluate
+    from .sequence import open_sequence
+
+    seq = open_sequence(a.gt)
+    frames = [int(x) for x in a.frames.split(",")] if a.frames else None
+    s = evaluate(a.out, seq, template=load(a.template) if a.template else None, frames=frames, dest=a.dest)
+    print(f"mean joint error {s['mean_mm']:.1f} +- {s['std_mm']:.1f} mm over {s['frames']} frames "
+          f"(worst frame {s['worst_frame']}: {s['max_frame_mm']:.1f} mm); pictures in {s['pictures']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="track", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -130,6 +182,33 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("info", help="validate a sequence folder and summarise it")
     s.add_argument("sequence")
     s.set_defaults(func=_cmd_info)
+
+    s = sub.add_parser("run", help="track a sequence with the annealed particle filter")
+    s.add_argument("sequence")
+    s.add_argument("--template", required=True, help="template .npz made by recon build")
+    s.add_argument("-o", "--out", required=True, help="output folder")
+    s.add_argument("--particles", type=int, default=None, help="default 200")
+    s.add_argument("--layers", type=int, default=None, help="default 10")
+    s.add_argument("--likelihood", choices=["mi", "silhouette"], default="mi")
+    s.add_argument("--no-gradual-sampling", action="store_true", help="full images in every layer, no blur")
+    s.add_argument("--scale", type=float, default=None, help="working image scale (default 0.5)")
+    s.add_argument("--config", help="JSON file of APF settings (see track.apf.APFConfig)")
+    s.add_argument("--cameras", help="comma-separated cameras to use (default all)")
+    s.add_argument("--start", type=int, default=0)
+    s.add_argument("--frames", type=int, default=None)
+    s.add_argument("--init", help="poses CSV whose first row is the first frame's pose (default: from ground truth)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--resume", action="store_true", help="continue a stopped run in the same folder")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("eval", help="joint-centre errors against ground truth, error plot, overlays")
+    s.add_argument("out", help="a track run output folder")
+    s.add_argument("--gt", required=True, help="the sequence with gt/joints.csv")
+    s.add_argument("--template", help="default: the one named in <out>/run.json")
+    s.add_argument("--frames", help="comma-separated frames for overlay pictures (default first, middle, last)")
+    s.add_argument("--dest", help="folder for the results (default <out>/eval)")
+    s.set_defaults(func=_cmd_eval)
 
     s = sub.add_parser("retarget", help="retarget a BVH clip onto the 25-DOF skeleton; writes BVH and poses CSV")
     s.add_argument("bvh")

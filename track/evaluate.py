@@ -1,0 +1,117 @@
+"""`track eval`: joint-centre errors against ground truth, an error plot and overlay pictures.
+
+Error of a frame = mean over the 15 joint centres of the Euclidean distance (mm), as HumanEva
+reports it. Writes ``errors_per_frame.csv``, ``errors_per_joint.csv``, ``summary.json``,
+``errors.png`` (error against frame, like the paper's Fig. 4) and ``overlay_<frame>.png`` (the
+tracked template drawn over every view, marking the views the tracker did not use, like Fig. 6).
+"""
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from recon.errors import InputError
+from recon.fileio import write_image, write_text
+from recon.raster import rasterize
+from recon.skeleton import JOINTS
+from recon.template import Template, load
+
+from .overview import draw_skeleton, mosaic
+from .run import load_frames
+from .sequence import Sequence
+
+
+def joint_errors(joints: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(F, 15) mm."""
+    return np.linalg.norm(np.asarray(joints) - np.asarray(gt), axis=2)
+
+
+def overlay(seq: Sequence, template: Template, pose: np.ndarray, frame: int, used: list[str], *, alpha=0.55):
+    V = template.posed_vertices(pose[None])[0]
+    J = template.skeleton.joint_centres(pose[None])[0]
+    tiles, labels = [], []
+    for i, cam in enumerate(seq.cameras):
+        img = seq.image(i, frame)
+        r = rasterize(cam, V, template.faces, template.colors.astype(np.float32))
+        m = r.mask[0]
+        out = img.astype(np.float32)
+        out[m] = (1 - alpha) * out[m] + alpha * r.image[0][m]
+        out = draw_skeleton(np.clip(out, 0, 255).astype(np.uint8), cam, J)
+        tiles.append(out)
+        labels.append(f"{cam.name} frame {frame}" + ("" if cam.name in used else "  (not used in tracking)"))
+    return mosaic(tiles, labels)
+
+
+def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None, frames: list[int] | None = None,
+             dest: str | Path | None = None) -> dict:
+    out = Path(out)
+    dest = Path(dest) if dest else out / "eval"
+    recs = load_frames(out)
+    if not recs:
+        raise InputError(out / "frames", "no tracked frames to evaluate (run track run first)")
+    if seq.gt_joints is None:
+        raise InputError(seq.root / "gt" / "joints.csv", "the sequence has no ground-truth joints")
+    run_info = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else {}
+    if template is None:
+        tp = run_info.get("template")
+        if not tp:
+            raise InputError(out / "run.json", "does not name the template; pass --template")
+        template = load(tp)
+    tracked = [r for r in recs if not r.get("skipped")]
+    fr = np.array([r["frame"] for r in tracked])
+    if fr.max() >= seq.n_frames:
+        raise InputError(out, f"tracked frame {fr.max()} is beyond the sequence's {seq.n_frames} frames")
+    poses = np.array([r["pose"] for r in tracked])
+    J = template.skeleton.joint_centres(poses)
+    E = joint_errors(J, seq.gt_joints[fr])
+    per_frame = E.mean(1)
+    buf = io.StringIO()
+    buf.write("frame,mean_mm," + ",".join(JOINTS) + "\n")
+    for f, e, row in zip(fr, per_frame, E):
+        buf.write(f"{f},{e:.2f}," + ",".join(f"{v:.2f}" for v in row) + "\n")
+    write_text(dest / "errors_per_frame.csv", buf.getvalue())
+    buf = io.StringIO()
+    buf.write("joint,mean_mm,std_mm\n")
+    for j, name in enumerate(JOINTS):
+        buf.write(f"{name},{E[:, j].mean():.2f},{E[:, j].std():.2f}\n")
+    write_text(dest / "errors_per_joint.csv", buf.getvalue())
+    seconds = [r["seconds"] for r in tracked if r.get("seconds") is not None]
+    summary = {"frames": int(len(fr)), "skipped_frames": [r["frame"] for r in recs if r.get("skipped")],
+               "mean_mm": float(per_frame.mean()), "std_mm": float(per_frame.std()), "max_frame_mm": float(per_frame.max()),
+               "worst_frame": int(fr[np.argmax(per_frame)]), "median_s_per_frame": float(np.median(seconds)) if seconds else None,
+               "per_joint_mean_mm": {n: float(E[:, j].mean()) for j, n in enumerate(JOINTS)}}
+    write_text(dest / "summary.json", json.dumps(summary, indent=1))
+    _plot(dest / "errors.png", fr, per_frame, summary)
+    used = run_info.get("cameras", seq.camera_names)
+    pick = frames if frames is not None else sorted({int(fr[0]), int(fr[len(fr) // 2]), int(fr[-1])})
+    pose_of = {int(f): p for f, p in zip(fr, poses)}
+    for f in pick:
+        if f in pose_of:
+            write_image(dest / f"overlay_{f:06d}.png", overlay(seq, template, pose_of[f], f, used))
+    summary["pictures"] = str(dest)
+    return summary
+
+
+def _plot(path: Path, frames, err, summary) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from recon.fileio import atomic_path
+
+    fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
+    ax.plot(frames, err, lw=1.2)
+    ax.axhline(summary["mean_mm"], color="k", lw=0.8, ls="--", label=f"mean {summary['mean_mm']:.1f} mm")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("mean joint error (mm)")
+    ax.set_ylim(0, max(100.0, float(np.max(err)) * 1.1))
+    ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)

@@ -1,0 +1,122 @@
+"""Synthesised views of the template for many particles and cameras at once.
+
+Batch layout (one place, as STYLE.md asks): **particles x cameras x height x width**.
+``ParticleRenderer.render(poses)`` returns ``Rendered(images (P, C, H, W, 3) float32 RGB 0..255,
+masks (P, C, H, W) bool)``: the posed, vertex-coloured template drawn with a z-buffer over each
+camera's mean background, and its silhouette. Two backends behind one interface:
+
+* ``"numba"`` — ``recon.raster`` on the CPU (the tracker's default: ~1 ms a view at 328x245);
+* ``"pyrender"`` — OpenGL (EGL on a GPU machine, OSMesa otherwise), unlit so it shows the same
+  vertex colours; slow on a CPU, kept for GPU machines and to check the numba rasteriser.
+
+Cameras and backgrounds are those of one pyramid level (``Camera.scaled``); see ``level_views``.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import cv2
+import numpy as np
+
+from recon.camera import Camera
+from recon.raster import rasterize_projected
+from recon.template import Template
+
+
+class Rendered(NamedTuple):
+    images: np.ndarray   # (P, C, H, W, 3) float32
+    masks: np.ndarray    # (P, C, H, W) bool
+
+
+def scale_image(img: np.ndarray, scale: float) -> np.ndarray:
+    if scale == 1.0:
+        return img
+    h, w = img.shape[:2]
+    return cv2.resize(img, (int(round(w * scale)), int(round(h * scale))), interpolation=cv2.INTER_AREA)
+
+
+class ParticleRenderer:
+    """Render poses (P, 25) of ``template`` in ``cameras`` over ``backgrounds`` (C, H, W, 3)."""
+
+    def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, *,
+                 backend: str = "numba"):
+        if backend not in ("numba", "pyrender"):
+            raise ValueError(f"unknown renderer backend {backend!r} (use 'numba' or 'pyrender')")
+        self.template = template
+        self.cameras = list(cameras)
+        self.backgrounds = np.asarray(backgrounds, np.float32)
+        self._bg8 = np.clip(np.rint(self.backgrounds), 0, 255).astype(np.uint8)
+        C, H, W = len(self.cameras), self.cameras[0].height, self.cameras[0].width
+        if self.backgrounds.shape != (C, H, W, 3):
+            raise ValueError(f"backgrounds must be ({C}, {H}, {W}, 3), got {self.backgrounds.shape}")
+        self.backend = backend
+        self.colors = template.colors.astype(np.float32)
+        m = template.to_trimesh()
+        self.cull = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)  # closed, outward
+        self._gl = None
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return len(self.cameras), self.cameras[0].height, self.cameras[0].width
+
+    def render(self, poses: np.ndarray, *, composite: bool = True, uint8: bool = False) -> Rendered:
+        """``composite=False`` leaves the template's colours over zeros (cheaper; the caller
+        takes the background where ``masks`` is False, at the pixels it needs); ``uint8=True``
+        composites into uint8 images (a quarter of the memory traffic; the tracker's choice)."""
+        poses = np.atleast_2d(poses)
+        V = self.template.posed_vertices(poses)                           # (P, Vn, 3)
+        if self.backend == "pyrender":
+            return self._render_gl(V)
+        P, C = len(V), len(self.cameras)
+        uv = np.empty((P, C, V.shape[1], 2))
+        z = np.empty((P, C, V.shape[1]))
+        for c, cam in enumerate(self.cameras):
+            uv[:, c], z[:, c] = cam.project(V, return_depth=True)
+        _, H, W = self.shape
+        bg = None
+        if composite:
+            src = self._bg8 if uint8 else self.backgrounds
+            bg = np.broadcast_to(src[None], (P,) + src.shape).reshape(P * C, H, W, 3)
+        r = rasterize_projected(uv.reshape(P * C, -1, 2), z.reshape(P * C, -1), self.template.faces,
+                                self.colors, H, W, background=bg, cull_back_faces=self.cull)
+        return Rendered(r.image.reshape(P, C, H, W, 3), r.mask.reshape(P, C, H, W))
+
+    def _render_gl(self, V: np.ndarray) -> Rendered:
+        import os
+
+        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+        import pyrender
+
+        C, H, W = self.shape
+        if self._gl is None:
+            self._gl = pyrender.OffscreenRenderer(W, H)
+        out = np.zeros((len(V), C, H, W, 3), np.float32)
+        masks = np.zeros((len(V), C, H, W), bool)
+        from track.synth import _vertex_colour_scale
+
+        scale = _vertex_colour_scale(pyrender)
+        for p in range(len(V)):
+            mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0)
+            prim = pyrender.Primitive(positions=V[p].astype(np.float32), indices=self.template.faces.astype(np.uint32),
+                                      color_0=(self.colors / 255.0) * scale, material=mat)
+            scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
+            scene.add(pyrender.Mesh([prim]))
+            for c, cam in enumerate(self.cameras):
+                K = cam.K
+                pc = pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=50.0, zfar=40000.0)
+                pose = np.eye(4)
+                pose[:3, :3] = cam.R.T @ np.diag([1.0, -1.0, -1.0])
+                pose[:3, 3] = cam.centre
+                node = scene.add(pc, pose=pose)
+                # FLAT: unlit, the colour buffer holds the interpolated vertex colours (gamma-encoded)
+                colour, depth = self._gl.render(scene, flags=pyrender.RenderFlags.FLAT)
+                scene.remove_node(node)
+                m = depth > 0
+                masks[p, c] = m
+                out[p, c] = np.where(m[..., None], colour.astype(np.float32), self.backgrounds[c])
+        return Rendered(out, masks)
+
+    def close(self) -> None:
+        if self._gl is not None:
+            self._gl.delete()
+            self._gl = None

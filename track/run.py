@@ -1,0 +1,131 @@
+"""`track run`: follow the subject through a sequence, frame by frame, resumably.
+
+Outputs in ``<out>/``:
+
+* ``frames/000000.json`` — one file per finished frame: pose, joint centres, per-layer diagnostics,
+  seconds, and ``skipped`` with the reason when the frame could not be read (written atomically;
+  their presence is the resume state);
+* ``poses.csv``, ``poses.json``, ``joints.csv`` (mm), ``motion.bvh``, ``diagnostics.json`` —
+  rewritten (atomically) after every frame from the frame files, so they are always complete;
+* ``run.json`` — the settings; ``--resume`` refuses a folder whose settings differ.
+
+Frame ``k``'s randomness comes from ``numpy.random.default_rng([seed, k])`` and its temporal
+model from frame ``k-1``'s stored estimate, so a stopped and resumed run gives exactly the result
+of one that was never stopped.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import warnings
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from recon.errors import InputError
+from recon.fileio import write_text
+from recon.skeleton import DOF_NAMES, JOINTS
+from recon.template import Template
+
+from . import bvh, posefile
+from .apf import APFConfig, Tracker
+from .likelihood import make_likelihood
+from .sequence import Sequence
+
+
+def initial_pose(seq: Sequence, template: Template, init: str | None) -> np.ndarray:
+    """Frame 0's pose: from a poses CSV (``init``), else fitted to the sequence's ground-truth joints."""
+    from .motion import fit_poses
+
+    if init:
+        frames, poses = posefile.read_poses(init)
+        if len(poses) == 0:
+            raise InputError(init, "no poses")
+        return poses[0]
+    if seq.gt_joints is not None:
+        p, _ = fit_poses(template.skeleton, seq.gt_joints[:1])
+        return p[0]
+    if seq.gt_poses is not None:
+        return seq.gt_poses[0]
+    raise InputError(seq.root, "no initial pose: give --init poses.csv or a sequence with gt/joints.csv")
+
+
+def settings_digest(d: dict) -> str:
+    return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig, likelihood: str = "mi",
+        seed: int = 0, frames: range | None = None, cameras: list[str] | None = None, init: str | None = None,
+        resume: bool = False, progress: bool = True, template_path: str | None = None) -> dict:
+    from tqdm import tqdm
+
+    out = Path(out)
+    frames = range(seq.n_frames) if frames is None else frames
+    cam_idx = list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
+    settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
+                "seed": seed, "frames": [frames.start, frames.stop, frames.step],
+                "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config)}
+    digest = settings_digest(settings)
+    state = out / "run.json"
+    if out.exists() and any(out.iterdir()):
+        if not resume:
+            raise InputError(out, "output folder is not empty; use --resume to continue a stopped run, or another folder")
+        if not state.is_file() or json.loads(state.read_text()).get("digest") != digest:
+            raise InputError(state, "the stopped run used other settings; --resume needs the same ones")
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(state, json.dumps({"digest": digest, **settings}, indent=1, default=str))
+
+    cams = [seq.cameras[i] for i in cam_idx]
+    bgs = np.stack([seq.background(i) for i in cam_idx])
+    tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
+    pose = initial_pose(seq, template, init)
+    done = 0
+    bar = tqdm(list(frames), desc="track", unit="frame", disable=not progress)
+    t_run = time.perf_counter()
+    for f in bar:
+        path = out / "frames" / f"{f:06d}.json"
+        if path.is_file():
+            rec = json.loads(path.read_text())
+            pose = np.array(rec["pose"])
+            continue
+        rng = np.random.default_rng([seed, f])
+        t0 = time.perf_counter()
+        try:
+            images = np.stack([seq.image(i, f) for i in cam_idx])
+        except InputError as e:  # one unreadable frame: say so, mark it, keep the last pose, go on
+            warnings.warn(f"frame {f} skipped: {e}")
+            write_text(path, json.dumps({"frame": f, "skipped": str(e), "pose": pose.tolist()}))
+            continue
+        pose, diags = tracker.track_frame(images, pose, rng)
+        J = template.skeleton.joint_centres(pose[None])[0]
+        rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": diags,
+               "seconds": round(time.perf_counter() - t0, 3)}
+        write_text(path, json.dumps(rec))
+        done += 1
+        write_outputs(out, template, seq.fps)
+        bar.set_postfix(s_per_frame=f"{rec['seconds']:.1f}")
+    write_outputs(out, template, seq.fps)
+    return {"frames_tracked": done, "seconds": round(time.perf_counter() - t_run, 2)}
+
+
+def load_frames(out: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((Path(out) / "frames").glob("*.json"))]
+
+
+def write_outputs(out: Path, template: Template, fps: float) -> None:
+    recs = load_frames(out)
+    if not recs:
+        return
+    frames = [r["frame"] for r in recs]
+    poses = np.array([r["pose"] for r in recs])
+    joints = template.skeleton.joint_centres(poses)
+    posefile.write_poses(out / "poses.csv", frames, poses)
+    posefile.write_joints(out / "joints.csv", frames, joints)
+    write_text(out / "poses.json", json.dumps({"dof_names": DOF_NAMES, "joint_names": JOINTS, "frames": [
+        {"frame": r["frame"], "pose": r["pose"], "skipped": r.get("skipped")} for r in recs]}, indent=0))
+    write_text(out / "diagnostics.json", json.dumps([{"frame": r["frame"], "seconds": r.get("seconds"),
+                                                      "skipped": r.get("skipped"), "layers": r.get("layers", [])}
+                                                     for r in recs], indent=0))
+    bvh.write_poses(out / "motion.bvh", template.skeleton, poses, fps=fps)
