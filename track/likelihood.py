@@ -34,9 +34,27 @@ def to_lab(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor((a.reshape(-1, 1, 3) / 255.0).astype(np.float32), cv2.COLOR_RGB2Lab).reshape(shp)
 
 
-def quantise(lab: np.ndarray, bins: int) -> np.ndarray:
-    q = (lab - _LAB_LO) / (_LAB_HI - _LAB_LO) * bins
-    return np.clip(q, 0, bins - 1).astype(np.int32)
+def quantise(lab: np.ndarray, bins: int, edges: np.ndarray | None = None) -> np.ndarray:
+    """Bin indices (..., 3): uniform bins over the Lab range, or ``edges`` (3, bins + 1) per channel."""
+    lab = np.asarray(lab)
+    if edges is None:
+        q = (lab - _LAB_LO) / (_LAB_HI - _LAB_LO) * bins
+        return np.clip(q, 0, bins - 1).astype(np.int32)
+    out = np.empty(lab.shape, np.int32)
+    for ch in range(3):
+        out[..., ch] = np.clip(np.searchsorted(edges[ch], lab[..., ch], side="right") - 1, 0, bins - 1)
+    return out
+
+
+def equal_count_edges(lab: np.ndarray, bins: int) -> np.ndarray:
+    """(3, bins + 1) edges holding equal numbers of the samples ``lab`` (N, 3) per bin.
+
+    Binning by rank makes the estimate invariant to any increasing change of the values (a gain,
+    an offset, a tone curve), as mutual information itself is."""
+    q = np.linspace(0, 1, bins + 1)
+    e = np.quantile(np.asarray(lab, np.float64), q, axis=0).T.copy()
+    e[:, 0], e[:, -1] = -np.inf, np.inf
+    return e
 
 
 _mi_kernel = None
@@ -102,10 +120,12 @@ def _kernel():
 
 
 def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, bins: int = 32,
-                       sigma_bins: float = 1.0) -> np.ndarray:
-    """MI per channel: observed (K, 3) Lab, synthesised (P, K, 3) Lab -> (P, 3) nats."""
-    qo = quantise(np.asarray(observed_lab), bins)
-    qs = quantise(np.asarray(synth_lab), bins)
+                       sigma_bins: float = 1.0, edges_obs=None, edges_syn=None) -> np.ndarray:
+    """MI per channel: observed (K, 3) Lab, synthesised (P, K, 3) Lab -> (P, 3) nats.
+
+    ``edges_*`` (3, bins + 1) give each side's bins (default uniform over the Lab range)."""
+    qo = quantise(np.asarray(observed_lab), bins, edges_obs)
+    qs = quantise(np.asarray(synth_lab), bins, edges_syn)
     R = max(1, int(np.ceil(3 * sigma_bins)))
     x = np.arange(-R, R + 1)
     kernel = np.exp(-0.5 * (x / sigma_bins) ** 2)
@@ -141,12 +161,21 @@ class MutualInformation:
         self._obs: list[np.ndarray] = []
 
     def set_frame(self, observed: np.ndarray, backgrounds: np.ndarray) -> None:
-        """observed (C, H, W, 3) RGB of this frame at the working level."""
+        """observed (C, H, W, 3) RGB of this frame at the working level.
+
+        Bins hold equal numbers of pixels: the observed image's own distribution for the observed
+        side, the background's for the synthesised side (the same for every particle)."""
         self._obs = [to_lab(o).reshape(-1, 3) for o in observed]
+        self._edges_obs = [equal_count_edges(o[::7], self.bins) for o in self._obs]
+        key = id(backgrounds)
+        if getattr(self, "_bg_key", None) != key:
+            self._edges_syn = [equal_count_edges(to_lab(b).reshape(-1, 3)[::7], self.bins) for b in backgrounds]
+            self._bg_key = key
 
     def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
         """(P,) 1 / (kL I_L + ka I_a + kb I_b) of view ``c``."""
-        I = mutual_information(self._obs[c][pixels], syn_lab, bins=self.bins, sigma_bins=self.sigma_bins)
+        I = mutual_information(self._obs[c][pixels], syn_lab, bins=self.bins, sigma_bins=self.sigma_bins,
+                               edges_obs=self._edges_obs[c], edges_syn=self._edges_syn[c])
         return 1.0 / np.maximum(I @ self.k, 1e-6)
 
 
