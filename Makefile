@@ -29,6 +29,8 @@ test: sysdeps $(STAMP)
 
 bench: sysdeps $(STAMP)
 	$(BIN)/python benchmarks/synth_speed.py
+	$(BIN)/python benchmarks/recon_build.py
+	@echo "stage two (long): $(BIN)/python benchmarks/track_compare.py --frames 150"
 
 clean:
 	rm -rf $(VENV) demo-out .pytest_cache
