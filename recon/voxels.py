@@ -358,16 +358,3 @@ def export_voxels_ply(hull: Hull, path, *, surface_only: bool = True) -> None:
     pts = trimesh.PointCloud(hull.centres(idx), colors=np.c_[hull.colors[tuple(idx.T)], np.full(len(idx), 255, np.uint8)])
     with atomic_path(path) as tmp:
         pts.export(tmp, file_type="ply")
-
-
-def project_hull(hull: Hull, camera: Camera) -> np.ndarray:
-    """(H, W) bool: the silhouette of the hull's voxels (splatted cubes) in ``camera``."""
-    idx = hull.surface_index()
-    c = hull.centres(idx)
-    uv, z = camera.project(c, return_depth=True)
-    r = 0.5 * hull.voxel_mm * camera.K[0, 0] / np.maximum(z, 1e-6)
-    zbuf = np.full((camera.height, camera.width), np.inf)
-    idbuf = np.full((camera.height, camera.width), -1, np.int64)
-    _splat_kernel()(np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1]), z, r,
-                    camera.height, camera.width, zbuf, idbuf)
-    return idbuf >= 0

@@ -66,11 +66,28 @@ def _kernel():
         return _mi_kernel
     import numba as nb
 
+    @nb.njit(cache=True)
+    def smooth_axis(src, dst, kernel, axis):
+        """dst = src convolved with ``kernel`` along ``axis`` (0 or 1), zero outside."""
+        n = src.shape[0]
+        R = kernel.shape[0] // 2
+        dst[:, :] = 0.0
+        for i in range(n):
+            for j in range(n):
+                v = src[i, j]
+                if v == 0.0:
+                    continue
+                for d in range(-R, R + 1):
+                    if axis == 0:
+                        if 0 <= i + d < n:
+                            dst[i + d, j] += v * kernel[d + R]
+                    elif 0 <= j + d < n:
+                        dst[i, j + d] += v * kernel[d + R]
+
     @nb.njit(parallel=True, cache=True)
     def mi_batch(qo, qs, bins, kernel, out):
         """qo (K, 3) observed bins, qs (P, K, 3) synthesised bins -> out (P, 3) MI in nats."""
         P, K = qs.shape[0], qs.shape[1]
-        R = kernel.shape[0] // 2
         for p in nb.prange(P):
             h = np.zeros((bins, bins))
             t = np.zeros((bins, bins))
@@ -79,26 +96,8 @@ def _kernel():
                 for k in range(K):
                     h[qo[k, ch], qs[p, k, ch]] += 1.0
                 # separable Gaussian smoothing of the joint histogram = binned Parzen window
-                t[:, :] = 0.0
-                for i in range(bins):
-                    for j in range(bins):
-                        v = h[i, j]
-                        if v == 0.0:
-                            continue
-                        for d in range(-R, R + 1):
-                            ii = i + d
-                            if 0 <= ii < bins:
-                                t[ii, j] += v * kernel[d + R]
-                h[:, :] = 0.0
-                for i in range(bins):
-                    for j in range(bins):
-                        v = t[i, j]
-                        if v == 0.0:
-                            continue
-                        for d in range(-R, R + 1):
-                            jj = j + d
-                            if 0 <= jj < bins:
-                                h[i, jj] += v * kernel[d + R]
+                smooth_axis(h, t, kernel, 0)
+                smooth_axis(t, h, kernel, 1)
                 total = h.sum()
                 if total <= 0:
                     out[p, ch] = 0.0

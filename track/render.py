@@ -92,9 +92,9 @@ class ParticleRenderer:
             self._gl = pyrender.OffscreenRenderer(W, H)
         out = np.zeros((len(V), C, H, W, 3), np.float32)
         masks = np.zeros((len(V), C, H, W), bool)
-        from track.synth import _vertex_colour_scale
+        from .synth import vertex_colour_scale
 
-        scale = _vertex_colour_scale(pyrender)
+        scale = vertex_colour_scale(pyrender)
         for p in range(len(V)):
             mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0)
             prim = pyrender.Primitive(positions=V[p].astype(np.float32), indices=self.template.faces.astype(np.uint32),

@@ -245,7 +245,7 @@ class SceneRenderer:
         self._count = 0
         self.material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.85,
                                                            baseColorFactor=[1, 1, 1, 1])
-        self.color_scale = _vertex_colour_scale(pyrender)
+        self.color_scale = vertex_colour_scale(pyrender)
 
     def set_lighting(self, factor: float, warmth: float, azimuth: float) -> None:
         colour = np.array([1.0, 1.0 - 0.10 * warmth, 1.0 - 0.22 * warmth])
@@ -300,7 +300,7 @@ class SceneRenderer:
             self._renderer = None
 
 
-def _vertex_colour_scale(pr) -> float:
+def vertex_colour_scale(pr) -> float:
     """pyrender 0.1.45 with PyOpenGL 3.1.10 divides COLOR_0 by 255 on the way to the shader.
 
     Render a quad of vertex colour 0.5 under pure ambient light once and return the factor
