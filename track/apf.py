@@ -167,8 +167,12 @@ class Tracker:
             for c in range(C):
                 ys, xs = yx[c]
                 m = r.masks[:, c, ys, xs]                                   # (n, K)
-                if blur > 0:   # blur the composited view, then take the chosen pixels
-                    rgb = np.stack([cv2.GaussianBlur(v, (0, 0), blur)[ys, xs] for v in r.images[:, c]]).astype(np.float32)
+                if blur > 0:   # blur the composited view around the chosen pixels, then take them
+                    m3 = int(np.ceil(3 * blur)) + 1
+                    y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
+                    x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
+                    rgb = np.stack([cv2.GaussianBlur(v[y0:y1, x0:x1], (0, 0), blur)[ys - y0, xs - x0]
+                                    for v in r.images[:, c]]).astype(np.float32)
                 else:
                     rgb = np.where(m[..., None], r.images[:, c, ys, xs], self.backgrounds[c][ys, xs][None])
                 lab = to_lab(rgb)

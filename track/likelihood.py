@@ -34,16 +34,35 @@ def to_lab(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor((a.reshape(-1, 1, 3) / 255.0).astype(np.float32), cv2.COLOR_RGB2Lab).reshape(shp)
 
 
+_LUT_SIZE = 4096
+
+
 def quantise(lab: np.ndarray, bins: int, edges: np.ndarray | None = None) -> np.ndarray:
-    """Bin indices (..., 3): uniform bins over the Lab range, or ``edges`` (3, bins + 1) per channel."""
+    """Bin indices (..., 3): uniform bins over the Lab range, or ``edges`` (3, bins + 1) per channel
+    (looked up through a fine table of the Lab range, ~0.03 units a step: no search per value)."""
     lab = np.asarray(lab)
+    fine = np.clip(((lab - _LAB_LO) / (_LAB_HI - _LAB_LO) * _LUT_SIZE).astype(np.int32), 0, _LUT_SIZE - 1)
     if edges is None:
-        q = (lab - _LAB_LO) / (_LAB_HI - _LAB_LO) * bins
-        return np.clip(q, 0, bins - 1).astype(np.int32)
-    out = np.empty(lab.shape, np.int32)
-    for ch in range(3):
-        out[..., ch] = np.clip(np.searchsorted(edges[ch], lab[..., ch], side="right") - 1, 0, bins - 1)
-    return out
+        return (fine * bins // _LUT_SIZE).astype(np.int32)
+    lut = bin_table(edges, bins)
+    return np.take_along_axis(lut, fine.reshape(-1, 3).T, axis=1).T.reshape(lab.shape)
+
+
+def bin_table(edges: np.ndarray, bins: int) -> np.ndarray:
+    """(3, _LUT_SIZE) bin of each fine step of the Lab range, for ``edges`` (3, bins + 1)."""
+    key = (edges.tobytes(), bins)
+    hit = _lut_cache.get(key)
+    if hit is None:
+        centres = _LAB_LO[:, None] + (np.arange(_LUT_SIZE)[None] + 0.5) / _LUT_SIZE * (_LAB_HI - _LAB_LO)[:, None]
+        hit = np.stack([np.clip(np.searchsorted(edges[ch], centres[ch], side="right") - 1, 0, bins - 1)
+                        for ch in range(3)]).astype(np.int32)
+        if len(_lut_cache) > 256:
+            _lut_cache.clear()
+        _lut_cache[key] = hit
+    return hit
+
+
+_lut_cache: dict = {}
 
 
 def equal_count_edges(lab: np.ndarray, bins: int) -> np.ndarray:
