@@ -30,7 +30,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=150, help="length of the synthetic sequence")
     ap.add_argument("--track-frames", type=int, default=None, help="frames tracked with gradual sampling (default all)")
-    ap.add_argument("--full-frames", type=int, default=None, help="frames for the full-image runs (default as many)")
+    ap.add_argument("--full-frames", type=int, default=None, help="frames for the full-image runs (default as many; 0 skips them)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="runs per variant (the tracker is stochastic)")
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--layers", type=int, default=10)
     ap.add_argument("--work", default=str(ROOT / "out" / "bench-track"))
@@ -56,32 +57,42 @@ def main() -> int:
     seq = open_sequence(seq_dir)
     template = load(tpl)
     track_frames = a.track_frames or a.frames
-    full_frames = a.full_frames or track_frames
+    full_frames = track_frames if a.full_frames is None else a.full_frames
     rows = []
     for like, gradual in (("mi", True), ("mi", False), ("silhouette", True), ("silhouette", False)):
         n = track_frames if gradual else full_frames
+        if n <= 0:
+            continue
         name = f"{like}-{'gs' if gradual else 'full'}"
         cfg = APFConfig(particles=a.particles, layers=a.layers, gradual=gradual)
-        out = work / f"{name}-{a.particles}x{a.layers}-{n}"
-        t0 = time.perf_counter()
-        run(seq, template, out, config=cfg, likelihood=like, seed=0, frames=range(n), resume=True,
-            progress=True, template_path=str(tpl))
-        s = evaluate(out, seq, template=template, frames=[])
-        per_frame = [r for r in json.loads((out / "diagnostics.json").read_text()) if r.get("seconds")]
-        rows.append({"variant": name, "frames": s["frames"], "mean_mm": round(s["mean_mm"], 1),
-                     "std_mm": round(s["std_mm"], 1), "max_frame_mm": round(s["max_frame_mm"], 1),
-                     "median_s_per_frame": round(float(np.median([r["seconds"] for r in per_frame])), 2),
-                     "wall_s": round(time.perf_counter() - t0, 1)})
-        print(json.dumps(rows[-1]), flush=True)
+        runs = []
+        for seed in a.seeds:
+            out = work / f"{name}-{a.particles}x{a.layers}-{n}-seed{seed}"
+            t0 = time.perf_counter()
+            run(seq, template, out, config=cfg, likelihood=like, seed=seed, frames=range(n), resume=True,
+                progress=True, template_path=str(tpl))
+            s = evaluate(out, seq, template=template, frames=[])
+            per_frame = [r for r in json.loads((out / "diagnostics.json").read_text()) if r.get("seconds")]
+            runs.append({"seed": seed, "mean_mm": s["mean_mm"], "std_mm": s["std_mm"], "max_frame_mm": s["max_frame_mm"],
+                         "s": float(np.median([r["seconds"] for r in per_frame])), "wall_s": time.perf_counter() - t0})
+            print(json.dumps({"variant": name, **runs[-1]}), flush=True)
+        rows.append({"variant": name, "frames": n, "seeds": len(runs),
+                     "mean_mm": round(float(np.mean([r["mean_mm"] for r in runs])), 1),
+                     "seed_spread_mm": round(float(np.std([r["mean_mm"] for r in runs])), 1),
+                     "std_mm": round(float(np.mean([r["std_mm"] for r in runs])), 1),
+                     "max_frame_mm": round(float(np.max([r["max_frame_mm"] for r in runs])), 1),
+                     "median_s_per_frame": round(float(np.median([r["s"] for r in runs])), 2)})
     by = {r["variant"]: r for r in rows}
     for like in ("mi", "silhouette"):
-        gs, full = by[f"{like}-gs"], by[f"{like}-full"]
-        print(f"{like}: gradual sampling is {full['median_s_per_frame'] / gs['median_s_per_frame']:.1f}x faster per frame "
-              f"than full images (medians)")
-    print("\n| variant | frames | mean +- std (mm) | worst frame (mm) | median s/frame |")
-    print("|---|---|---|---|---|")
+        if f"{like}-gs" in by and f"{like}-full" in by:
+            gs, full = by[f"{like}-gs"], by[f"{like}-full"]
+            print(f"{like}: gradual sampling is {full['median_s_per_frame'] / gs['median_s_per_frame']:.1f}x faster per "
+                  f"frame than full images (medians)")
+    print("\n| variant | frames | seeds | mean +- std (mm), averaged over seeds | spread of the mean over seeds | worst frame (mm) | median s/frame |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['variant']} | {r['frames']} | {r['mean_mm']} +- {r['std_mm']} | {r['max_frame_mm']} | {r['median_s_per_frame']} |")
+        print(f"| {r['variant']} | {r['frames']} | {r['seeds']} | {r['mean_mm']} +- {r['std_mm']} | {r['seed_spread_mm']} | "
+              f"{r['max_frame_mm']} | {r['median_s_per_frame']} |")
     print(f"\n{a.particles} particles x {a.layers} layers, 4 cameras at 656x490 (working scale 0.5), motion: {Path(motion).name}")
     return 0
 

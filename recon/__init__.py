@@ -1,5 +1,11 @@
 """recon: the body model, the cameras and the template (stage one).
 
-Importing is cheap: submodules are imported on use (``from recon import skeleton``).
+Modules: ``skeleton`` (25 DOF, limits, batched FK), ``skinning`` (SSD), ``shape`` (proportions),
+``template`` (file format, PLY/GLB), ``generic`` (the MakeHuman asset), ``camera``,
+``calibration`` (EasyMocap, Anipose, Middlebury), ``raster`` (numba z-buffer), ``silhouette``,
+``capture``, ``voxels`` (octree voxel colouring), ``register``, ``bake``, ``quality``, ``build``,
+``errors``, ``fileio`` (atomic writes), ``cli``.
+
+Importing is cheap: submodules are imported on use (``from recon import skeleton``); numba
+kernels compile on first call and are cached.
 """
-__all__ = ["camera", "calibration", "skeleton", "skinning", "template", "generic", "errors", "fileio"]
