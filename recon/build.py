@@ -21,8 +21,8 @@ from .capture import Capture, load_capture
 from .errors import InputError
 from .fileio import atomic_path, write_image, write_text
 from .raster import rasterize
+from .quality import silhouette_ious
 from .register import register
-from .silhouette import iou
 from .template import Template, export_glb, export_ply, save
 from .voxels import Hull, export_voxels_ply, to_mesh, voxel_colouring
 
@@ -58,8 +58,8 @@ def reconstruct_hull(cap: Capture, *, voxel_mm: float = 10.0, photo: bool = True
                            min_views=min_views, progress=progress)
     mesh = to_mesh(hull)
     hull.stats["seconds"] = round(time.perf_counter() - t0, 2)
-    hull.stats["silhouette_iou"] = {c.name: round(iou(rasterize(c, mesh.vertices, mesh.faces).mask[0], m), 4)
-                                    for c, m in zip(cap.cameras, cap.masks)}
+    hull.stats["silhouette_iou"] = {k: round(v, 4) for k, v in
+                                    silhouette_ious(mesh.vertices, mesh.faces, cap.cameras, cap.masks).items()}
     return hull, mesh
 
 
@@ -123,7 +123,7 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
     t.meta = {**t.meta, "built_from": str(Path(capture).resolve()), "capture_pose": reg.pose.tolist(),
               "seen": np.flatnonzero(seen).tolist(), "voxel_mm": voxel_mm, "photo_consistency": photo}
     _say("[5/5] writing", quiet)
-    sil = {c.name: round(iou(rasterize(c, posed, t.faces).mask[0], m), 4) for c, m in zip(cap.cameras, cap.masks)}
+    sil = {k: round(v, 4) for k, v in silhouette_ious(posed, t.faces, cap.cameras, cap.masks).items()}
     report = {
         "capture": str(capture), "views": cap.names, "template": str(out),
         "hull": {k: v for k, v in hull.stats.items() if k != "photo_iterations"},

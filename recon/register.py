@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 
 from .shape import reshape
 from .skeleton import DOF_INDEX, LOWER, NDOF, UPPER
-from .skinning import skinning_matrices
+from .skinning import skin, skinning_matrices
 from .template import Template
 
 
@@ -192,9 +192,7 @@ def articulated_icp(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
     free = np.arange(NDOF) >= 6
 
     def posed(P):
-        A = skinning_matrices(template.skeleton, P)
-        B = (w @ A.reshape(len(P), 10, 12)).reshape(len(P), len(sv), 3, 4)
-        return np.einsum("nvab,vb->nva", B[..., :3], rest_v) + B[..., 3]
+        return skin(template.skeleton, rest_v, w, P)
 
     for _, cols in _GROUPS:
         cols = np.array(cols)
@@ -243,8 +241,6 @@ def _signed_distance_maps(masks) -> list[np.ndarray]:
 def _outline_vertices(cam, V, faces, normals, *, contour_cos: float = 0.35, band_px: float = 2.0) -> np.ndarray:
     """Indices of vertices on the mesh's outer outline in ``cam``: visible, nearly tangent to the
     viewing ray, and within ``band_px`` of the edge of the mesh's own silhouette."""
-    import cv2
-
     from .raster import rasterize, vertex_visibility
 
     r = rasterize(cam, V, faces)
@@ -255,8 +251,7 @@ def _outline_vertices(cam, V, faces, normals, *, contour_cos: float = 0.35, band
     uv = cam.project(V[sel])
     ok = cam.in_image(uv)
     sel, uv = sel[ok], uv[ok]
-    own = r.mask[0].astype(np.uint8)
-    own_sdf = cv2.distanceTransform(1 - own, cv2.DIST_L2, 5) - cv2.distanceTransform(own, cv2.DIST_L2, 5)
+    own_sdf = _signed_distance_maps([r.mask[0]])[0]
     px = np.rint(uv).astype(int)
     return sel[np.abs(own_sdf[px[:, 1], px[:, 0]]) <= band_px]
 
@@ -299,9 +294,7 @@ def silhouette_pose_fit(template: Template, pose: np.ndarray, cameras, masks, *,
             n_res = sum(len(x) for x in sets)
 
             def posed(P):
-                A = skinning_matrices(template.skeleton, P)
-                B = (w @ A.reshape(len(P), 10, 12)).reshape(len(P), len(allv), 3, 4)
-                return np.einsum("nvab,vb->nva", B[..., :3], rest_v) + B[..., 3]
+                return skin(template.skeleton, rest_v, w, P)
 
             def residuals(P):
                 V = posed(P)

@@ -5,10 +5,9 @@ import shutil
 import numpy as np
 import pytest
 
-from recon.errors import InputError
 from recon.template import load
 from track.apf import APFConfig, Tracker, solve_lambda, systematic_resample
-from track.likelihood import (MutualInformation, SilhouetteOverlap, make_likelihood, mi_parzen_reference,
+from track.likelihood import (MutualInformation, make_likelihood, mi_parzen_reference,
                               mutual_information, to_lab)
 from track.render import ParticleRenderer
 from track.sequence import open_sequence

@@ -22,14 +22,14 @@ energies, pixels evaluated and time.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 from scipy.optimize import brentq
 
 from recon.camera import Camera
-from recon.skeleton import DOF_NAMES, JOINT_INDEX, LOWER, NDOF, UPPER
+from recon.skeleton import DOF_NAMES, LOWER, NDOF, UPPER
 from recon.template import Template
 
 from .likelihood import to_lab

@@ -17,7 +17,6 @@ sampling's choice) and ``syn_*`` the synthesised CIELab colours and silhouette t
 """
 from __future__ import annotations
 
-from typing import Sequence
 
 import cv2
 import numpy as np

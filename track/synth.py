@@ -410,7 +410,6 @@ def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, over
     out.mkdir(parents=True, exist_ok=True)
     write_text(state, json.dumps({"digest": digest, "config": asdict(cfg)}, indent=1))
 
-    rng = np.random.default_rng(cfg.seed)
     subject = make_subject(cfg.seed)
     cams = ring(cfg.cameras, radius=cfg.radius, height=cfg.camera_height, width=cfg.width,
                 height_px=cfg.height, fov_deg=cfg.fov_deg)
