@@ -12,10 +12,10 @@ from typing import Sequence
 
 import cv2
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from .camera import Camera
+from .mesh import vertex_normals
 from .raster import vertex_visibility
 
 
@@ -27,7 +27,7 @@ def bake_colours(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Came
     ``vertices`` (V, 3) mm are the posed template in the capture; ``gains`` (C, 3) divide each
     camera's colours (e.g. those estimated by voxel colouring)."""
     V = np.asarray(vertices, dtype=np.float64)
-    normals = trimesh.Trimesh(V, faces, process=False).vertex_normals
+    normals = vertex_normals(V, faces)
     acc = np.zeros((len(V), 3))
     wsum = np.zeros(len(V))
     for k, (cam, img) in enumerate(zip(cameras, images)):

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .mesh import decimate
 from .skeleton import JOINTS, JOINT_INDEX, SEGMENT_INDEX, SEGMENTS, Skeleton
 from .template import Template, save
 
@@ -153,31 +154,6 @@ def _a_to_t_pose(verts, W, joints):
         new_joints[J[f"{side}_wrist"]] = el_new + R[fa] @ (wr - el)
     per_seg = np.einsum("sab,svb->sva", R, verts[None] - o[:, None]) + o_new[:, None]   # (S, V, 3)
     return np.einsum("vs,sva->va", W, per_seg), new_joints
-
-
-def decimate(template: Template, target_faces: int = 8000, *, name: str | None = None) -> Template:
-    """pymeshlab quadric edge collapse; weights carried over by closest-point barycentrics."""
-    import pymeshlab
-    import trimesh
-
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(template.vertices, template.faces))
-    ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=int(target_faces), preservenormal=True, preservetopology=True,
-        optimalplacement=True, planarquadric=True, qualitythr=0.5, autoclean=True)
-    ms.meshing_remove_unreferenced_vertices()
-    m = ms.current_mesh()
-    v, f = m.vertex_matrix(), m.face_matrix().astype(np.int64)
-    src = trimesh.Trimesh(template.vertices, template.faces, process=False)
-    closest, _, tri = trimesh.proximity.closest_point(src, v)
-    bary = trimesh.triangles.points_to_barycentric(src.triangles[tri], closest)
-    bary = np.clip(bary, 0, None)
-    bary /= bary.sum(1, keepdims=True)
-    W = np.einsum("vk,vks->vs", bary, template.weights[template.faces[tri]])
-    C = np.einsum("vk,vkc->vc", bary, template.colors[template.faces[tri]].astype(float))
-    return Template(v, f, np.clip(np.rint(C), 0, 255).astype(np.uint8), W / W.sum(1, keepdims=True),
-                    template.skeleton, name=name or template.name,
-                    meta=dict(template.meta, decimated_from=len(template.faces)))
 
 
 def make_assets(makehuman: str | Path, out: str | Path, *, target_faces: int = 8000) -> dict:

@@ -13,10 +13,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import trimesh
 
+from .colour import rgb_to_lab
 from .errors import InputError
 
 
@@ -64,7 +64,7 @@ def surface_distance(vertices, faces, ref_vertices, ref_faces, *, samples: int =
 
 
 def _lab(rgb: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(np.asarray(rgb, np.float32).reshape(-1, 1, 3) / 255.0, cv2.COLOR_RGB2Lab).reshape(-1, 3)
+    return rgb_to_lab(np.asarray(rgb, np.float32).reshape(-1, 3))
 
 
 def colour_error(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray | None = None) -> dict:

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
+from .mesh import vertex_normals
 from .shape import reshape
 from .skeleton import DOF_INDEX, LOWER, NDOF, UPPER
 from .skinning import skin, skinning_matrices
@@ -281,7 +282,7 @@ def silhouette_pose_fit(template: Template, pose: np.ndarray, cameras, masks, *,
         cols = np.array(cols)
         for _ in range(iterations):
             V0 = template.posed_vertices(pose)[0]
-            n0 = trimesh.Trimesh(V0, template.faces, process=False).vertex_normals
+            n0 = vertex_normals(V0, template.faces)
             sets = []
             for cam in cameras:
                 sel = _outline_vertices(cam, V0, template.faces, n0)
@@ -354,7 +355,7 @@ def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
     Rinv = np.linalg.inv(Bv[:, :, :3])
     for _ in range(iterations):
         V = np.einsum("vab,vb->va", Bv[:, :, :3], rest) + Bv[:, :, 3]
-        n = trimesh.Trimesh(V, template.faces, process=False).vertex_normals
+        n = vertex_normals(V, template.faces)
         dist, ci = tree.query(V)
         target = hull_pts[ci]
         # signed offset along the vertex normal to the hull surface

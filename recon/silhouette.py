@@ -4,6 +4,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .colour import rgb_to_lab
+
 
 def _clean(mask: np.ndarray, *, min_area_frac: float = 0.0005, close_px: int = 2) -> np.ndarray:
     m = mask.astype(np.uint8)
@@ -35,8 +37,8 @@ def subtract_background(image: np.ndarray, background: np.ndarray, *, threshold:
         raise ValueError(f"image {img.shape} and background {bg.shape} must be the same (H, W, 3)")
     gain = np.median((img + 1) / (bg + 1), axis=(0, 1))
     bg = np.clip(bg * gain, 0, 255)
-    lab_i = cv2.cvtColor(img / 255.0, cv2.COLOR_RGB2Lab)
-    lab_b = cv2.cvtColor(bg / 255.0, cv2.COLOR_RGB2Lab)
+    lab_i = rgb_to_lab(img)
+    lab_b = rgb_to_lab(bg)
     diff = np.linalg.norm(cv2.GaussianBlur(lab_i, (3, 3), 0) - cv2.GaussianBlur(lab_b, (3, 3), 0), axis=2)
     return _clean(diff > threshold, min_area_frac=min_area_frac)
 

@@ -1,0 +1,17 @@
+"""Colour conversion, in one place: RGB 0..255 to CIELab (D65, OpenCV's float conversion).
+
+L is 0..100, a and b about -128..127 (Delta E units).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
+    """CIELab ``(..., 3)`` float32 of RGB 0..255 ``(..., 3)`` (any float or integer dtype)."""
+    a = np.asarray(rgb, np.float32)
+    if a.ndim < 1 or a.shape[-1] != 3:
+        raise ValueError(f"rgb must be (..., 3), got {a.shape}")
+    shp = a.shape
+    return cv2.cvtColor(a.reshape(-1, 1, 3) / np.float32(255.0), cv2.COLOR_RGB2Lab).reshape(shp)
