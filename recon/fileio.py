@@ -1,4 +1,6 @@
-"""Atomic file writing: every output goes to a temporary file first, then is renamed."""
+"""Atomic file writing: every output goes to a temporary file first, then is renamed.
+
+Also ``folder_lock``: one writer at a time for an output folder."""
 from __future__ import annotations
 
 import contextlib
@@ -30,6 +32,48 @@ def atomic_path(path: str | Path, *, suffix: str | None = None) -> Iterator[Path
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path) -> Iterator[Path]:
+    """Hold the exclusive write lock of ``folder`` for the ``with`` block, or fail at once.
+
+    The lock is a non-blocking ``fcntl.flock`` on ``.<name>.lock`` beside the folder (not in
+    it, so that it holds while the folder itself is renamed or replaced). If another process
+    holds it, InputError "another process is writing ...". The (empty) lock file is removed on
+    release; one left behind by a killed process is simply taken over, since the kernel drops
+    a dead process's lock.
+    """
+    import fcntl
+
+    from .errors import InputError
+
+    folder = Path(os.path.abspath(folder))
+    lock = folder.parent / f".{folder.name}.lock"
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise InputError(folder, f"another process is writing this folder (it holds {lock}); "
+                                     "wait for it to finish or choose another folder") from None
+        try:  # the previous holder may have removed the file between our open and our lock
+            st, held = os.stat(lock), os.fstat(fd)
+            if (st.st_dev, st.st_ino) == (held.st_dev, held.st_ino):
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
+        yield lock
+    finally:
+        try:
+            if os.fstat(fd).st_size == 0:  # ours: never remove a file someone wrote into
+                lock.unlink(missing_ok=True)
+        finally:
+            os.close(fd)
 
 
 def write_text(path: str | Path, text: str) -> None:

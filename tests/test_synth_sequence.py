@@ -1,4 +1,5 @@
 import json
+import os
 import shutil
 
 import cv2
@@ -8,6 +9,8 @@ import pytest
 from recon.errors import InputError
 from recon.template import load
 from track.sequence import open_sequence
+from recon.fileio import folder_lock
+from track.cli import main as track_main
 from track.synth import SynthConfig, synthesize
 
 
@@ -88,7 +91,7 @@ def test_same_seed_same_images_and_resume(tmp_path):
     _tiny(a, seed=3)
     assert victim.read_bytes() == before
     # other settings in the same folder are refused, not mixed in
-    with pytest.raises(InputError, match="other content or settings"):
+    with pytest.raises(InputError, match="other settings"):
         _tiny(a, seed=5)
 
 
@@ -161,3 +164,132 @@ def test_subject_is_rendered_in_its_colours(synth_seq):
     red = (px[:, 0] > 1.6 * px[:, 1]) & (px[:, 0] > 100)     # the shirt's red stripes
     blue = (px[:, 2] > 1.3 * px[:, 0]) & (px[:, 2] > 60)     # the trousers
     assert red.mean() > 0.05 and blue.mean() > 0.05
+
+
+# --- the output folder: never remove or mix what synth did not make ----------------------
+TINY = ["--frames", "1", "--cameras", "1", "--size", "64x48", "--quiet"]
+
+
+def _micro(out, **kw):
+    """A one-frame, one-camera 64x48 sequence (about a second)."""
+    return synthesize(SynthConfig(frames=1, cameras=1, width=64, height=48, **kw), out, progress=False)
+
+
+def _snapshot(root):
+    """Every file under ``root`` with its bytes."""
+    return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_overwrite_refuses_a_folder_with_foreign_files(tmp_path, capsys):
+    seq = tmp_path / "seq"
+    _micro(seq)
+    (seq / "thesis.txt").write_bytes(b"three years of work")
+    before = _snapshot(seq)
+    assert track_main(["synth", "-o", str(seq), "--overwrite", "--seed", "1", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {seq}: holds files track synth did not write: thesis.txt" in err
+    assert _snapshot(seq) == before
+    assert sorted(os.listdir(tmp_path)) == ["seq"]
+    # a folder of only synth-like names but no marker (another tool's capture) is not ours either
+    other = tmp_path / "capture"
+    (other / "images" / "cam1").mkdir(parents=True)
+    (other / "images" / "cam1" / "000000.jpg").write_bytes(b"a real frame")
+    (other / "meta.json").write_text("{}")
+    assert track_main(["synth", "-o", str(other), "--overwrite", *TINY]) == 2
+    assert "was not made by track synth" in capsys.readouterr().err
+    assert (other / "images" / "cam1" / "000000.jpg").read_bytes() == b"a real frame"
+
+
+def test_overwrite_with_a_bad_bvh_leaves_the_sequence(tmp_path, capsys):
+    seq = tmp_path / "seq"
+    _micro(seq)
+    before = _snapshot(seq)
+    bad = tmp_path / "bad.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{ nonsense\n")
+    assert track_main(["synth", "-o", str(seq), "--overwrite", "--motion", str(bad), *TINY]) == 2
+    assert "bad.bvh" in capsys.readouterr().err
+    assert _snapshot(seq) == before
+    assert sorted(os.listdir(tmp_path)) == ["bad.bvh", "seq"]
+
+
+def test_overwrite_replaces_a_synth_folder_and_leaves_nothing_beside_it(tmp_path, capsys):
+    seq = tmp_path / "seq"
+    _micro(seq, seed=1)
+    (seq / "overview.png").write_bytes(b"written by track overview")
+    old = _snapshot(seq)
+    assert track_main(["synth", "-o", str(seq), "--seed", "2", *TINY]) == 2  # other settings, no --overwrite
+    assert "other settings" in capsys.readouterr().err and _snapshot(seq) == old
+    assert track_main(["synth", "-o", str(seq), "--overwrite", "--seed", "2", *TINY]) == 0
+    fresh = tmp_path / "fresh"
+    _micro(fresh, seed=2)
+    assert _snapshot(seq) == _snapshot(fresh) != old
+    assert json.loads((seq / ".synth-config.json").read_text())["tool"] == "track synth"
+    assert sorted(os.listdir(tmp_path)) == ["fresh", "seq"]  # no .seq.synth-new/-old, no lock file
+
+
+def test_interrupted_overwrite_keeps_the_old_sequence_and_resumes(tmp_path, monkeypatch):
+    import track.synth as synth
+
+    seq = tmp_path / "seq"
+    synthesize(SynthConfig(frames=2, cameras=1, width=64, height=48, seed=1), seq, progress=False)
+    old = _snapshot(seq)
+    cfg = SynthConfig(frames=2, cameras=1, width=64, height=48, seed=2)
+    real = synth.write_image
+
+    def dies_at_the_second_frame(path, *a, **kw):
+        if path.name == "000001.jpg":
+            raise KeyboardInterrupt
+        real(path, *a, **kw)
+
+    monkeypatch.setattr(synth, "write_image", dies_at_the_second_frame)
+    with pytest.raises(KeyboardInterrupt):
+        synthesize(cfg, seq, progress=False, overwrite=True)
+    monkeypatch.undo()
+    assert _snapshot(seq) == old
+    partial = tmp_path / ".seq.synth-new"
+    assert (partial / "images" / "cam1" / "000000.jpg").is_file() and not (partial / "meta.json").exists()
+    figures = synthesize(cfg, seq, progress=False, overwrite=True)
+    assert figures["frames_rendered"] == 1 and figures["resumed"]
+    fresh = tmp_path / "fresh"
+    synthesize(cfg, fresh, progress=False)
+    assert _snapshot(seq) == _snapshot(fresh) != old
+    assert sorted(os.listdir(tmp_path)) == ["fresh", "seq"]
+
+
+def test_a_second_writer_is_refused(tmp_path, capsys):
+    seq = tmp_path / "seq"
+    with folder_lock(seq):
+        assert track_main(["synth", "-o", str(seq), *TINY]) == 2
+        assert "another process is writing" in capsys.readouterr().err
+        assert not seq.exists()
+        with pytest.raises(InputError, match="another process is writing"):
+            with folder_lock(seq):
+                pass
+    assert not (tmp_path / ".seq.lock").exists()
+    assert track_main(["synth", "-o", str(seq), *TINY]) == 0  # released
+    assert (seq / "meta.json").is_file()
+
+
+def test_output_path_that_is_a_file(tmp_path, capsys):
+    f = tmp_path / "notes.txt"
+    f.write_bytes(b"mine")
+    with pytest.raises(InputError, match="is not a folder"):
+        _micro(f)
+    assert track_main(["synth", "-o", str(f / "seq"), *TINY]) == 2
+    assert f"{f}: exists and is not a folder" in capsys.readouterr().err
+    assert f.read_bytes() == b"mine" and sorted(os.listdir(tmp_path)) == ["notes.txt"]
+
+
+def test_complete_sequence_is_kept_and_old_state_files_count_as_ours(tmp_path):
+    seq = tmp_path / "seq"
+    _micro(seq)
+    state = seq / ".synth-config.json"
+    d = json.loads(state.read_text())
+    del d["tool"]  # the format before the marker
+    state.write_text(json.dumps(d))
+    before = _snapshot(seq)
+    assert _micro(seq)["frames_rendered"] == 0
+    assert _snapshot(seq) == before
+    state.write_text("{not json")
+    with pytest.raises(InputError, match="not made by track synth"):
+        _micro(seq)

@@ -169,7 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", type=float, default=2.0, help="sensor noise sigma, grey levels (0: none)")
     s.add_argument("--jpeg-quality", type=int, default=90)
     s.add_argument("--png", action="store_true", help="lossless PNG frames instead of JPEG")
-    s.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace a sequence made by track synth with other settings: the new one is rendered "
+                        "beside it and swapped in when complete; a folder holding anything else is refused")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_synth)
 

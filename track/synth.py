@@ -19,6 +19,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import shutil
 import time
 import warnings
 from dataclasses import asdict, dataclass
@@ -29,7 +31,8 @@ import numpy as np
 from recon.camera import Camera, ring
 from recon.calibration import write_easymocap
 from recon.errors import InputError
-from recon.fileio import write_image, write_text
+from recon.fileio import folder_lock, write_image, write_text
+from recon.mesh import vertex_normals
 from recon.skeleton import JOINT_INDEX, SEGMENTS, Skeleton
 from recon.shape import reshape
 from recon.template import Template, export_ply, save
@@ -103,7 +106,7 @@ def dress(template: Template, rng: np.random.Generator) -> np.ndarray:
     out[legs] = trousers
     import trimesh
 
-    normals = trimesh.Trimesh(v, template.faces, process=False).vertex_normals
+    normals = vertex_normals(v, template.faces)
     outward = normals[:, 0] * np.sign(v[:, 0])          # lateral component, away from the midline
     side = legs & (outward > 0.98) & (z < belt_z - 40)  # a stripe down the outer seam of each leg
     out[side] = seam
@@ -263,7 +266,7 @@ class SceneRenderer:
             self.subject_node = None
         if vertices is None:
             return
-        normals = trimesh.Trimesh(vertices, template.faces, process=False).vertex_normals
+        normals = vertex_normals(vertices, template.faces)
         prim = self._pr.Primitive(positions=vertices.astype(np.float32), normals=normals.astype(np.float32),
                                   color_0=_srgb_to_linear(template.colors) * self.color_scale,
                                   indices=template.faces.astype(np.uint32), material=self.material)
@@ -373,6 +376,9 @@ def subject_mask(depth: np.ndarray, room_depth: np.ndarray) -> np.ndarray:
 
 
 def make_motion(cfg: SynthConfig, skeleton: Skeleton, progress=None) -> np.ndarray:
+    """(frames, 25) poses of ``cfg.motion``: the procedural walk or the retargeted, placed BVH clip.
+
+    InputError if the clip is unreadable or gives fewer than ``cfg.frames`` frames."""
     from .motion import place, retarget, walk
 
     if cfg.motion == "walk":
@@ -385,47 +391,220 @@ def make_motion(cfg: SynthConfig, skeleton: Skeleton, progress=None) -> np.ndarr
     return place(poses, skeleton)
 
 
-def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, overwrite: bool = False) -> dict:
-    """Write a synthetic sequence to ``out``; resumes a run with the same config that was stopped.
+# --- the output folder ---------------------------------------------------------------
+TOOL = "track synth"                 # the marker in STATE that says a folder is ours
+STATE = ".synth-config.json"
+# every top-level entry of a sequence folder that `track synth` writes (overview.png:
+# `track overview` writes it there by default)
+SYNTH_ENTRIES = frozenset({"meta.json", STATE, "intri.yml", "extri.yml", "images", "background", "tpose", "gt",
+                           "overview.png"})
+_TEMP = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]+(?P<suffix>\.[A-Za-z]+)")  # recon.fileio.atomic_path's names
 
-    Returns timing figures: seconds per frame for rendering and writing.
+
+def _is_temp(name: str) -> bool:
+    """Whether ``name`` is an atomic-write temporary of one of SYNTH_ENTRIES."""
+    m = _TEMP.fullmatch(name)
+    return m is not None and m["stem"] + m["suffix"] in SYNTH_ENTRIES
+
+
+@dataclass
+class Folder:
+    """What an output path holds: ``kind`` 'absent', 'empty' or 'synth' (made by track synth)."""
+    kind: str
+    digest: str | None = None   # settings digest of a 'synth' folder
+    complete: bool = False      # meta.json, written last, is there
+
+
+def _marker_digest(state: Path) -> str | None:
+    """The settings digest in a .synth-config.json that marks its folder as ours, else None.
+
+    Accepts ``{"tool": "track synth", "digest", "config"}`` and the older ``{"digest", "config"}``."""
+    try:
+        d = json.loads(state.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if (isinstance(d, dict) and d.get("tool", TOOL) == TOOL and isinstance(d.get("digest"), str)
+            and isinstance(d.get("config"), dict)):
+        return d["digest"]
+    return None
+
+
+def inspect_folder(path: Path) -> Folder:
+    """Classify ``path`` as an output folder; InputError if it is not ``track synth``'s to write.
+
+    A non-empty folder is ours only if its .synth-config.json carries the marker and every
+    top-level entry is one synth writes (atomic-write temporaries of those included); such
+    temporaries alone count as empty. Reads only; touches nothing.
     """
-    from tqdm import tqdm
+    if not path.exists():
+        return Folder("absent")
+    if not path.is_dir():
+        raise InputError(path, "exists and is not a folder; choose another output folder")
+    entries = sorted(e for e in os.listdir(path) if not _is_temp(e))
+    if not entries:
+        return Folder("empty")
+    foreign = [e for e in entries if e not in SYNTH_ENTRIES]
+    if foreign:
+        listed = ", ".join(foreign[:8]) + (f" and {len(foreign) - 8} more" if len(foreign) > 8 else "")
+        raise InputError(path, f"holds files track synth did not write: {listed}; move them or choose another folder")
+    digest = _marker_digest(path / STATE)
+    if digest is None:
+        raise InputError(path, f"folder is not empty and was not made by track synth (no valid {STATE}); "
+                               "move its contents or choose another folder")
+    return Folder("synth", digest, (path / "meta.json").is_file())
 
-    cfg.check()
-    out = Path(out)
-    state = out / ".synth-config.json"
-    digest = cfg.digest()
-    if out.exists() and any(out.iterdir()):
-        same = state.is_file() and json.loads(state.read_text()).get("digest") == digest
-        if (out / "meta.json").is_file() and same and not overwrite:
-            return {"resumed": True, "frames_rendered": 0, "clipped": {}, "s_per_frame": 0.0,
-                    "median_s_per_frame": 0.0}
-        if not same and not overwrite:
-            raise InputError(out, "folder exists with other content or settings; use --overwrite or another folder")
-        if overwrite:
-            import shutil
 
-            shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(state, json.dumps({"digest": digest, "config": asdict(cfg)}, indent=1))
+def _output_path(out: str | Path) -> Path:
+    """``out`` made absolute (a symlink to a folder: the folder); InputError if it or a parent is a file."""
+    out = Path(os.path.abspath(out))
+    if out.is_symlink():
+        out = out.resolve()
+    p = out
+    while not p.exists():
+        p = p.parent
+    if not p.is_dir():
+        raise InputError(p, "exists and is not a folder; choose another output folder")
+    return out
 
+
+def _sibling(out: Path, role: str) -> Path:
+    """The fixed-name folder beside ``out`` for a replacement: role 'new' (being rendered) or 'old' (moved aside)."""
+    return out.parent / f".{out.name}.synth-{role}"
+
+
+def _plan(out: Path, digest: str, overwrite: bool) -> str:
+    """What to do with ``out``: 'done' (complete with these settings), 'write' (render into it,
+    resuming what is there) or 'replace' (render beside it, then swap it in); InputError if the
+    folder is not ours, or holds other settings and ``overwrite`` is off."""
+    f = inspect_folder(out)
+    if f.kind != "synth":
+        return "write"
+    if overwrite:
+        return "replace"
+    if f.digest != digest:
+        raise InputError(out, "folder holds a sequence made with other settings; use --overwrite to replace it, "
+                              "or choose another folder")
+    return "done" if f.complete else "write"
+
+
+def _remove_synth_folder(path: Path) -> None:
+    """Remove a folder that inspect_folder accepts as ours (InputError otherwise), its marker last,
+    so that a removal that is killed leaves a folder still recognisably ours."""
+    inspect_folder(path)
+    for name in sorted(os.listdir(path), key=lambda e: e == STATE):
+        p = path / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+    path.rmdir()
+
+
+def _recover_swap(out: Path) -> None:
+    """Undo the remains of a replacement killed while swapping folders (see _swap).
+
+    Killed after the old sequence was moved aside: it is moved back (the complete new one stays
+    beside it, and a rerun swaps it in without rendering); killed while the old one was being
+    removed: the rest of it is removed."""
+    old = _sibling(out, "old")
+    if not old.exists():
+        return
+    if not out.exists():
+        os.rename(old, out)
+    else:
+        _remove_synth_folder(old)
+
+
+def _swap(new: Path, out: Path) -> None:
+    """Put the complete sequence ``new`` in the place of ``out``: old aside, new in, old removed."""
+    old = _sibling(out, "old")
+    os.rename(out, old)
+    os.rename(new, out)
+    _remove_synth_folder(old)
+
+
+def _nothing_rendered() -> dict:
+    """synthesize's figures when the sequence was already complete."""
+    return {"resumed": True, "frames_rendered": 0, "clipped": {}, "s_per_frame": 0.0, "median_s_per_frame": 0.0}
+
+
+# --- the pipeline, end to end --------------------------------------------------------
+@dataclass
+class Inputs:
+    """Everything a sequence is rendered from, made (and so checked) before any output is touched."""
+    subject: Template
+    cameras: list
+    gains: np.ndarray
+    room: list
+    poses: np.ndarray
+    joints: np.ndarray
+
+
+def prepare(cfg: SynthConfig) -> Inputs:
+    """Subject, camera ring, gains, room and motion of ``cfg`` (a bad or too short BVH fails here)."""
     subject = make_subject(cfg.seed)
     cams = ring(cfg.cameras, radius=cfg.radius, height=cfg.camera_height, width=cfg.width,
                 height_px=cfg.height, fov_deg=cfg.fov_deg)
     gains = camera_gains(cfg.cameras, np.random.default_rng([cfg.seed, 2]), cfg.camera_gain)
     room = make_room(np.random.default_rng([cfg.seed, 3]))
     poses = make_motion(cfg, subject.skeleton)
-    joints = subject.skeleton.joint_centres(poses)
+    return Inputs(subject, cams, gains, room, poses, subject.skeleton.joint_centres(poses))
+
+
+def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, overwrite: bool = False) -> dict:
+    """Write a synthetic sequence to the folder ``out``; resumes a stopped run with the same settings.
+
+    All settings and the motion are checked before any output is touched. ``out`` may be absent,
+    empty or a folder made by ``track synth`` (marker in .synth-config.json, nothing but synth's
+    own entries); anything else is refused with InputError and left alone, ``overwrite`` or not.
+    With the same settings a complete sequence is left as it is and a stopped one is finished
+    (same bytes as an uninterrupted run); other settings are refused unless ``overwrite``. With
+    ``overwrite`` the new sequence is rendered into ``.<name>.synth-new`` beside ``out`` (a rerun
+    after a kill resumes it) and only when complete swapped in for the old one, which is then
+    removed; until then the old sequence is untouched. One writer at a time: a second process
+    gets InputError (recon.fileio.folder_lock).
+
+    Returns timing figures: seconds per frame for rendering and writing.
+    """
+    cfg.check()
+    out = _output_path(out)
+    digest = cfg.digest()
+    if _plan(out, digest, overwrite) == "done" and not _sibling(out, "old").exists():
+        return _nothing_rendered()  # read-only so far: refusals come before any work
+    inputs = prepare(cfg)
+    with folder_lock(out):
+        _recover_swap(out)
+        plan = _plan(out, digest, overwrite)  # again, now that no one else can write
+        if plan == "done":
+            return _nothing_rendered()
+        if plan == "write":
+            return render_sequence(cfg, inputs, out, digest, progress=progress)
+        new = _sibling(out, "new")
+        f = inspect_folder(new)
+        if f.kind == "synth" and f.digest != digest:
+            _remove_synth_folder(new)  # an earlier, stopped replacement with other settings
+        figures = (_nothing_rendered() if f.kind == "synth" and f.digest == digest and f.complete
+                   else render_sequence(cfg, inputs, new, digest, progress=progress))
+        _swap(new, out)
+        return figures
+
+
+def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *, progress: bool = True) -> dict:
+    """Render the sequence into the folder ``out`` (ours, see synthesize), skipping what is already there."""
+    from tqdm import tqdm
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / STATE, json.dumps({"tool": TOOL, "digest": digest, "config": asdict(cfg)}, indent=1))
+    subject, cams, gains, poses = inputs.subject, inputs.cameras, inputs.gains, inputs.poses
 
     write_easymocap(cams, out)
     posefile.write_poses(out / "gt" / "poses.csv", range(cfg.frames), poses)
-    posefile.write_joints(out / "gt" / "joints.csv", range(cfg.frames), joints)
+    posefile.write_joints(out / "gt" / "joints.csv", range(cfg.frames), inputs.joints)
     save(subject, out / "gt" / "subject.npz")
     export_ply(subject, out / "gt" / "subject_tpose.ply")
 
     ext = ".jpg" if cfg.jpeg_quality > 0 else ".png"
-    r = SceneRenderer(room, cfg.width, cfg.height)
+    r = SceneRenderer(inputs.room, cfg.width, cfg.height)
     try:
         # empty room: background images and the depth that tells the subject's silhouette
         r.set_lighting(*lighting_at(SynthConfig(illumination_change=False), 0))
