@@ -1,18 +1,19 @@
-"""Stage-two benchmark: the paper's comparison on a synthetic sequence.
+"""Stage-two benchmark: the tracker on several bodies, motions and imperfect scenes, and the paper's ablation.
 
-    .venv/bin/python benchmarks/track_compare.py [--frames 150] [--track-frames N] [--full-frames N]
-        [--particles 200] [--layers 10] [--work DIR]
+    .venv/bin/python benchmarks/track_compare.py [--cases default:131_01 heavy:walk ...]
+        [--variants mi-gs sil-gs mi-full sil-full] [--frames 150] [--track-frames N] [--full-frames N]
+        [--seeds 0 1 2] [--particles 200] [--layers 10] [--config apf.json] [--work DIR]
 
-Makes (or reuses, in --work) a `track synth` sequence — 4 cameras at 656x490, illumination change
-on, the CMU walk 131_01 — builds its template with `recon build` from the sequence's T-pose
-capture (not the true mesh), and tracks it four ways with the same seed:
-
-    MI + gradual sampling | MI, full images | silhouette + gradual sampling | silhouette, full images
-
-printing one table: mean +- std joint error (mm), worst frame, median seconds per frame, and the
-speed-up of gradual sampling over full-image evaluation on the frames both ran. Full-image runs
-are slow on a CPU (~2 min a frame at 200 x 10), so ``--full-frames`` can limit them to the first
-frames; the table says how many frames each row covers.
+A case is ``BODY:MOTION[:SCENE]``: BODY a `track synth --body` preset, MOTION a CMU clip name in
+../shared/data/cmu-mocap (``131_01``) or ``walk`` (procedural), SCENE ``plain`` (default) or
+``hard`` (the subject's shadow on the floor, an object in the live room that the background
+images lack, camera gain drift, clothing close to the wall colours). Each case's sequence (4
+cameras at 656x490, illumination change on) is made once in --work, its template built by
+`recon build` from the sequence's own T-pose capture (not the true mesh), and tracked by each
+variant and seed. Printed per run and as one table: mean joint error (mm), worst frame, search
+failures (frames whose estimate has a higher full-image energy than the ground-truth pose: the
+search, not the likelihood, lost it), left/right swaps (a frame whose mirrored limbs would fit
+the truth better), median seconds per frame. Medians over seeds; everything resumes.
 """
 from __future__ import annotations
 
@@ -24,76 +25,111 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+CLIPS = ROOT.parent / "shared" / "data" / "cmu-mocap"
+VARIANTS = {"mi-gs": ("mi", True), "sil-gs": ("silhouette", True), "mi-full": ("mi", False), "sil-full": ("silhouette", False)}
+HARD = {"shadow": True, "background_change": True, "outfit": "wall"}
+
+
+def make_case(case: str, frames: int, work: Path):
+    """(sequence folder, template path) of a case, made once."""
+    from recon.build import build
+    from track.synth import SynthConfig, synthesize
+
+    body, motion, *rest = case.split(":")
+    scene = rest[0] if rest else "plain"
+    if scene not in ("plain", "hard"):
+        raise SystemExit(f"scene must be 'plain' or 'hard', got {scene!r}")
+    clip = "walk" if motion == "walk" else str(CLIPS / f"{motion}.bvh")
+    extra = {"body": body} if body != "default" else {}
+    if scene == "hard":
+        extra.update(HARD)
+    folder = work / case.replace(":", "-")
+    synthesize(SynthConfig(frames=frames, cameras=4, motion=clip, seed=0, **extra), folder / "seq", progress=True)
+    tpl = folder / "template" / "subject.npz"
+    if not tpl.is_file():
+        build(folder / "seq", tpl, quiet=True)
+    return folder, tpl
+
+
+def swapped_frames(joints, gt) -> int:
+    """Frames where swapping the left and right limbs' joints would bring the estimate closer."""
+    import numpy as np
+
+    from recon.skeleton import JOINTS
+
+    pairs = [(JOINTS.index(f"l_{j}"), JOINTS.index(f"r_{j}")) for j in ("elbow", "wrist", "knee", "ankle")]
+    n = 0
+    for J, G in zip(joints, gt, strict=True):
+        for l, r in pairs:
+            now = np.linalg.norm(J[l] - G[l]) + np.linalg.norm(J[r] - G[r])
+            mirrored = np.linalg.norm(J[l] - G[r]) + np.linalg.norm(J[r] - G[l])
+            if mirrored < 0.5 * now and now > 150:
+                n += 1
+                break
+    return n
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=150, help="length of the synthetic sequence")
+    ap.add_argument("--cases", nargs="+", default=["default:131_01"], help="BODY:MOTION[:SCENE] (see the docstring)")
+    ap.add_argument("--variants", nargs="+", default=["mi-gs", "sil-gs"], choices=sorted(VARIANTS))
+    ap.add_argument("--frames", type=int, default=150, help="length of each synthetic sequence")
     ap.add_argument("--track-frames", type=int, default=None, help="frames tracked with gradual sampling (default all)")
-    ap.add_argument("--full-frames", type=int, default=None, help="frames for the full-image runs (default as many; 0 skips them)")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="runs per variant (the tracker is stochastic)")
+    ap.add_argument("--full-frames", type=int, default=20, help="frames for the full-image variants")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--layers", type=int, default=10)
+    ap.add_argument("--config", help="JSON of APFConfig settings for every run (an ablation)")
+    ap.add_argument("--tag", default="", help="name suffix of the run folders (for ablations)")
     ap.add_argument("--work", default=str(ROOT / "out" / "bench-track"))
-    ap.add_argument("--clip", default=str(ROOT.parent / "shared" / "data" / "cmu-mocap" / "131_01.bvh"))
     a = ap.parse_args()
     import numpy as np
 
-    from recon.build import build
     from recon.template import load
     from track.apf import APFConfig
-    from track.evaluate import evaluate
+    from track.records import load_frames
     from track.run import run
     from track.sequence import open_sequence
-    from track.synth import SynthConfig, synthesize
 
+    over = json.loads(Path(a.config).read_text()) if a.config else {}
     work = Path(a.work)
-    seq_dir = work / "seq"
-    motion = a.clip if Path(a.clip).is_file() else "walk"
-    synthesize(SynthConfig(frames=a.frames, cameras=4, motion=motion, seed=0), seq_dir, progress=True)
-    tpl = work / "template" / "subject.npz"
-    if not tpl.is_file():
-        build(seq_dir, tpl, quiet=True)
-    seq = open_sequence(seq_dir)
-    template = load(tpl)
-    track_frames = a.track_frames or a.frames
-    full_frames = track_frames if a.full_frames is None else a.full_frames
     rows = []
-    for like, gradual in (("mi", True), ("mi", False), ("silhouette", True), ("silhouette", False)):
-        n = track_frames if gradual else full_frames
-        if n <= 0:
-            continue
-        name = f"{like}-{'gs' if gradual else 'full'}"
-        cfg = APFConfig(particles=a.particles, layers=a.layers, gradual=gradual)
-        runs = []
-        for seed in a.seeds:
-            out = work / f"{name}-{a.particles}x{a.layers}-{n}-seed{seed}"
-            t0 = time.perf_counter()
-            run(seq, template, out, config=cfg, likelihood=like, seed=seed, frames=range(n), resume=True,
-                progress=True, template_path=str(tpl))
-            s = evaluate(out, seq, template=template, frames=[])
-            per_frame = [r for r in json.loads((out / "diagnostics.json").read_text()) if r.get("seconds")]
-            runs.append({"seed": seed, "mean_mm": s["mean_mm"], "std_mm": s["std_mm"], "max_frame_mm": s["max_frame_mm"],
-                         "s": float(np.median([r["seconds"] for r in per_frame])), "wall_s": time.perf_counter() - t0})
-            print(json.dumps({"variant": name, **runs[-1]}), flush=True)
-        rows.append({"variant": name, "frames": n, "seeds": len(runs),
-                     "mean_mm": round(float(np.mean([r["mean_mm"] for r in runs])), 1),
-                     "seed_spread_mm": round(float(np.std([r["mean_mm"] for r in runs])), 1),
-                     "std_mm": round(float(np.mean([r["std_mm"] for r in runs])), 1),
-                     "max_frame_mm": round(float(np.max([r["max_frame_mm"] for r in runs])), 1),
-                     "median_s_per_frame": round(float(np.median([r["s"] for r in runs])), 2)})
-    by = {r["variant"]: r for r in rows}
-    for like in ("mi", "silhouette"):
-        if f"{like}-gs" in by and f"{like}-full" in by:
-            gs, full = by[f"{like}-gs"], by[f"{like}-full"]
-            print(f"{like}: gradual sampling is {full['median_s_per_frame'] / gs['median_s_per_frame']:.1f}x faster per "
-                  f"frame than full images (medians)")
-    print("\n| variant | frames | seeds | mean +- std (mm), averaged over seeds | spread of the mean over seeds | worst frame (mm) | median s/frame |")
-    print("|---|---|---|---|---|---|---|")
+    for case in a.cases:
+        folder, tpl = make_case(case, a.frames, work)
+        seq, template = open_sequence(folder / "seq"), load(tpl)
+        for variant in a.variants:
+            like, gradual = VARIANTS[variant]
+            n = (a.track_frames or a.frames) if gradual else a.full_frames
+            cfg = APFConfig(**{**over, "particles": a.particles, "layers": a.layers, "gradual": gradual})
+            runs = []
+            for seed in a.seeds:
+                out = folder / f"{variant}{a.tag}-{a.particles}x{a.layers}-{n}-seed{seed}"
+                t0 = time.perf_counter()
+                run(seq, template, out, config=cfg, likelihood=like, seed=seed, frames=range(n), resume=True,
+                    progress=True, template_path=str(tpl))
+                recs = [r for r in load_frames(out) if not r.get("skipped")]
+                err = np.array([r["diagnostics"]["mean_mm"]["estimate"] for r in recs])
+                joints = np.array([r["joints"] for r in recs])
+                gt = seq.gt_joints[[r["frame"] for r in recs]]
+                runs.append({"seed": seed, "mean_mm": float(err.mean()), "max_frame_mm": float(err.max()),
+                             "search_failures": int(sum(r["diagnostics"]["search_failure"] for r in recs)),
+                             "swaps": swapped_frames(joints, gt), "frames": len(recs),
+                             "s": float(np.median([r["seconds"] for r in recs])), "wall_s": time.perf_counter() - t0})
+                print(json.dumps({"case": case, "variant": variant, **runs[-1]}), flush=True)
+            rows.append({"case": case, "variant": variant, "frames": n, "per_seed": [round(r["mean_mm"], 1) for r in runs],
+                         "median_mm": round(float(np.median([r["mean_mm"] for r in runs])), 1),
+                         "max_frame_mm": round(float(np.max([r["max_frame_mm"] for r in runs])), 1),
+                         "failures_pct": round(100.0 * sum(r["search_failures"] for r in runs) /
+                                               max(sum(r["frames"] for r in runs), 1), 1),
+                         "swaps": sum(r["swaps"] for r in runs),
+                         "s_per_frame": round(float(np.median([r["s"] for r in runs])), 2)})
+    print("\n| case | variant | frames | mean joint error per seed (mm) | median over seeds | worst frame | "
+          "search failures | L/R swap frames | median s/frame |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['variant']} | {r['frames']} | {r['seeds']} | {r['mean_mm']} +- {r['std_mm']} | {r['seed_spread_mm']} | "
-              f"{r['max_frame_mm']} | {r['median_s_per_frame']} |")
-    print(f"\n{a.particles} particles x {a.layers} layers, 4 cameras at 656x490 (working scale 0.5), motion: {Path(motion).name}")
+        print(f"| {r['case']} | {r['variant']} | {r['frames']} | {', '.join(map(str, r['per_seed']))} | {r['median_mm']} | "
+              f"{r['max_frame_mm']} | {r['failures_pct']} % | {r['swaps']} | {r['s_per_frame']} |")
+    print(f"\n{a.particles} particles x {a.layers} layers, 4 cameras at 656x490, settings {over or 'default'}")
     return 0
 
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from recon.template import load
-from track.apf import APFConfig, Tracker, solve_lambda, systematic_resample
-from track.likelihood import (MutualInformation, make_likelihood, mi_parzen_reference,
-                              mutual_information, to_lab)
+from recon.colour import rgb_to_lab as to_lab
+from track.apf import APFConfig, Tracker
+from track.likelihood import MutualInformation, make_grid, make_likelihood, mi_parzen_reference, mutual_information
 from track.render import ParticleRenderer
 from track.sequence import open_sequence
 
@@ -31,25 +31,74 @@ def _true_pose(seq, template):
     return p[0]
 
 
-def test_binned_parzen_mi_agrees_with_the_exact_parzen_estimate(rng):
-    a = rng.normal(0, 20, 3000)
-    for b, label in ((a * 0.7 + rng.normal(0, 8, 3000), "dependent"), (rng.normal(0, 20, 3000), "independent")):
-        lab_a = np.c_[np.clip(a + 50, 0, 100), a, a]
-        lab_b = np.c_[np.clip(b + 50, 0, 100), b, b]
-        ours = mutual_information(lab_a, lab_b[None], bins=32, sigma_bins=1.0)[0, 1]
-        bin_width = 220.0 / 32
-        ref = mi_parzen_reference(a, b, sigma=bin_width)
-        assert abs(ours - ref) < 0.1 * max(ref, 0.1), (label, ours, ref)
-    assert mutual_information(lab_a, lab_a[None])[0, 1] > 5 * mutual_information(lab_a, lab_b[None])[0, 1]
+def _lab3(v):
+    return np.c_[np.clip(v + 50, 0, 100), v, v]
+
+
+@pytest.mark.parametrize("kind", ["dependent", "independent", "skewed", "two-valued"])
+def test_binned_parzen_mi_agrees_with_the_exact_parzen_estimate(rng, kind):
+    n = 2500
+    a = rng.normal(0, 12, n)
+    if kind == "dependent":
+        b = a * 0.7 + rng.normal(0, 6, n)
+    elif kind == "independent":
+        b = rng.normal(0, 12, n)
+    elif kind == "skewed":   # most pixels one colour (background), a long tail (the body)
+        a = rng.gamma(1.2, 9.0, n)
+        b = np.where(rng.random(n) < 0.7, 4.0, 0.4 * a ** 1.2) + rng.normal(0, 1.0, n)
+    else:                    # a silhouette-like pair: two colours, mostly aligned
+        a = np.where(rng.random(n) < 0.8, -20.0, 30.0) + rng.normal(0, 2, n)
+        b = np.where(rng.random(n) < 0.9, a, -a) + rng.normal(0, 2, n)
+    A, B = _lab3(a), _lab3(b)
+    sig = np.array([6.0, 3.0, 3.0])
+    go = make_grid(A.min(0), A.max(0), sig)
+    gs = make_grid(B.min(0), B.max(0), sig)
+    ours = mutual_information(A, B[None], sigma_lab=sig, grid_obs=go, grid_syn=gs)[0]
+    for ch, s in ((0, 6.0), (1, 3.0)):
+        keep = slice(None) if ch else (a + 50 >= 0) & (a + 50 <= 100) & (b + 50 >= 0) & (b + 50 <= 100)
+        if ch == 0 and not np.all(keep):
+            continue
+        ref = mi_parzen_reference(A[:, ch], B[:, ch], sigma_a=s)
+        assert abs(ours[ch] - ref) < 0.08 * ref + 0.005, (kind, ch, ours[ch], ref)
+
+
+def test_mi_rejects_mismatched_inputs(rng):
+    g = make_grid(np.zeros(3), np.ones(3), np.ones(3))
+    with pytest.raises(ValueError):
+        mutual_information(rng.normal(size=(10, 3)), rng.normal(size=(2, 9, 3)), sigma_lab=[1, 1, 1],
+                           grid_obs=g, grid_syn=g)
+
+
+def test_each_channel_weight_matters(rng):
+    """The energy depends on L, a and b through kL, ka, kb: a particle that matches in a and b but
+    not in L is preferred when L's weight is small, and not when it is large."""
+    from track.likelihood import observation
+
+    obs = rng.uniform(30, 220, (1, 12, 12, 3)).astype(np.float32)
+    bg = np.zeros_like(obs)
+    lab = to_lab(obs[0].reshape(-1, 3))
+    like_lo = MutualInformation(kL=0.01, ka=1, kb=1).with_template(lab).frame(observation(obs, bg))
+    like_hi = MutualInformation(kL=10.0, ka=0.01, kb=0.01).with_template(lab).frame(observation(obs, bg))
+    px = np.arange(144)
+    same_ab = lab.copy()
+    same_ab[:, 0] = rng.permutation(lab[:, 0])          # L scrambled, a and b kept
+    same_l = lab.copy()
+    same_l[:, 1:] = rng.permutation(lab[:, 1:])         # a and b scrambled, L kept
+    syn = np.stack([same_ab, same_l])
+    e_lo = like_lo.view_energy(0, syn, None, px)
+    e_hi = like_hi.view_energy(0, syn, None, px)
+    assert e_lo[0] < e_lo[1] and e_hi[0] > e_hi[1]
 
 
 def test_mi_is_unchanged_by_gain_and_offset_where_rgb_difference_is_not(synth_seq, built):
+    from track.likelihood import observation
+
     root, _ = synth_seq
     seq = open_sequence(root)
     template, _ = built
     pose = _true_pose(seq, template)
     cams = seq.cameras[:2]
-    bgs = np.stack([seq.background(i) for i in range(2)])
+    bgs = np.stack([seq.background(i) for i in range(2)]).astype(np.float32)
     r = ParticleRenderer(template, cams, bgs)
     syn = r.render(pose[None]).images[0]                                       # (2, H, W, 3)
     obs = np.stack([seq.image(i, 0) for i in range(2)]).astype(np.float32)
@@ -58,8 +107,8 @@ def test_mi_is_unchanged_by_gain_and_offset_where_rgb_difference_is_not(synth_se
     like = MutualInformation()
     e = []
     for o in (obs, changed):
-        like.set_frame(o, bgs)
-        e.append(like.view_energy(0, to_lab(syn[0].reshape(-1, 3)[px])[None], None, px)[0])
+        f = like.frame(observation(o, bgs))
+        e.append(f.view_energy(0, to_lab(syn[0].reshape(-1, 3)[px])[None], None, px)[0])
     rgb = [np.abs(o[0].reshape(-1, 3)[px] - syn[0].reshape(-1, 3)[px]).mean() for o in (obs, changed)]
     assert abs(e[1] - e[0]) / e[0] < 0.1          # MI energy: within 10 %
     assert rgb[1] > 1.5 * rgb[0]                   # plain RGB difference: much worse
@@ -75,29 +124,35 @@ def test_energy_is_lowest_at_the_true_pose(synth_seq, built, name):
     pose = _true_pose(seq, template)
     bgs = np.stack([seq.background(i) for i in range(4)])
     tr = Tracker(template, seq.cameras, bgs, make_likelihood(name), APFConfig(particles=8, layers=1, gradual=False))
-    obs = tr._observe(seq.frame(0), 0.0)
-    lab = [to_lab(o).reshape(-1, 3) for o in obs]
-    tr.likelihood.set_frame(obs, tr.backgrounds)
+    level = tr.energy.level(tr.energy.working_images(seq.frame(0)), 0.0)
     offsets = [0.0, 30.0, 80.0, 160.0]       # mm sideways
     P = np.repeat(pose[None], len(offsets), 0)
     P[:, DOF_INDEX["root_tx"]] += offsets
-    E, _ = tr.energies(P, obs, tr._all_pixels(), 0.0, lab)
+    E = tr.energy.full(P, level).energies
     assert np.all(np.diff(E) > 0), E          # rises as the pose moves off the truth
     Q = np.repeat(pose[None], 3, 0)
     Q[:, DOF_INDEX["r_elbow"]] = pose[DOF_INDEX["r_elbow"]] + np.array([0.0, 0.6, 1.2])
     Q[:, DOF_INDEX["r_shoulder_rz"]] += np.array([0.0, 0.5, 1.0])
-    E2, _ = tr.energies(Q, obs, tr._all_pixels(), 0.0, lab)
+    E2 = tr.energy.full(Q, level).energies
     assert E2[0] < E2[1] < E2[2], E2
 
 
-def test_lambda_gives_the_survival_rate(rng):
-    E = rng.gamma(2.0, 1.0, 200)
-    for alpha in (0.3, 0.5, 0.8):
-        lam = solve_lambda(E, alpha)
-        w = np.exp(-lam * (E - E.min()))
-        assert abs(w.sum() ** 2 / (len(w) * (w * w).sum()) - alpha) < 1e-6
-    idx = systematic_resample(np.r_[np.zeros(50), np.ones(50)], rng)
-    assert np.all(idx >= 50) and len(idx) == 100
+def test_silhouette_energy_terms_apart():
+    from track.likelihood import SilhouetteOverlap
+    from track.likelihood import _SilhouetteFrame
+
+    obs = np.zeros(100, bool)
+    obs[:40] = True
+    f = _SilhouetteFrame([obs])
+    px = np.arange(100)
+    half = np.zeros(100, bool)
+    half[:20] = True                                   # inside, covers half: misses 50 %, no extra
+    wide = np.zeros(100, bool)
+    wide[:80] = True                                   # covers it all and as much again outside
+    miss, extra = f.terms(0, np.stack([half, wide]), px)
+    assert np.allclose(miss, [0.5, 0.0]) and np.allclose(extra, [0.0, 0.5])
+    assert np.allclose(f.view_energy(0, None, np.stack([half, wide]), px), [0.25, 0.25])
+    assert SilhouetteOverlap().with_template(None).threshold == 14.0
 
 
 def test_numba_and_pyrender_backends_agree(synth_seq, built):
@@ -123,7 +178,7 @@ def test_tracking_follows_the_subject_and_resumes_identically(synth_seq, built, 
 
     root, _ = synth_seq
     _, tpath = built
-    args = ["run", str(root), "--template", str(tpath), "--particles", "40", "--layers", "4", "--frames", "3",
+    args = ["run", str(root), "--template", str(tpath), "--particles", "80", "--layers", "8", "--frames", "3",
             "--quiet"]
     assert track_main(args + ["-o", str(tmp_path / "a")]) == 0
     # stop after frame 1 (delete the later frames), then resume
@@ -139,12 +194,23 @@ def test_tracking_follows_the_subject_and_resumes_identically(synth_seq, built, 
     for name in ("poses.csv", "poses.json", "joints.csv", "motion.bvh", "diagnostics.json"):
         assert (tmp_path / "a" / name).is_file()
     diag = json.loads((tmp_path / "a" / "diagnostics.json").read_text())
-    assert len(diag) == 3 and len(diag[0]["layers"]) == 4
+    assert len(diag) == 3 and len(diag[0]["layers"]) == 8
     assert all(abs(l["survival"] - 0.5) < 0.01 for l in diag[1]["layers"])
-    # eval: errors, plot, overlays; the subject is followed (short run, few particles)
+    # eval: errors, plot, overlays; the subject is followed, better than holding the start pose
     assert track_main(["eval", str(tmp_path / "a"), "--gt", str(root)]) == 0
     s = json.loads((tmp_path / "a" / "eval" / "summary.json").read_text())
-    assert s["frames"] == 3 and s["mean_mm"] < 80.0
+    seq = open_sequence(root)
+    template = load(tpath)
+    start = template.skeleton.joint_centres(_true_pose(seq, template)[None])[0]
+    held = np.linalg.norm(seq.gt_joints[:3] - start[None], axis=2).mean()
+    assert s["frames"] == 3 and s["mean_mm"] < 1.25 * held and s["mean_mm"] < 30.0, (s["mean_mm"], held)
+    recs = [json.loads((tmp_path / "a" / "frames" / f"{f:06d}.json").read_text()) for f in range(3)]
+    assert recs[0]["diagnostics"]["mean_mm"]["estimate"] < 20.0            # frame 0 stays at the start
+    # not a frozen tracker: the pelvis moves with the subject (the walk covers ~40 mm in 2 frames)
+    moved = np.array(recs[2]["joints"][0]) - np.array(recs[0]["joints"][0])
+    truth = seq.gt_joints[2, 0] - seq.gt_joints[0, 0]
+    assert np.linalg.norm(moved - truth) < 0.5 * np.linalg.norm(truth), (moved, truth)
+    assert all(set(r["diagnostics"]["energy"]) == {"estimate", "truth", "prediction"} for r in recs)
     assert (tmp_path / "a" / "eval" / "errors.png").is_file()
     assert len(list((tmp_path / "a" / "eval").glob("overlay_*.png"))) >= 2
 

@@ -1,54 +1,46 @@
-"""The annealed particle filter with gradual sampling (the paper's Algorithm 1).
+"""The annealed particle filter with gradual sampling (the paper's Algorithm 1), one frame at a time.
 
-For each frame, ``M`` layers over ``N`` particles (poses ``(N, 25)``):
+``Tracker.track_frame(images, state, rng)`` runs ``M`` layers over ``N`` particles (poses
+``(N, 25)``), each layer:
 
-1. the first layer is drawn from the temporal model: the last frame's estimate plus Gaussian
-   noise of covariance ``P0`` (per-DOF standard deviations ``sigma0``), within the joint limits;
-2. every particle's energy ``E`` is evaluated on the pixels gradual sampling chose (all pixels
-   without it), on images blurred by the layer's ``blur`` (sharper each layer), and the error
-   statistics per block are averaged over the particles;
-3. ``NEP`` per block for the next layer from eq. (4)-(5): ``N_i beta_m err_i / max err``, decayed
-   by a Gaussian of the distance from the body's projected centroid ``C_bo`` beyond ``sigma`` (the
-   T-pose's projected radius);
-4. ``lambda_m`` solves ``alpha N sum w^2 = (sum w)^2`` with ``w = exp(-lambda E)`` (bisection with
-   SciPy's ``brentq``; weights kept in log space);
-5. weights, systematic resampling, and perturbation by ``P_m = P_{m-1} alpha_m``, clipped to the
-   joint limits.
+1. particles from the temporal model (first layer, ``track.temporal``) or the last layer;
+2. energies on the pixels gradual sampling chose (``track.sampling``; all pixels without it), on
+   images blurred by the layer's ``blur`` (``track.energy``);
+3. the block errors for the next layer's pixel choice (eq. 4-5);
+4. ``lambda_m`` from the survival rate ``alpha`` and the weights (``track.annealing``);
+5. resampling and a perturbation: ``P_m = P_{m-1} alpha`` (the paper, ``covariance="schedule"``)
+   or, by default, Gaussian noise scaled to the surviving particles' own spread per DOF
+   (``covariance="spread"``, Deutscher and Reid), folded into the joint limits. With
+   ``partitions`` (partitioned annealing, Deutscher and Reid), the layers after the first diffuse
+   one DOF group each in turn (torso, legs, arms), so that 200 particles search a few DOFs at a
+   time instead of 25; ``partitions=""`` diffuses every DOF in every layer, as the paper does.
 
 The estimate is the weighted mean of the last layer. Every random choice draws from the
-``numpy.random.Generator`` passed in; ``diagnostics`` records each layer's lambda, survival rate,
-energies, pixels evaluated and time.
+``numpy.random.Generator`` passed in; each layer's lambda, survival rate, energies, pixels and
+time go into the diagnostics.
 """
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
-import cv2
 import numpy as np
-from scipy.optimize import brentq
 
 from recon.camera import Camera
-from recon.skeleton import DOF_NAMES, LOWER, NDOF, UPPER
+from recon.mesh import decimate
+from recon.skeleton import DOF_NAMES, NDOF
 from recon.template import Template
 
-from .likelihood import to_lab
-from .render import ParticleRenderer, scale_image
-
-# default temporal-model noise per DOF (P0 = diag(sigma0^2)): mm for the root, radians otherwise
-DEFAULT_SIGMA0 = {
-    "root_tx": 40.0, "root_ty": 40.0, "root_tz": 20.0,
-    "root_rz": 0.10, "root_rx": 0.05, "root_ry": 0.05,
-    "neck_rx": 0.10, "neck_ry": 0.08, "neck_rz": 0.10,
-    "l_shoulder_ry": 0.20, "l_shoulder_rz": 0.25, "l_shoulder_rx": 0.20, "l_elbow": 0.25,
-    "r_shoulder_ry": 0.20, "r_shoulder_rz": 0.25, "r_shoulder_rx": 0.20, "r_elbow": 0.25,
-    "l_hip_rx": 0.20, "l_hip_ry": 0.08, "l_hip_rz": 0.10, "l_knee": 0.25,
-    "r_hip_rx": 0.20, "r_hip_ry": 0.08, "r_hip_rz": 0.10, "r_knee": 0.25,
-}
+from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
+from .energy import ParticleEnergy
+from .sampling import GradualSampler, SamplingConfig
+from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
 
 
 @dataclass
 class APFConfig:
+    """The tracker's settings; every field can be given in ``track run --config``."""
     particles: int = 200
     layers: int = 10
     alpha: float = 0.5                 # survival rate of every layer
@@ -58,10 +50,20 @@ class APFConfig:
     beta_last: float = 0.2
     blur_first: float = 2.0            # Gaussian blur sigma (px at the working level), first layer
     blur_last: float = 0.0
+    distance: str = "silhouette"       # gradual sampling's distance from the body: "silhouette" or "centroid"
+    sigma_px: float = 24.0             # silhouette distance kept at full weight (px)
+    min_block_pixels: int = 4          # floor per block the body touches
+    min_view_pixels: int = 600         # floor per view
     scale: float = 0.5                 # working image level (0.5: 328x245 for HumanEva's 656x490)
-    min_block_pixels: int = 2          # a block that keeps any weight is sampled at least this much
     chunk: int = 25                    # particles rendered at once (bounds memory)
-    render_faces: int = 3000           # the template is decimated to this many faces for rendering (0: as is)
+    render_faces: int = 0              # decimate the template to this many faces for rendering (0: as is)
+    covariance: str = "spread"         # "spread" (surviving particles' spread) or "schedule" (P_m = P_{m-1} alpha)
+    spread_factor: float = 0.7         # spread covariance: noise std = factor x particles' std
+    spread_floor: float = 0.05         # ... but at least this fraction of sigma0
+    partitions: str = "torso,legs,arms"  # layers after the first perturb one DOF group each, in turn ("": all DOFs)
+    propagate: bool = True             # the first layer resamples the last frame's particles
+    root_velocity: float = 0.7         # damped root velocity in the temporal model (0: none)
+    p0_scale: float = 1.0              # multiplies sigma0
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
@@ -71,46 +73,62 @@ class APFConfig:
             raise ValueError("alpha (survival rate) must be in (0, 1)")
         if not 0 < self.scale <= 1:
             raise ValueError("scale must be in (0, 1]")
-        unknown = set(self.sigma0) - set(DOF_NAMES)
-        if unknown:
-            raise ValueError(f"sigma0 names unknown DOFs: {sorted(unknown)}")
+        if self.covariance not in ("spread", "schedule"):
+            raise ValueError(f"covariance must be 'spread' or 'schedule', got {self.covariance!r}")
+        if not (self.spread_factor > 0 and self.spread_floor >= 0):
+            raise ValueError("spread_factor must be > 0 and spread_floor >= 0")
+        self.sampling().check()
+        self.temporal().check()
+        partition_masks(self.partitions)
+        sigma_vector(self.sigma0)
 
     def sigma_vector(self) -> np.ndarray:
-        return np.array([self.sigma0.get(n, 0.0) for n in DOF_NAMES], float)
+        return sigma_vector(self.sigma0)
+
+    def sampling(self) -> SamplingConfig:
+        return SamplingConfig(block=self.block, beta_first=self.beta_first, beta_last=self.beta_last,
+                              blur_first=self.blur_first, blur_last=self.blur_last, distance=self.distance,
+                              sigma_px=self.sigma_px, min_block=self.min_block_pixels, min_view=self.min_view_pixels)
+
+    def temporal(self) -> TemporalConfig:
+        return TemporalConfig(propagate=self.propagate, root_velocity=self.root_velocity, p0_scale=self.p0_scale)
 
     def schedule(self, m: int) -> tuple[float, float]:
-        """(beta_m, blur_m) of layer m (0-based)."""
-        t = m / max(self.layers - 1, 1)
-        beta = self.beta_first + (self.beta_last - self.beta_first) * t
-        blur = self.blur_first + (self.blur_last - self.blur_first) * t
+        """(beta_m, blur_m) of layer m (0-based); no blur without gradual sampling."""
+        beta, blur = self.sampling().schedule(m, self.layers)
         return beta, (blur if self.gradual else 0.0)
 
 
-def solve_lambda(energies: np.ndarray, alpha: float) -> float:
-    """lambda with alpha N sum w^2 = (sum w)^2, w = exp(-lambda (E - min E))."""
-    e = np.asarray(energies, float) - np.min(energies)
-    n = len(e)
-    if np.ptp(e) <= 0:
-        return 0.0
-
-    def f(lam):
-        lw = -lam * e
-        w = np.exp(lw - lw.max())
-        return w.sum() ** 2 / (n * (w * w).sum()) - alpha
-
-    hi = 1.0 / max(np.ptp(e), 1e-12)
-    while f(hi) > 0:
-        hi *= 2.0
-        if hi > 1e12:
-            return hi
-    return float(brentq(f, 0.0, hi, xtol=1e-12 * hi, rtol=1e-10))
+# DOF groups for partitioned annealing (Deutscher and Reid): the torso with the root and neck,
+# both legs, both arms
+_ROOT = ("root_tx", "root_ty", "root_tz", "root_rz", "root_rx", "root_ry")
+_NECK = ("neck_rx", "neck_ry", "neck_rz")
+_ARM = ("shoulder_ry", "shoulder_rz", "shoulder_rx", "elbow")
+_LEG = ("hip_rx", "hip_ry", "hip_rz", "knee")
+DOF_GROUPS = {
+    "root": _ROOT, "neck": _NECK, "torso": _ROOT + _NECK,
+    "larm": tuple(f"l_{d}" for d in _ARM), "rarm": tuple(f"r_{d}" for d in _ARM),
+    "lleg": tuple(f"l_{d}" for d in _LEG), "rleg": tuple(f"r_{d}" for d in _LEG),
+    "arms": tuple(f"{s}_{d}" for s in "lr" for d in _ARM), "legs": tuple(f"{s}_{d}" for s in "lr" for d in _LEG),
+    "limbs": tuple(f"{s}_{d}" for s in "lr" for d in _ARM + _LEG), "all": DOF_NAMES,
+}
 
 
-def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    w = np.asarray(weights, float)
-    c = np.cumsum(w / w.sum())
-    u = (rng.random() + np.arange(len(w))) / len(w)
-    return np.minimum(np.searchsorted(c, u), len(w) - 1)
+def partition_masks(spec: str) -> list[np.ndarray]:
+    """(25,) bool masks of the partitions in ``spec``: comma-separated, each a DOF group or groups
+    joined by ``+`` ("torso,legs,arms", "root,legs,arms+neck"; "" for none)."""
+    parts = [p.strip() for p in spec.split(",") if p.strip()]
+    names = [n.strip() for p in parts for n in p.split("+")]
+    unknown = [n for n in names if n not in DOF_GROUPS]
+    if unknown:
+        raise ValueError(f"unknown DOF group(s) {unknown} in partitions (use {sorted(DOF_GROUPS)})")
+    return [np.isin(DOF_NAMES, sum((DOF_GROUPS[n.strip()] for n in p.split("+")), ())) for p in parts]
+
+
+class FrameResult(NamedTuple):
+    pose: np.ndarray              # (25,) the estimate
+    particles: ParticleSet        # the last layer, for the next frame's temporal model
+    layers: list                  # per-layer diagnostics
 
 
 class Tracker:
@@ -121,145 +139,70 @@ class Tracker:
         self.config = config or APFConfig()
         self.config.check()
         if self.config.render_faces and len(template.faces) > self.config.render_faces:
-            from recon.generic import decimate
-
             template = decimate(template, self.config.render_faces)
         self.template = template
-        s = self.config.scale
-        self.cameras = [c.scaled(s) for c in cameras]
-        self.backgrounds = np.stack([scale_image(np.asarray(b), s) for b in backgrounds]).astype(np.float32)
-        self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds, backend=backend)
-        self.likelihood = likelihood
-        C, H, W = self.renderer.shape
-        b = self.config.block
-        self.by, self.bx = int(np.ceil(H / b)), int(np.ceil(W / b))
-        yy, xx = np.mgrid[0:H, 0:W]
-        self.block_of = ((yy // b) * self.bx + xx // b).ravel()                 # block id per pixel
-        self.block_pixels = [np.flatnonzero(self.block_of == k) for k in range(self.by * self.bx)]
-        self.block_centres = np.array([[(k % self.bx + 0.5) * b, (k // self.bx + 0.5) * b]
-                                       for k in range(self.by * self.bx)])
-        # sigma: the scattering radius of the T-pose template's projection, per view
-        rest = template.posed_vertices(template.skeleton.rest_pose())[0]
-        self.sigma_px = []
-        for cam in self.cameras:
-            uv = cam.project(rest)
-            self.sigma_px.append(float(np.sqrt(np.mean(np.sum((uv - uv.mean(0)) ** 2, axis=1)))))
+        self.energy = ParticleEnergy(template, cameras, backgrounds, likelihood, scale=self.config.scale,
+                                     chunk=self.config.chunk, backend=backend)
+        C, H, W = self.energy.shape
+        self.sampler = GradualSampler(self.config.sampling(), H, W, C)
 
-    # -- energies ----------------------------------------------------------------------
-    def _observe(self, images: np.ndarray, blur: float) -> np.ndarray:
-        obs = np.stack([scale_image(np.asarray(im), self.config.scale) for im in images]).astype(np.float32)
-        if blur > 0:
-            obs = np.stack([cv2.GaussianBlur(o, (0, 0), blur) for o in obs])
-        return obs
+    def _body_points(self, x: np.ndarray, rng: np.random.Generator, k: int = 16) -> list[np.ndarray]:
+        """Per view, projected vertices of up to ``k`` particles (where the bodies are)."""
+        pick = x if len(x) <= k else x[rng.choice(len(x), k, replace=False)]
+        uv = self.energy.project(pick)                                  # (k, C, V, 2)
+        return [uv[:, c] for c in range(uv.shape[1])]
 
-    def energies(self, poses: np.ndarray, obs: np.ndarray, pixels: list[np.ndarray], blur: float,
-                 obs_lab: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
-        """(P,) energies and, per view, the mean per-pixel Lab error over particles at ``pixels``."""
-        C = len(self.cameras)
-        P = len(poses)
-        _, H, W = self.renderer.shape
-        E = np.zeros((P, C))
-        err = [np.zeros(len(px)) for px in pixels]
-        yx = [np.divmod(px, W) for px in pixels]
-        for s in range(0, P, self.config.chunk):
-            r = self.renderer.render(poses[s:s + self.config.chunk], composite=blur > 0, uint8=True)
-            n = len(r.masks)
-            for c in range(C):
-                ys, xs = yx[c]
-                m = r.masks[:, c, ys, xs]                                   # (n, K)
-                if blur > 0:   # blur the composited view around the chosen pixels, then take them
-                    m3 = int(np.ceil(3 * blur)) + 1
-                    y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
-                    x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
-                    rgb = np.stack([cv2.GaussianBlur(v[y0:y1, x0:x1], (0, 0), blur)[ys - y0, xs - x0]
-                                    for v in r.images[:, c]]).astype(np.float32)
-                else:
-                    rgb = np.where(m[..., None], r.images[:, c, ys, xs], self.backgrounds[c][ys, xs][None])
-                lab = to_lab(rgb)
-                E[s:s + n, c] = self.likelihood.view_energy(c, lab, m, pixels[c])
-                err[c] += np.abs(lab - obs_lab[c][pixels[c]][None]).sum(2).sum(0)
-        return E.mean(1), [e / P for e in err]
-
-    def _all_pixels(self) -> list[np.ndarray]:
-        _, H, W = self.renderer.shape
-        return [np.arange(H * W) for _ in self.cameras]
-
-    def nep_pixels(self, err_blocks: list[np.ndarray] | None, beta: float, centres_px: list[np.ndarray],
-                   rng: np.random.Generator) -> list[np.ndarray]:
-        """Pixels per view for the next layer from eq. (4)-(5)."""
-        out = []
-        nb = self.by * self.bx
-        for c in range(len(self.cameras)):
-            if err_blocks is None:
-                ratio = np.ones(nb)
-            else:
-                e = err_blocks[c]
-                ratio = e / e.max() if e.max() > 0 else np.ones(nb)
-            eta = beta * ratio
-            Ni = np.array([len(p) for p in self.block_pixels], float)
-            dist = np.linalg.norm(self.block_centres - centres_px[c], axis=1)
-            sig = self.sigma_px[c]
-            # eq. (4) as printed: inside sigma the block keeps N_i eta; beyond it the Gaussian density
-            # 1/sqrt(2 pi sigma^2) exp(-d^2 / 2 sigma^2) (per pixel) scales it down
-            decay = np.where(dist < sig, 1.0, np.exp(-dist ** 2 / (2 * sig ** 2)) / np.sqrt(2 * np.pi * sig ** 2))
-            nep = Ni * eta * decay
-            k = np.where(nep >= 0.5, np.maximum(np.rint(nep), self.config.min_block_pixels), 0).astype(int)
-            k = np.minimum(k, Ni.astype(int))
-            chosen = [rng.choice(self.block_pixels[i], k[i], replace=False) for i in np.flatnonzero(k)]
-            out.append(np.sort(np.concatenate(chosen)) if chosen else np.arange(0))
-        return out
-
-    def _block_errors(self, pixels: list[np.ndarray], err: list[np.ndarray]) -> list[np.ndarray]:
-        nb = self.by * self.bx
-        out = []
-        for px, e in zip(pixels, err):
-            blk = self.block_of[px]
-            s = np.bincount(blk, weights=e, minlength=nb)
-            n = np.bincount(blk, minlength=nb)
-            out.append(np.where(n > 0, s / np.maximum(n, 1), 0.0))
-        return out
-
-    def _centres(self, pose: np.ndarray) -> list[np.ndarray]:
-        J = self.template.skeleton.joint_centres(pose[None])[0]
-        c3 = J.mean(0)
-        return [cam.project(c3) for cam in self.cameras]
-
-    # -- one frame ---------------------------------------------------------------------
-    def track_frame(self, images: np.ndarray, prev_pose: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, list[dict]]:
+    def _perturb(self, x: np.ndarray, w: np.ndarray, cov_scale: float, rng: np.random.Generator,
+                 layer: int) -> np.ndarray:
+        """Resample by ``w`` and diffuse the DOFs of the next layer's partition (all without partitions)."""
         cfg = self.config
-        sig = cfg.sigma_vector()
-        x = np.clip(prev_pose[None] + rng.normal(0, 1, (cfg.particles, NDOF)) * sig, LOWER, UPPER)
-        diags = []
-        err_blocks = None
-        centres = self._centres(prev_pose)
-        cov_scale = 1.0
-        cache: dict[float, tuple] = {}
-        for m in range(cfg.layers):
+        sig0 = cfg.sigma_vector() * cfg.p0_scale
+        if cfg.covariance == "schedule":
+            std = sig0 * np.sqrt(cov_scale)
+        else:
+            std = np.maximum(cfg.spread_factor * weighted_std(x, w), cfg.spread_floor * sig0)
+        parts = partition_masks(cfg.partitions)
+        if parts:
+            std = std * parts[(layer - 1) % len(parts)]
+        idx = systematic_resample(w, rng)
+        return reflect(x[idx] + rng.normal(0, 1, x.shape) * std)
+
+    def track_frame(self, images: np.ndarray, estimate: np.ndarray, rng: np.random.Generator, *,
+                    previous: ParticleSet | None = None, velocity: np.ndarray | None = None) -> FrameResult:
+        """Track one frame ``images (C, H, W, 3)`` from the last frame's ``estimate (25,)``."""
+        cfg = self.config
+        estimate = np.asarray(estimate, float)
+        if estimate.shape != (NDOF,):
+            raise ValueError(f"estimate must be ({NDOF},), got {estimate.shape}")
+        x = predict(cfg.particles, estimate, cfg.sigma_vector(), rng, previous=previous, velocity=velocity,
+                    config=cfg.temporal())
+        working = self.energy.working_images(images)
+        self.sampler.start_frame(rng)
+        levels: dict = {}
+        diags: list[dict] = []
+
+        def evaluate(m: int, x: np.ndarray) -> np.ndarray:
             t0 = time.perf_counter()
             beta, blur = cfg.schedule(m)
             key = round(blur, 3)
-            if key not in cache:
-                obs = self._observe(images, blur)
-                cache[key] = (obs, [to_lab(o).reshape(-1, 3) for o in obs])
-            obs, obs_lab = cache[key]
-            self.likelihood.set_frame(obs, self.backgrounds)
-            pixels = self.nep_pixels(err_blocks, beta, centres, rng) if cfg.gradual else self._all_pixels()
-            E, err = self.energies(x, obs, pixels, blur, obs_lab)
+            if key not in levels:
+                levels[key] = self.energy.level(working, blur)
+            pixels = self.sampler.pixels(beta, self._body_points(x, rng), rng) if cfg.gradual \
+                else self.energy.all_pixels()
+            res = self.energy(x, levels[key], pixels)
             if cfg.gradual:
-                err_blocks = self._block_errors(pixels, err)
-            lam = solve_lambda(E, cfg.alpha)
-            lw = -lam * (E - E.min())
-            w = np.exp(lw - lw.max())
-            survival = float(w.sum() ** 2 / (len(w) * (w * w).sum()))
-            est = (w[:, None] * x).sum(0) / w.sum()
-            centres = self._centres(est)
-            diags.append({"layer": m + 1, "lambda": lam, "survival": survival, "energy_min": float(E.min()),
-                          "energy_mean": float(E.mean()), "beta": beta, "blur_px": blur,
+                self.sampler.update(pixels, res.pixel_errors)
+            diags.append({"layer": m + 1, "energy_min": float(res.energies.min()),
+                          "energy_mean": float(res.energies.mean()), "beta": beta, "blur_px": blur,
                           "pixels_per_view": float(np.mean([len(p) for p in pixels])),
                           "seconds": round(time.perf_counter() - t0, 4)})
-            if m == cfg.layers - 1:
-                return np.clip(est, LOWER, UPPER), diags
-            idx = systematic_resample(w, rng)
-            cov_scale *= cfg.alpha                      # P_m = P_{m-1} alpha_m
-            x = np.clip(x[idx] + rng.normal(0, 1, x.shape) * sig * np.sqrt(cov_scale), LOWER, UPPER)
-        raise AssertionError("unreachable")
+            return res.energies
+
+        def perturb(m: int, x: np.ndarray, w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+            return self._perturb(x, w, cfg.alpha ** (m + 1), rng, m + 1)     # P_m = P_{m-1} alpha_m
+
+        x, last, history = anneal_layers(x, evaluate, perturb, layers=cfg.layers, alpha=cfg.alpha, rng=rng)
+        for d, layer in zip(diags, history, strict=True):
+            d.update({"lambda": layer.lam, "survival": layer.survival})
+        est = reflect(weighted_mean(x, last.weights))
+        return FrameResult(est, ParticleSet(x, last.weights), diags)

@@ -20,7 +20,7 @@ from recon.skeleton import JOINTS
 from recon.template import Template, load
 
 from .overview import draw_skeleton, mosaic
-from .run import load_frames
+from .records import load_frames
 from .sequence import Sequence
 
 

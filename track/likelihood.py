@@ -1,15 +1,19 @@
 """Likelihoods: the energy of each particle given one frame, behind one interface.
 
-Each likelihood has ``set_frame(observed (C, H, W, 3) RGB, backgrounds)`` and
-``view_energy(c, syn_lab (P, K, 3), syn_mask (P, K), pixels (K,))`` -> (P,) energies of view ``c``,
-lower is better, where ``pixels`` are the flat indices evaluated (all of them, or gradual
-sampling's choice) and ``syn_*`` the synthesised CIELab colours and silhouette there.
+A likelihood is built once per frame and image level from an ``Observation`` (the observed
+images, their CIELab and the mean backgrounds at that level): ``likelihood.frame(obs)`` returns
+an object whose ``view_energy(c, syn_lab (P, K, 3), syn_mask (P, K), pixels (K,))`` gives the
+``(P,)`` energies of view ``c`` (lower is better); ``pixels`` are the flat indices evaluated
+(all of them, or gradual sampling's choice) and ``syn_*`` the synthesised CIELab colours and
+silhouette there.
 
 * ``MutualInformation`` — the paper's eq. (3): per CIELab channel, the mutual information between
-  observed and synthesised pixels, densities by a Parzen window. The kernel density is computed
-  as a joint histogram smoothed by a Gaussian (binned Parzen estimation; ``mi_parzen_reference``
-  is the exact Parzen estimate it is tested against). Energy = mean over views of
-  1 / (kL I_L + ka I_a + kb I_b).
+  observed and synthesised pixels with Parzen-window densities whose Gaussian kernels have fixed
+  widths in Lab units (``sigma_lab``: L, a, b). The densities are evaluated on a grid over each
+  side's own range (the observed image's, and the template's colours with the background's for
+  the synthesised side), two grid steps per kernel width, samples spread onto the grid by linear
+  interpolation and the grid smoothed by the kernel (binned Parzen estimation, tested against the
+  exact Parzen estimate ``mi_parzen_reference``). Energy = 1 / (kL I_L + ka I_a + kb I_b).
 * ``SilhouetteOverlap`` — the HumanEva baseline's two-way silhouette energy: observed silhouette by
   background subtraction, energy per view 0.5 (|S_o \\ S_m| / |S_o| + |S_m \\ S_o| / |S_m|).
 
@@ -17,150 +21,177 @@ sampling's choice) and ``syn_*`` the synthesised CIELab colours and silhouette t
 """
 from __future__ import annotations
 
+from typing import NamedTuple
 
-import cv2
+import numba as nb
 import numpy as np
 
-# CIELab ranges of OpenCV's float conversion: L 0..100, a and b about -127..127
-_LAB_LO = np.array([0.0, -110.0, -110.0])
-_LAB_HI = np.array([100.0, 110.0, 110.0])
+from recon.colour import rgb_to_lab
 
 
-def to_lab(rgb: np.ndarray) -> np.ndarray:
-    """RGB 0..255 (..., 3) -> CIELab (..., 3) float32."""
-    a = np.asarray(rgb, np.float32)
-    shp = a.shape
-    return cv2.cvtColor((a.reshape(-1, 1, 3) / 255.0).astype(np.float32), cv2.COLOR_RGB2Lab).reshape(shp)
+class Observation(NamedTuple):
+    """One frame at one image level (``C`` views of ``H x W``)."""
+    rgb: np.ndarray             # (C, H, W, 3) float32 observed RGB 0..255
+    lab: np.ndarray             # (C, H*W, 3) float32 observed CIELab
+    background: np.ndarray      # (C, H, W, 3) float32 mean background RGB
+    background_lab: np.ndarray  # (C, H*W, 3) float32
 
 
-_LUT_SIZE = 4096
+def observation(rgb: np.ndarray, background: np.ndarray) -> Observation:
+    """An ``Observation`` of images ``(C, H, W, 3)`` over backgrounds of the same shape."""
+    rgb = np.asarray(rgb, np.float32)
+    background = np.asarray(background, np.float32)
+    if rgb.ndim != 4 or rgb.shape[-1] != 3 or rgb.shape != background.shape:
+        raise ValueError(f"images {rgb.shape} and backgrounds {background.shape} must both be (C, H, W, 3)")
+    C = len(rgb)
+    return Observation(rgb, rgb_to_lab(rgb).reshape(C, -1, 3), background, rgb_to_lab(background).reshape(C, -1, 3))
 
 
-def quantise(lab: np.ndarray, bins: int, edges: np.ndarray | None = None) -> np.ndarray:
-    """Bin indices (..., 3): uniform bins over the Lab range, or ``edges`` (3, bins + 1) per channel
-    (looked up through a fine table of the Lab range, ~0.03 units a step: no search per value)."""
-    lab = np.asarray(lab)
-    fine = np.clip(((lab - _LAB_LO) / (_LAB_HI - _LAB_LO) * _LUT_SIZE).astype(np.int32), 0, _LUT_SIZE - 1)
-    if edges is None:
-        return (fine * bins // _LUT_SIZE).astype(np.int32)
-    lut = bin_table(edges, bins)
-    return np.take_along_axis(lut, fine.reshape(-1, 3).T, axis=1).T.reshape(lab.shape)
+# --- binned Parzen mutual information -------------------------------------------------------
+class Grid(NamedTuple):
+    """A density grid per channel: ``lo (3,)``, step ``h (3,)`` and ``n (3,)`` points."""
+    lo: np.ndarray
+    h: np.ndarray
+    n: np.ndarray
 
 
-def bin_table(edges: np.ndarray, bins: int) -> np.ndarray:
-    """(3, _LUT_SIZE) bin of each fine step of the Lab range, for ``edges`` (3, bins + 1)."""
-    key = (edges.tobytes(), bins)
-    hit = _lut_cache.get(key)
-    if hit is None:
-        centres = _LAB_LO[:, None] + (np.arange(_LUT_SIZE)[None] + 0.5) / _LUT_SIZE * (_LAB_HI - _LAB_LO)[:, None]
-        hit = np.stack([np.clip(np.searchsorted(edges[ch], centres[ch], side="right") - 1, 0, bins - 1)
-                        for ch in range(3)]).astype(np.int32)
-        if len(_lut_cache) > 256:
-            _lut_cache.clear()
-        _lut_cache[key] = hit
-    return hit
+def make_grid(lo, hi, sigma, *, steps_per_sigma: float = 2.0, max_points: int = 40) -> Grid:
+    """Grid over ``[lo, hi] (3,)`` per channel with ``steps_per_sigma`` points per kernel width
+    ``sigma (3,)`` (fewer when that would exceed ``max_points``), plus 3 sigma either side."""
+    lo, hi, sigma = (np.asarray(v, float) for v in (lo, hi, sigma))
+    lo, hi = lo - 3 * sigma, hi + 3 * sigma
+    h = np.maximum(sigma / steps_per_sigma, (hi - lo) / (max_points - 1))
+    n = (np.floor((hi - lo) / h) + 2).astype(np.int64)
+    return Grid(lo, h, n)
 
 
-_lut_cache: dict = {}
+def _kernels(sigma: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian kernels per channel on the grid (3, 2R+1) and their radii (3,)."""
+    s = np.asarray(sigma, float) / np.asarray(h, float)                  # sigma in grid steps
+    R = np.maximum(1, np.ceil(3 * s)).astype(np.int64)
+    k = np.zeros((3, 2 * R.max() + 1))
+    for ch in range(3):
+        x = np.arange(-R[ch], R[ch] + 1)
+        g = np.exp(-0.5 * (x / s[ch]) ** 2)
+        k[ch, R.max() - R[ch]:R.max() + R[ch] + 1] = g / g.sum()
+    return k, R
 
 
-def equal_count_edges(lab: np.ndarray, bins: int) -> np.ndarray:
-    """(3, bins + 1) edges holding equal numbers of the samples ``lab`` (N, 3) per bin.
-
-    Binning by rank makes the estimate invariant to any increasing change of the values (a gain,
-    an offset, a tone curve), as mutual information itself is."""
-    q = np.linspace(0, 1, bins + 1)
-    e = np.quantile(np.asarray(lab, np.float64), q, axis=0).T.copy()
-    e[:, 0], e[:, -1] = -np.inf, np.inf
-    return e
-
-
-_mi_kernel = None
+@nb.njit(cache=True, inline="always")
+def _spread(x, lo, h, n):
+    """Grid cell ``i`` and the weight ``1 - f`` of cell ``i`` (cell ``i + 1`` gets ``f``)."""
+    t = (x - lo) / h
+    if t < 0.0:
+        t = 0.0
+    if t > n - 1.000001:
+        t = n - 1.000001
+    i = int(t)
+    return i, t - i
 
 
-def _kernel():
-    global _mi_kernel
-    if _mi_kernel is not None:
-        return _mi_kernel
-    import numba as nb
+@nb.njit(cache=True)
+def _smooth(src, dst, kernel, R, axis, n0, n1):
+    """dst[:n0, :n1] = src convolved with ``kernel`` (centre at R) along ``axis``, zero outside."""
+    C = (kernel.shape[0] - 1) // 2
+    for i in range(n0):
+        for j in range(n1):
+            dst[i, j] = 0.0
+    for i in range(n0):
+        for j in range(n1):
+            v = src[i, j]
+            if v == 0.0:
+                continue
+            for d in range(-R, R + 1):
+                w = v * kernel[C + d]
+                if axis == 0:
+                    if 0 <= i + d < n0:
+                        dst[i + d, j] += w
+                elif 0 <= j + d < n1:
+                    dst[i, j + d] += w
 
-    @nb.njit(cache=True)
-    def smooth_axis(src, dst, kernel, axis):
-        """dst = src convolved with ``kernel`` along ``axis`` (0 or 1), zero outside."""
-        n = src.shape[0]
-        R = kernel.shape[0] // 2
-        dst[:, :] = 0.0
-        for i in range(n):
-            for j in range(n):
-                v = src[i, j]
-                if v == 0.0:
+
+@nb.njit(parallel=True, cache=True)
+def _mi_kernel(obs, syn, lo_o, h_o, n_o, lo_s, h_s, n_s, k_o, R_o, k_s, R_s, out):
+    """obs (K, 3), syn (P, K, 3) Lab -> out (P, 3) MI in nats per channel (binned Parzen)."""
+    P, K = syn.shape[0], syn.shape[1]
+    G0, G1 = n_o.max(), n_s.max()
+    for p in nb.prange(P):
+        hst = np.zeros((G0, G1))
+        tmp = np.zeros((G0, G1))
+        for ch in range(3):
+            a, b = n_o[ch], n_s[ch]
+            for i in range(a):
+                for j in range(b):
+                    hst[i, j] = 0.0
+            for k in range(K):
+                i, fi = _spread(obs[k, ch], lo_o[ch], h_o[ch], a)
+                j, fj = _spread(syn[p, k, ch], lo_s[ch], h_s[ch], b)
+                hst[i, j] += (1.0 - fi) * (1.0 - fj)
+                hst[i + 1, j] += fi * (1.0 - fj)
+                hst[i, j + 1] += (1.0 - fi) * fj
+                hst[i + 1, j + 1] += fi * fj
+            _smooth(hst, tmp, k_o[ch], R_o[ch], 0, a, b)
+            _smooth(tmp, hst, k_s[ch], R_s[ch], 1, a, b)
+            total = 0.0
+            for i in range(a):
+                for j in range(b):
+                    total += hst[i, j]
+            if total <= 0.0:
+                out[p, ch] = 0.0
+                continue
+            pa = np.zeros(a)
+            pb = np.zeros(b)
+            for i in range(a):
+                for j in range(b):
+                    pa[i] += hst[i, j]
+                    pb[j] += hst[i, j]
+            mi = 0.0
+            for i in range(a):
+                if pa[i] <= 0.0:
                     continue
-                for d in range(-R, R + 1):
-                    if axis == 0:
-                        if 0 <= i + d < n:
-                            dst[i + d, j] += v * kernel[d + R]
-                    elif 0 <= j + d < n:
-                        dst[i, j + d] += v * kernel[d + R]
-
-    @nb.njit(parallel=True, cache=True)
-    def mi_batch(qo, qs, bins, kernel, out):
-        """qo (K, 3) observed bins, qs (P, K, 3) synthesised bins -> out (P, 3) MI in nats."""
-        P, K = qs.shape[0], qs.shape[1]
-        for p in nb.prange(P):
-            h = np.zeros((bins, bins))
-            t = np.zeros((bins, bins))
-            for ch in range(3):
-                h[:, :] = 0.0
-                for k in range(K):
-                    h[qo[k, ch], qs[p, k, ch]] += 1.0
-                # separable Gaussian smoothing of the joint histogram = binned Parzen window
-                smooth_axis(h, t, kernel, 0)
-                smooth_axis(t, h, kernel, 1)
-                total = h.sum()
-                if total <= 0:
-                    out[p, ch] = 0.0
-                    continue
-                pa = h.sum(axis=1) / total
-                pb = h.sum(axis=0) / total
-                mi = 0.0
-                for i in range(bins):
-                    if pa[i] <= 0:
-                        continue
-                    for j in range(bins):
-                        pij = h[i, j] / total
-                        if pij > 1e-12 and pb[j] > 0:
-                            mi += pij * np.log(pij / (pa[i] * pb[j]))
-                out[p, ch] = mi
-
-    _mi_kernel = mi_batch
-    return mi_batch
+                for j in range(b):
+                    v = hst[i, j]
+                    if v > 1e-12 * total:
+                        mi += v * np.log(v * total / (pa[i] * pb[j]))
+            out[p, ch] = mi / total
 
 
-def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, bins: int = 32,
-                       sigma_bins: float = 1.0, edges_obs=None, edges_syn=None) -> np.ndarray:
-    """MI per channel: observed (K, 3) Lab, synthesised (P, K, 3) Lab -> (P, 3) nats.
+def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma_lab, grid_obs: Grid,
+                       grid_syn: Grid) -> np.ndarray:
+    """Parzen MI per channel (nats): observed ``(K, 3)`` and synthesised ``(P, K, 3)`` Lab -> ``(P, 3)``.
 
-    ``edges_*`` (3, bins + 1) give each side's bins (default uniform over the Lab range)."""
-    qo = quantise(np.asarray(observed_lab), bins, edges_obs)
-    qs = quantise(np.asarray(synth_lab), bins, edges_syn)
-    R = max(1, int(np.ceil(3 * sigma_bins)))
-    x = np.arange(-R, R + 1)
-    kernel = np.exp(-0.5 * (x / sigma_bins) ** 2)
-    kernel /= kernel.sum()
-    out = np.zeros((qs.shape[0], 3))
-    _kernel()(np.ascontiguousarray(qo), np.ascontiguousarray(qs), bins, kernel, out)
+    ``sigma_lab (3,)`` kernel widths (Lab units); ``grid_*`` the density grids of each side
+    (``make_grid``); values outside a grid count at its edge."""
+    o = np.ascontiguousarray(observed_lab, np.float32)
+    s = np.ascontiguousarray(synth_lab, np.float32)
+    if o.ndim != 2 or o.shape[1] != 3 or s.ndim != 3 or s.shape[1:] != o.shape:
+        raise ValueError(f"observed must be (K, 3) and synthesised (P, K, 3), got {o.shape} and {s.shape}")
+    if not (np.isfinite(o).all() and np.isfinite(s).all()):
+        raise ValueError("Lab values must be finite")
+    sig = np.asarray(sigma_lab, float)
+    if sig.shape != (3,) or np.any(sig <= 0):
+        raise ValueError(f"sigma_lab must be 3 positive widths, got {sigma_lab}")
+    k_o, R_o = _kernels(sig, grid_obs.h)
+    k_s, R_s = _kernels(sig, grid_syn.h)
+    out = np.zeros((s.shape[0], 3))
+    if o.shape[0] == 0:
+        return out
+    _mi_kernel(o, s, grid_obs.lo, grid_obs.h, grid_obs.n, grid_syn.lo, grid_syn.h, grid_syn.n,
+               k_o, R_o, k_s, R_s, out)
     return out
 
 
-def mi_parzen_reference(a: np.ndarray, b: np.ndarray, *, sigma: float, grid: int = 64) -> float:
-    """Exact Parzen-window MI of two 1-D samples (N,) with Gaussian kernels of std ``sigma``,
-    the densities evaluated on a ``grid`` x ``grid`` lattice over the data range (slow; for tests)."""
+def mi_parzen_reference(a: np.ndarray, b: np.ndarray, *, sigma_a: float, sigma_b: float | None = None,
+                        grid: int = 160) -> float:
+    """Exact Parzen-window MI (nats) of two 1-D samples ``(N,)``, Gaussian kernels of widths
+    ``sigma_a``, ``sigma_b``, the densities integrated on a fine ``grid x grid`` lattice (slow; tests)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    ga = np.linspace(a.min() - 3 * sigma, a.max() + 3 * sigma, grid)
-    gb = np.linspace(b.min() - 3 * sigma, b.max() + 3 * sigma, grid)
-    ka = np.exp(-0.5 * ((ga[:, None] - a[None]) / sigma) ** 2)     # (G, N)
-    kb = np.exp(-0.5 * ((gb[:, None] - b[None]) / sigma) ** 2)
-    joint = ka @ kb.T                                               # (G, G): sum_i k(a - a_i) k(b - b_i)
+    sigma_b = sigma_a if sigma_b is None else sigma_b
+    ga = np.linspace(a.min() - 4 * sigma_a, a.max() + 4 * sigma_a, grid)
+    gb = np.linspace(b.min() - 4 * sigma_b, b.max() + 4 * sigma_b, grid)
+    ka = np.exp(-0.5 * ((ga[:, None] - a[None]) / sigma_a) ** 2)     # (G, N)
+    kb = np.exp(-0.5 * ((gb[:, None] - b[None]) / sigma_b) ** 2)
+    joint = ka @ kb.T                                               # sum_i k(a - a_i) k(b - b_i)
     joint /= joint.sum()
     pa, pb = joint.sum(1), joint.sum(0)
     nz = joint > 1e-15
@@ -168,58 +199,94 @@ def mi_parzen_reference(a: np.ndarray, b: np.ndarray, *, sigma: float, grid: int
 
 
 class MutualInformation:
+    """The paper's MI energy; ``kL, ka, kb`` weigh the channels, ``sigma_lab`` the kernel widths."""
     name = "mi"
 
-    def __init__(self, *, kL: float = 0.1, ka: float = 1.0, kb: float = 1.0, bins: int = 32, sigma_bins: float = 1.0):
+    def __init__(self, *, kL: float = 0.1, ka: float = 1.0, kb: float = 1.0, sigma_lab=(6.0, 3.0, 3.0),
+                 template_lab: np.ndarray | None = None, max_points: int = 40):
         self.k = np.array([kL, ka, kb], float)
-        if np.any(self.k < 0) or self.k.sum() <= 0:
+        if self.k.shape != (3,) or np.any(self.k < 0) or self.k.sum() <= 0:
             raise ValueError("kL, ka, kb must be non-negative and not all zero")
-        self.bins, self.sigma_bins = bins, sigma_bins
-        self._obs: list[np.ndarray] = []
+        self.sigma_lab = np.asarray(sigma_lab, float)
+        if self.sigma_lab.shape != (3,) or np.any(self.sigma_lab <= 0):
+            raise ValueError(f"sigma_lab must be 3 positive Lab widths, got {sigma_lab}")
+        self.template_lab = None if template_lab is None else np.asarray(template_lab, float).reshape(-1, 3)
+        self.max_points = max_points
 
-    def set_frame(self, observed: np.ndarray, backgrounds: np.ndarray) -> None:
-        """observed (C, H, W, 3) RGB of this frame at the working level.
+    def with_template(self, template_lab: np.ndarray) -> "MutualInformation":
+        """The same likelihood, its synthesised grid spanning the template's colours ``(V, 3)`` Lab."""
+        k = self.k
+        return MutualInformation(kL=k[0], ka=k[1], kb=k[2], sigma_lab=self.sigma_lab, template_lab=template_lab,
+                                 max_points=self.max_points)
 
-        Bins hold equal numbers of pixels: the observed image's own distribution for the observed
-        side, the background's for the synthesised side (the same for every particle)."""
-        self._obs = [to_lab(o).reshape(-1, 3) for o in observed]
-        self._edges_obs = [equal_count_edges(o[::7], self.bins) for o in self._obs]
-        key = id(backgrounds)
-        if getattr(self, "_bg_key", None) != key:
-            self._edges_syn = [equal_count_edges(to_lab(b).reshape(-1, 3)[::7], self.bins) for b in backgrounds]
-            self._bg_key = key
+    def frame(self, obs: Observation) -> "_MIFrame":
+        return _MIFrame(self, obs)
+
+
+class _MIFrame:
+    def __init__(self, mi: MutualInformation, obs: Observation):
+        self.mi, self.obs = mi, obs
+        self.grid_obs, self.grid_syn = [], []
+        for c in range(len(obs.lab)):
+            o = obs.lab[c][::3]
+            self.grid_obs.append(make_grid(np.quantile(o, 0.002, axis=0), np.quantile(o, 0.998, axis=0),
+                                           mi.sigma_lab, max_points=mi.max_points))
+            s = obs.background_lab[c][::3]
+            lo, hi = s.min(0), s.max(0)
+            if mi.template_lab is not None:
+                lo, hi = np.minimum(lo, mi.template_lab.min(0)), np.maximum(hi, mi.template_lab.max(0))
+            self.grid_syn.append(make_grid(lo, hi, mi.sigma_lab, max_points=mi.max_points))
+
+    def view_mi(self, c: int, syn_lab: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        """(P, 3) MI per channel of view ``c``."""
+        return mutual_information(self.obs.lab[c][pixels], syn_lab, sigma_lab=self.mi.sigma_lab,
+                                  grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
 
     def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
         """(P,) 1 / (kL I_L + ka I_a + kb I_b) of view ``c``."""
-        I = mutual_information(self._obs[c][pixels], syn_lab, bins=self.bins, sigma_bins=self.sigma_bins,
-                               edges_obs=self._edges_obs[c], edges_syn=self._edges_syn[c])
-        return 1.0 / np.maximum(I @ self.k, 1e-6)
+        return 1.0 / np.maximum(self.view_mi(c, syn_lab, pixels) @ self.mi.k, 1e-6)
 
 
 class SilhouetteOverlap:
+    """The two-way silhouette energy against background subtraction (``threshold`` Delta E)."""
     name = "silhouette"
 
     def __init__(self, *, threshold: float = 14.0):
+        if not threshold > 0:
+            raise ValueError("threshold must be > 0")
         self.threshold = threshold
-        self._sil: list[np.ndarray] = []
 
-    def set_frame(self, observed: np.ndarray, backgrounds: np.ndarray) -> None:
+    def with_template(self, template_lab: np.ndarray) -> "SilhouetteOverlap":
+        return self
+
+    def frame(self, obs: Observation) -> "_SilhouetteFrame":
         from recon.silhouette import subtract_background
 
-        self._sil = [subtract_background(o, b, threshold=self.threshold, min_area_frac=0.0002).ravel()
-                     for o, b in zip(np.asarray(observed, np.uint8), np.asarray(backgrounds, np.uint8))]
+        sil = [subtract_background(o, b, threshold=self.threshold, min_area_frac=0.0002).ravel()
+               for o, b in zip(obs.rgb, obs.background, strict=True)]
+        return _SilhouetteFrame(sil)
+
+
+class _SilhouetteFrame:
+    def __init__(self, sil: list[np.ndarray]):
+        self.sil = sil
+
+    def terms(self, c: int, syn_mask: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(miss, extra), each (P,): the observed silhouette's share the model misses, and the
+        model's share outside the observed silhouette."""
+        m = np.asarray(syn_mask, bool)
+        o = self.sil[c][pixels]
+        miss = (o[None] & ~m).sum(1) / max(o.sum(), 1)
+        extra = (m & ~o[None]).sum(1) / np.maximum(m.sum(1), 1)
+        return miss, extra
 
     def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-        m = syn_mask
-        o = self._sil[c][pixels]
-        so = max(o.sum(), 1)
-        sm = np.maximum(m.sum(1), 1)
-        miss = (o[None] & ~m).sum(1) / so
-        extra = (m & ~o[None]).sum(1) / sm
+        miss, extra = self.terms(c, syn_mask, pixels)
         return 0.5 * (miss + extra)
 
 
 def make_likelihood(name: str, **kw):
+    """``"mi"`` or ``"silhouette"`` with its keyword settings; ValueError for another name."""
     if name == "mi":
         return MutualInformation(**kw)
     if name == "silhouette":

@@ -82,9 +82,9 @@ class ParticleRenderer:
         return Rendered(r.image.reshape(P, C, H, W, 3), r.mask.reshape(P, C, H, W))
 
     def _render_gl(self, V: np.ndarray) -> Rendered:
-        import os
+        from .gl import ensure_gl_platform, vertex_colour_scale
 
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+        ensure_gl_platform()
         import pyrender
 
         C, H, W = self.shape
@@ -92,8 +92,6 @@ class ParticleRenderer:
             self._gl = pyrender.OffscreenRenderer(W, H)
         out = np.zeros((len(V), C, H, W, 3), np.float32)
         masks = np.zeros((len(V), C, H, W), bool)
-        from .synth import vertex_colour_scale
-
         scale = vertex_colour_scale(pyrender)
         for p in range(len(V)):
             mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0)

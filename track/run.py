@@ -32,6 +32,7 @@ from recon.template import Template
 from . import bvh, posefile
 from .apf import APFConfig, Tracker
 from .likelihood import make_likelihood
+from .records import load_frames, read_particles, read_record, record_path, write_record
 from .sequence import Sequence
 
 
@@ -56,9 +57,42 @@ def settings_digest(d: dict) -> str:
     return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def ground_truth_poses(seq: Sequence, template: Template) -> np.ndarray | None:
+    """(F, 25) the template's poses that best fit the sequence's ground-truth joints, or None."""
+    from .motion import fit_poses
+
+    if seq.gt_joints is None:
+        return None
+    return fit_poses(template.skeleton, seq.gt_joints)[0]
+
+
+def diagnose(tracker: Tracker, images: np.ndarray, poses: dict[str, np.ndarray], gt_joints: np.ndarray | None,
+             skeleton) -> dict:
+    """Full-image energies (every pixel, no blur, at the working level) of named poses (25,), each
+    pose's mean and per-joint errors (mm) when ``gt_joints (15, 3)`` is given, and
+    ``search_failure``: the estimate's energy above the ground truth's (the search, not the
+    likelihood, is at fault)."""
+    level = tracker.energy.level(tracker.energy.working_images(images), 0.0)
+    names = list(poses)
+    E = tracker.energy.full(np.stack([poses[n] for n in names]), level).energies
+    out = {"energy": {n: float(e) for n, e in zip(names, E, strict=True)}}
+    if gt_joints is not None:
+        err = {n: np.linalg.norm(skeleton.joint_centres(poses[n][None])[0] - gt_joints, axis=1) for n in names}
+        out["mean_mm"] = {n: float(e.mean()) for n, e in err.items()}
+        out["joint_mm"] = {n: [round(float(v), 1) for v in e] for n, e in err.items()}
+    if "estimate" in poses and "truth" in poses:
+        out["search_failure"] = bool(out["energy"]["estimate"] > out["energy"]["truth"])
+    return out
+
+
 def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig, likelihood: str = "mi",
         seed: int = 0, frames: range | None = None, cameras: list[str] | None = None, init: str | None = None,
-        resume: bool = False, progress: bool = True, template_path: str | None = None) -> dict:
+        resume: bool = False, progress: bool = True, template_path: str | None = None,
+        diagnostics: bool = True) -> dict:
+    """Track ``frames`` of ``seq`` into ``out`` (see the module docstring); returns a summary.
+
+    ``diagnostics``: when the sequence has ground truth, each frame's record also gets
+    ``diagnose``'s full-image energies of the estimate, the truth and the prediction."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -66,7 +100,8 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     cam_idx = list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
     settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
-                "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config)}
+                "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config),
+                "diagnostics": diagnostics, "state": 2}
     digest = settings_digest(settings)
     state = out / "run.json"
     if out.exists() and any(out.iterdir()):
@@ -80,15 +115,21 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     cams = [seq.cameras[i] for i in cam_idx]
     bgs = np.stack([seq.background(i) for i in cam_idx])
     tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
+    gt_poses = ground_truth_poses(seq, template) if diagnostics else None
     pose = initial_pose(seq, template, init)
-    done = 0
+    last, velocity, previous = None, None, None
+    done, failures = 0, 0
     bar = tqdm(list(frames), desc="track", unit="frame", disable=not progress)
     t_run = time.perf_counter()
     for f in bar:
-        path = out / "frames" / f"{f:06d}.json"
+        path = record_path(out, f)
         if path.is_file():
-            rec = json.loads(path.read_text())
+            rec = read_record(path)
+            velocity = None if last is None or rec.get("skipped") else np.array(rec["pose"]) - last
             pose = np.array(rec["pose"])
+            last = None if rec.get("skipped") else pose
+            previous = read_particles(out, f)
+            failures += bool(rec.get("diagnostics", {}).get("search_failure"))
             continue
         rng = np.random.default_rng([seed, f])
         t0 = time.perf_counter()
@@ -96,22 +137,27 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             images = np.stack([seq.image(i, f) for i in cam_idx])
         except InputError as e:  # one unreadable frame: say so, mark it, keep the last pose, go on
             warnings.warn(f"frame {f} skipped: {e}")
-            write_text(path, json.dumps({"frame": f, "skipped": str(e), "pose": pose.tolist()}))
+            write_record(out, {"frame": f, "skipped": str(e), "pose": pose.tolist()})
+            last, velocity, previous = None, None, None
             continue
-        pose, diags = tracker.track_frame(images, pose, rng)
+        predicted = pose.copy()
+        res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity)
+        velocity = None if last is None else res.pose - pose
+        last, pose, previous = res.pose, res.pose, res.particles
         J = template.skeleton.joint_centres(pose[None])[0]
-        rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": diags,
+        rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
                "seconds": round(time.perf_counter() - t0, 3)}
-        write_text(path, json.dumps(rec))
+        if gt_poses is not None and f < len(gt_poses):
+            rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
+                                          seq.gt_joints[f], template.skeleton)
+            failures += rec["diagnostics"]["search_failure"]
+        write_record(out, rec, res.particles)
         done += 1
         write_outputs(out, template, seq.fps)
         bar.set_postfix(s_per_frame=f"{rec['seconds']:.1f}")
     write_outputs(out, template, seq.fps)
-    return {"frames_tracked": done, "seconds": round(time.perf_counter() - t_run, 2)}
-
-
-def load_frames(out: Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted((Path(out) / "frames").glob("*.json"))]
+    return {"frames_tracked": done, "seconds": round(time.perf_counter() - t_run, 2),
+            **({"search_failures": failures} if gt_poses is not None else {})}
 
 
 def write_outputs(out: Path, template: Template, fps: float) -> None:

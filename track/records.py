@@ -1,0 +1,74 @@
+"""Per-frame records of a tracking run: ``<out>/frames/NNNNNN.json`` (+ ``NNNNNN.npz``).
+
+A record holds the frame's pose, joint centres, per-layer diagnostics and seconds (or ``skipped``
+with the reason); its presence marks the frame as done (the resume state). Beside it,
+``NNNNNN.npz`` keeps the last annealing layer's particles and weights, which the next frame's
+temporal model resamples, so that a resumed run continues exactly. Both are written atomically,
+the particles first. Only names of six digits count: temporary files of an interrupted write
+(``.NNNNNN.xxxx.json``) are never read as frames.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from recon.errors import InputError
+from recon.fileio import atomic_path, write_text
+
+from .temporal import ParticleSet
+
+_NAME = re.compile(r"^(\d{6})\.json$")
+
+
+def frames_dir(out: str | Path) -> Path:
+    return Path(out) / "frames"
+
+
+def record_path(out: str | Path, frame: int) -> Path:
+    return frames_dir(out) / f"{frame:06d}.json"
+
+
+def read_record(path: Path) -> dict:
+    try:
+        rec = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(path, f"frame record cannot be read ({e}); delete it to track the frame again") from None
+    if not isinstance(rec, dict) or "frame" not in rec or "pose" not in rec:
+        raise InputError(path, "not a frame record (no frame or pose)")
+    return rec
+
+
+def load_frames(out: str | Path) -> list[dict]:
+    """Every finished frame's record, in frame order."""
+    d = frames_dir(out)
+    if not d.is_dir():
+        return []
+    names = sorted(p.name for p in d.iterdir() if _NAME.match(p.name))
+    return [read_record(d / n) for n in names]
+
+
+def write_record(out: str | Path, rec: dict, particles: ParticleSet | None = None) -> None:
+    """Write frame ``rec["frame"]``'s particles (if any) and then its record, atomically."""
+    f = int(rec["frame"])
+    if particles is not None:
+        path = frames_dir(out) / f"{f:06d}.npz"
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, particles=np.asarray(particles.particles, np.float64),
+                         weights=np.asarray(particles.weights, np.float64))
+    write_text(record_path(out, f), json.dumps(rec))
+
+
+def read_particles(out: str | Path, frame: int) -> ParticleSet | None:
+    """Frame ``frame``'s last-layer particles, or None when it has none (skipped, or an older run)."""
+    path = frames_dir(out) / f"{frame:06d}.npz"
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            return ParticleSet(z["particles"], z["weights"])
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(path, f"particle file cannot be read ({e}); delete it and its .json to redo the frame") from None
