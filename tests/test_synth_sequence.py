@@ -293,3 +293,181 @@ def test_complete_sequence_is_kept_and_old_state_files_count_as_ours(tmp_path):
     state.write_text("{not json")
     with pytest.raises(InputError, match="not made by track synth"):
         _micro(seq)
+
+
+# --- a harder, more varied benchmark: body presets, outfits, shadows, a changed background --------
+from track.synth import BODIES, make_subject  # noqa: E402
+
+# what docs/synth.md promises for each body preset: standing height range, mm
+HEIGHTS = {"default": (1700, 1800), "short-slim": (1550, 1600), "tall": (1900, 1970),
+           "heavy": (1650, 1720), "loose": (1700, 1800)}
+
+
+def test_default_settings_keep_their_digest_and_state():
+    """The new settings at their defaults leave existing sequences valid: same digest as before."""
+    assert SynthConfig().digest() == "982fa42e24625990"
+    assert SynthConfig(frames=2, cameras=2, width=160, height=120).digest() == "104e7e154ef815d6"
+    assert SynthConfig(body="default", outfit="default", shadow=False, background_change=False).digest() == \
+        "982fa42e24625990"
+    assert "body" not in SynthConfig().as_dict() and "shadow" not in SynthConfig().as_dict()
+    others = {SynthConfig(body="tall").digest(), SynthConfig(outfit="wall").digest(),
+              SynthConfig(shadow=True).digest(), SynthConfig(background_change=True).digest()}
+    assert len(others) == 4 and "982fa42e24625990" not in others
+    with pytest.raises(ValueError, match="unknown body 'giant'.*short-slim"):
+        SynthConfig(body="giant").check()
+    with pytest.raises(ValueError, match="unknown outfit"):
+        SynthConfig(outfit="tuxedo").check()
+
+
+def test_body_presets_have_their_heights_and_the_truth_is_the_rendered_body(tmp_path):
+    assert set(HEIGHTS) == set(BODIES)
+    heights = {}
+    for body in BODIES:
+        root = tmp_path / body
+        _micro(root, body=body)
+        subject = load(root / "gt" / "subject.npz")
+        h = float(np.ptp(subject.vertices[:, 2]))
+        lo, hi = HEIGHTS[body]
+        assert lo <= h <= hi, (body, h)
+        meta = json.loads((root / "meta.json").read_text())["synthetic"]
+        assert abs(meta["height_mm"] - h) < 0.2
+        assert meta["config"].get("body", "default") == body
+        seq = open_sequence(root)  # joints.csv comes from this body's skeleton
+        assert np.abs(subject.skeleton.joint_centres(seq.gt_poses) - seq.gt_joints).max() < 1e-3
+        heights[body] = h
+    assert len({round(h) for b, h in heights.items() if b != "loose"}) == 4
+    # heavy is broad, short-slim narrow: torso girth at the waist (x extent of the torso vertices)
+    def waist(body):
+        t = make_subject(0, body=body, subdivide=False)
+        seg = np.argmax(t.weights, axis=1)
+        z = t.vertices[:, 2]
+        pz = t.skeleton.rest_joints[0, 2]
+        near = (seg == 0) & (np.abs(z - (pz + 150)) < 30)
+        return np.ptp(t.vertices[near, 0]) / np.ptp(t.vertices[:, 2])
+    assert waist("heavy") > 1.25 * waist("default") > 1.25 * 0.95 * waist("short-slim")
+
+
+def test_loose_clothing_stands_off_the_body_and_leaves_the_skin():
+    from track.synth import _regions
+
+    tight, loose = make_subject(0, subdivide=False), make_subject(0, body="loose", subdivide=False)
+    assert np.array_equal(tight.skeleton.rest_joints, loose.skeleton.rest_joints)
+    assert np.array_equal(tight.colors, loose.colors)
+    g = _regions(tight)
+    off = np.linalg.norm(loose.vertices - tight.vertices, axis=1)
+    assert 14 <= off[g["shirt"]].mean() <= 30
+    trousers = g["trousers"] & np.isin(g["names"], ["l_thigh", "r_thigh", "l_shin", "r_shin"])
+    assert 12 <= off[trousers].mean() <= 35
+    skin = ~(g["shirt"] | g["trousers"])
+    assert np.median(off[skin]) < 1.0 and off[g["hair"]].max() < 1e-6
+    # the trousers flare: more room at the hem than at the thigh
+    hem = trousers & np.isin(g["names"], ["l_shin", "r_shin"]) & (tight.vertices[:, 2] < 200)
+    thigh = trousers & np.isin(g["names"], ["l_thigh", "r_thigh"])
+    assert off[hem].mean() > 1.3 * off[thigh].mean()
+
+
+@pytest.mark.parametrize("outfit", ["default", "plain", "wall"])
+def test_both_legs_are_dressed_alike(outfit):
+    from track.synth import _regions
+
+    t = make_subject(0, outfit=outfit, subdivide=False)
+    names = _regions(t)["names"]
+    left = t.colors[np.isin(names, ["l_thigh", "l_shin"])].astype(float)
+    right = t.colors[np.isin(names, ["r_thigh", "r_shin"])].astype(float)
+    assert abs(len(left) - len(right)) <= 0.02 * len(left)
+    assert np.abs(left.mean(0) - right.mean(0)).max() < 3.0
+    assert np.abs(np.percentile(left, [10, 50, 90], axis=0) - np.percentile(right, [10, 50, 90], axis=0)).max() < 6
+
+
+def test_new_outfits_are_flat(tmp_path):
+    from track.synth import _regions
+
+    for outfit in ("plain", "wall"):
+        t = make_subject(0, outfit=outfit, subdivide=False)
+        g = _regions(t)
+        shirt, trousers = t.colors[g["shirt"]].astype(float), t.colors[g["trousers"]].astype(float)
+        assert shirt.std(0).max() < 3 and trousers.std(0).max() < 3   # flat: no checks, no stripes
+        assert 10 < np.abs(shirt.mean(0) - trousers.mean(0)).sum() < 80  # low contrast, but two garments
+
+
+def test_wall_outfit_renders_in_the_rooms_colours(tmp_path):
+    """Rendered, the 'wall' shirt is close to the walls and its trousers to the floor; the others are not."""
+    clean = dict(illumination_change=False, camera_gain=False, noise_sigma=0.0, jpeg_quality=0)
+    for outfit in ("wall", "default", "plain"):
+        root = _tiny(tmp_path / outfit, outfit=outfit, **clean)
+        for cam in ("cam1", "cam2"):
+            img, bg, mask = _frame_and_background(root, cam)
+            rows = np.nonzero(mask.any(1))[0]
+            top, tall = rows.min(), rows.max() - rows.min()
+            y = np.arange(mask.shape[0])[:, None]
+            torso = mask & (y > top + 0.25 * tall) & (y < top + 0.45 * tall)
+            legs = mask & (y > top + 0.6 * tall) & (y < top + 0.9 * tall)
+            wall = np.median(bg[: bg.shape[0] // 5].reshape(-1, 3), 0)     # the top of the view: walls
+            floor = np.median(bg[-bg.shape[0] // 5:].reshape(-1, 3), 0)    # the bottom: floor
+            d_shirt = np.abs(np.median(img[torso], 0) - wall).max()
+            d_trousers = np.abs(np.median(img[legs], 0) - floor).max()
+            if outfit == "wall":
+                assert d_shirt < 20 and d_trousers < 20, (cam, d_shirt, d_trousers)
+            else:
+                assert max(d_shirt, d_trousers) > 40, (outfit, cam, d_shirt, d_trousers)
+
+
+def _frame_and_background(root, cam, f=0):
+    img = cv2.cvtColor(cv2.imread(str(root / "images" / cam / f"{f:06d}.png")), cv2.COLOR_BGR2RGB).astype(float)
+    bg = cv2.cvtColor(cv2.imread(str(root / "background" / f"{cam}.png")), cv2.COLOR_BGR2RGB).astype(float)
+    mask = cv2.imread(str(root / "gt" / "masks" / cam / f"{f:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
+    return img, bg, mask
+
+
+def test_shadow_darkens_the_floor_by_the_feet_but_not_the_background_or_the_mask(tmp_path):
+    clean = dict(illumination_change=False, noise_sigma=0.0, jpeg_quality=0)
+    roots = {s: _tiny(tmp_path / f"shadow{s}", shadow=s, **clean) for s in (False, True)}
+    darker = {}
+    for s, root in roots.items():
+        seq = open_sequence(root)
+        darker[s] = []
+        for c, cam in enumerate(seq.cameras):
+            img, bg, mask = _frame_and_background(root, cam.name)
+            uv = cam.project(seq.gt_joints[0][[11, 14]])  # the ankles
+            yy, xx = np.mgrid[:cam.height, :cam.width]
+            near = np.min([np.hypot(xx - u, yy - v) for u, v in uv], axis=0) < 0.25 * cam.height
+            wide = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            d = (bg - img).sum(-1)
+            darker[s].append(int((near & ~wide & (d > 15)).sum()))
+    assert all(n == 0 for n in darker[False])   # no shadow: outside the subject, frame == background
+    assert all(n >= 15 for n in darker[True]), darker
+    # the background images are the empty room either way
+    for cam in ("cam1", "cam2"):
+        a = (roots[False] / "background" / f"{cam}.png").read_bytes()
+        assert a == (roots[True] / "background" / f"{cam}.png").read_bytes()
+        assert np.array_equal(_frame_and_background(roots[False], cam)[2], _frame_and_background(roots[True], cam)[2])
+
+
+def test_background_change_shows_away_from_the_subject_in_every_camera(tmp_path):
+    kw = dict(illumination_change=False, jpeg_quality=0)
+    plain = _tiny(tmp_path / "same", **kw)
+    changed = _tiny(tmp_path / "changed", background_change=True, **kw)
+    for root, expect in ((plain, False), (changed, True)):
+        for cam in ("cam1", "cam2"):
+            img, bg, mask = _frame_and_background(root, cam)
+            far = cv2.dilate(mask.astype(np.uint8), np.ones((15, 15), np.uint8)) == 0
+            strong = far & (np.abs(img - bg).max(-1) > 40)  # noise (sigma 2) and gain drift stay far below
+            assert (strong.sum() >= 15) == expect, (root.name, cam, strong.sum())
+            assert strong.sum() == 0 or expect
+    for cam in ("cam1", "cam2"):  # the masks are the subject's alone, props or not
+        assert np.array_equal(_frame_and_background(plain, cam)[2], _frame_and_background(changed, cam)[2])
+    meta = json.loads((changed / "meta.json").read_text())["synthetic"]
+    drift = np.array(meta["gain_drift"])
+    assert drift.shape == (2, 2, 3) and np.abs(drift - 1).max() <= 0.1 and np.abs(drift - 1).max() > 0.005
+    assert len(meta["props"]) == 2
+
+
+def test_cli_new_options(tmp_path, capsys):
+    seq = tmp_path / "seq"
+    args = ["synth", "-o", str(seq), "--body", "short-slim", "--outfit", "wall", "--shadow", "--background-change",
+            *TINY]
+    assert track_main(args) == 0
+    cfg = json.loads((seq / "meta.json").read_text())["synthetic"]["config"]
+    assert (cfg["body"], cfg["outfit"], cfg["shadow"], cfg["background_change"]) == ("short-slim", "wall", True, True)
+    assert track_main(["synth", "-o", str(tmp_path / "x"), "--body", "giant", *TINY]) == 2
+    assert "unknown body 'giant'" in capsys.readouterr().err and not (tmp_path / "x").exists()

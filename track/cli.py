@@ -32,7 +32,8 @@ def _cmd_synth(a) -> int:
     cfg = SynthConfig(frames=a.frames, cameras=a.cameras, width=a.size[0], height=a.size[1], fov_deg=a.fov,
                       radius=a.radius, camera_height=a.camera_height, fps=a.fps, motion=a.motion,
                       motion_start=a.start, seed=a.seed, illumination_change=not a.no_illumination_change,
-                      camera_gain=not a.no_gain, noise_sigma=a.noise, jpeg_quality=0 if a.png else a.jpeg_quality)
+                      camera_gain=not a.no_gain, noise_sigma=a.noise, jpeg_quality=0 if a.png else a.jpeg_quality,
+                      body=a.body, outfit=a.outfit, shadow=a.shadow, background_change=a.background_change)
     figures = synthesize(cfg, a.out, progress=not a.quiet, overwrite=a.overwrite)
     print(json.dumps({"out": str(a.out), **figures}))
     return 0
@@ -102,10 +103,10 @@ def _cmd_run(a) -> int:
     from .run import run
     from .sequence import open_sequence
 
+    from recon.errors import InputError
+
     cfg = APFConfig()
     if a.config:
-        from recon.errors import InputError
-
         p = Path(a.config)
         if not p.is_file():
             raise InputError(p, "config file is missing")
@@ -113,16 +114,26 @@ def _cmd_run(a) -> int:
             over = json.loads(p.read_text())
         except json.JSONDecodeError as e:
             raise InputError(p, f"not valid JSON ({e})") from None
+        if not isinstance(over, dict):
+            raise InputError(p, "must hold a JSON object of settings (see track.apf.APFConfig)")
         for k, v in over.items():
             if not hasattr(cfg, k):
                 raise InputError(p, f"unknown setting {k!r}")
-            setattr(cfg, k, v)
+            want = type(getattr(cfg, k))
+            ok = isinstance(v, want) or (want is float and isinstance(v, int) and not isinstance(v, bool))
+            if not ok or (want is int and isinstance(v, bool)):
+                raise InputError(p, f"setting {k!r} must be {want.__name__}, got {v!r}")
+            setattr(cfg, k, float(v) if want is float else v)
     cfg.particles = a.particles if a.particles is not None else cfg.particles
     cfg.layers = a.layers if a.layers is not None else cfg.layers
     if a.scale is not None:
         cfg.scale = a.scale
     if a.no_gradual_sampling:
         cfg.gradual = False
+    try:
+        cfg.check()
+    except ValueError as e:
+        raise InputError(a.config, f"bad tracker setting: {e}") from None
     seq = open_sequence(a.sequence)
     template = load(a.template)
     stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
@@ -169,6 +180,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", type=float, default=2.0, help="sensor noise sigma, grey levels (0: none)")
     s.add_argument("--jpeg-quality", type=int, default=90)
     s.add_argument("--png", action="store_true", help="lossless PNG frames instead of JPEG")
+    s.add_argument("--body", default="default",
+                   help="body preset: default (1.75 m), short-slim (1.57 m), tall (1.95 m), heavy (1.68 m, broad), "
+                        "loose (default body, loose clothing)")
+    s.add_argument("--outfit", default="default",
+                   help="clothing colours: default (checked shirt, trousers with side stripes), plain (flat, low "
+                        "contrast), wall (shirt and trousers in the room's wall and floor colours)")
+    s.add_argument("--shadow", action="store_true",
+                   help="the subject casts shadows on the floor (the background images have none)")
+    s.add_argument("--background-change", action="store_true",
+                   help="the live room differs from the background images: boxes added or moved, a slow "
+                        "per-camera gain drift")
     s.add_argument("--overwrite", action="store_true",
                    help="replace a sequence made by track synth with other settings: the new one is rendered "
                         "beside it and swapped in when complete; a folder holding anything else is refused")

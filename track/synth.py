@@ -6,7 +6,10 @@ trousers with side stripes and a belt, skin, hair, shoes), so it is *not* the ge
 template. It moves by a retargeted BVH clip or the procedural walk, and is rendered
 with pyrender (lit, shaded; OpenGL offscreen, OSMesa or EGL) inside a textured room,
 with per-camera gain and colour cast, a slow change of illumination, sensor noise and
-JPEG compression, each switchable. The output is the layout read by
+JPEG compression, each switchable. For a harder, more varied benchmark: other bodies
+(``BODIES``: short and slim, tall, heavy, loose clothing), outfits (``OUTFITS``: plain, in the
+room's colours), the subject's shadows, and a live room that differs from the background
+images (boxes added or moved, gain drift). The output is the layout read by
 ``track.sequence.open_sequence``, plus ``gt/masks`` (the subject's true silhouettes),
 ``gt/subject_tpose.ply`` and ``gt/subject.npz`` (the true mesh and rest skeleton).
 
@@ -57,6 +60,11 @@ class SynthConfig:
     camera_gain: bool = True
     noise_sigma: float = 2.0        # grey levels; 0 switches noise off
     jpeg_quality: int = 90          # 0 writes PNG frames instead
+    # added later; at their defaults they leave the digest and every written byte as before
+    body: str = "default"           # a name in BODIES
+    outfit: str = "default"         # a name in OUTFITS
+    shadow: bool = False            # the subject casts shadows (not in background/*.png)
+    background_change: bool = False  # props absent from / moved in background/*.png, gain drift
 
     def check(self) -> None:
         if self.frames < 1 or self.cameras < 1:
@@ -65,15 +73,31 @@ class SynthConfig:
             raise ValueError("image size must be at least 16x16")
         if not 0 <= self.jpeg_quality <= 100:
             raise ValueError("jpeg_quality must be 0 (PNG) to 100")
+        if self.body not in BODIES:
+            raise ValueError(f"unknown body {self.body!r}; choose one of {', '.join(BODIES)}")
+        if self.outfit not in OUTFITS:
+            raise ValueError(f"unknown outfit {self.outfit!r}; choose one of {', '.join(OUTFITS)}")
         if self.motion != "walk" and not Path(self.motion).is_file():
             raise InputError(self.motion, "motion must be 'walk' or an existing BVH file")
 
-    def digest(self) -> str:
+    def as_dict(self) -> dict:
+        """The settings, less the later fields that are at their defaults (so a default
+        config gives the same digest, .synth-config.json and meta.json as before they existed)."""
         d = asdict(self)
+        for k, v in LATER_DEFAULTS.items():
+            if d[k] == v:
+                del d[k]
+        return d
+
+    def digest(self) -> str:
+        d = self.as_dict()
         if d["motion"] != "walk":
             p = Path(d["motion"])
             d["motion"] = hashlib.sha1(p.read_bytes()).hexdigest()
         return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+LATER_DEFAULTS = {"body": "default", "outfit": "default", "shadow": False, "background_change": False}
 
 
 # --- the subject ---------------------------------------------------------------------
@@ -87,30 +111,63 @@ SUBJECT_SHAPE = {
 }
 
 
-def dress(template: Template, rng: np.random.Generator) -> np.ndarray:
-    """Clothing-like vertex colours (V, 3) uint8 with stripes, so colour carries structure."""
+def _both(shape: dict) -> dict:
+    """Per-limb factors given once ("upperarm") for both sides ("l_upperarm", "r_upperarm")."""
+    out = {}
+    for k, v in shape.items():
+        if k in ("torso", "head"):
+            out[k] = v
+        else:
+            out["l_" + k] = out["r_" + k] = v
+    return out
+
+
+@dataclass(frozen=True)
+class Body:
+    """A body preset: reshape factors (relative to the MakeHuman body), then optionally a
+    uniform scale to a standing height, and optionally loose clothing (see ``loosen``)."""
+    shape: dict
+    height_mm: float | None = None  # None: the height the reshape gives
+    loose: bool = False
+    about: str = ""
+
+
+BODIES = {
+    "default": Body(SUBJECT_SHAPE, None, False, "legs and arms 5-7 % longer, torso and limbs 6-12 % thicker"),
+    "short-slim": Body(_both({"torso": (1.0, 0.90), "head": (1.0, 0.97), "upperarm": (1.0, 0.86),
+                              "forearm": (1.0, 0.88), "thigh": (1.02, 0.86), "shin": (1.02, 0.90)}),
+                       1570.0, False, "short, narrow torso, thin limbs"),
+    "tall": Body(_both({"torso": (1.04, 1.0), "head": (1.0, 1.0), "upperarm": (1.06, 0.96),
+                        "forearm": (1.05, 0.96), "thigh": (1.08, 0.96), "shin": (1.08, 0.96)}),
+                 1950.0, False, "tall, long-legged, lean"),
+    "heavy": Body(_both({"torso": (1.0, 1.45), "head": (1.0, 1.08), "upperarm": (1.0, 1.38),
+                         "forearm": (1.0, 1.22), "thigh": (1.0, 1.42), "shin": (1.0, 1.22)}),
+                  1680.0, False, "broad torso, thick limbs"),
+    "loose": Body(SUBJECT_SHAPE, None, True, "the default body in loose clothing: wide shirt, flared trousers"),
+}
+
+# Outfits: every one dresses both legs alike (the default's seam stripe runs down the outer
+# side of each leg). "wall" takes its colours from the room (see wall_palette).
+OUTFITS = ("default", "plain", "wall")
+
+# Loose clothing: mm added outward from the bone axis (before any blending by skin weights)
+LOOSE_MM = {"shirt": 26.0, "sleeve": 18.0, "hips": 22.0, "thigh": 24.0, "shin_knee": 24.0, "shin_hem": 45.0}
+
+
+def _regions(template: Template) -> dict:
+    """Where each garment is on ``template`` (rest pose): boolean (V,) masks and the shirt's checks."""
     v = template.vertices
     J = template.skeleton.rest_joints
     seg = np.argmax(template.weights, axis=1)
     names = np.array([SEGMENTS[s].name for s in seg])
     z = v[:, 2]
-    skin = np.array([214, 170, 140])
-    shirt_a, shirt_b = np.array([170, 35, 45]), np.array([235, 225, 195])
-    trousers, seam = np.array([38, 52, 98]), np.array([200, 200, 210])
-    belt, shoes, hair = np.array([90, 55, 30]), np.array([35, 28, 26]), np.array([55, 38, 22])
-    out = np.tile(skin, (len(v), 1)).astype(np.float64)
-
     pelvis_z = J[JOINT_INDEX["pelvis"], 2]
     belt_z = pelvis_z + 70
     legs = np.isin(names, ["l_thigh", "r_thigh", "l_shin", "r_shin"]) | ((names == "torso") & (z < belt_z))
-    out[legs] = trousers
-    import trimesh
-
     normals = vertex_normals(v, template.faces)
     outward = normals[:, 0] * np.sign(v[:, 0])          # lateral component, away from the midline
     side = legs & (outward > 0.98) & (z < belt_z - 40)  # a stripe down the outer seam of each leg
-    out[side] = seam
-    out[(names == "torso") & (z >= belt_z - 30) & (z < belt_z)] = belt
+    belt = (names == "torso") & (z >= belt_z - 30) & (z < belt_z)
     # shirt: torso above the belt and the upper half of the upper arms (short sleeves)
     shirt = (names == "torso") & (z >= belt_z)
     for sname, sh in (("l_upperarm", "l_shoulder"), ("r_upperarm", "r_shoulder")):
@@ -129,34 +186,179 @@ def dress(template: Template, rng: np.random.Generator) -> np.ndarray:
         along[arm] = np.abs(v[arm, 0] - o[0])
         around[arm] = np.degrees(np.arctan2(v[arm, 2] - o[2], v[arm, 1] - o[1]))
     checks = ((np.floor(along / 45.0) + np.floor((around + 180.0) / 30.0)).astype(int) % 2) == 0
-    out[shirt & checks] = shirt_a
-    out[shirt & ~checks] = shirt_b
     # hair: top and back of the head
     head = names == "head"
     top = J[JOINT_INDEX["head"], 2]
     neck_y = J[JOINT_INDEX["thorax"], 1]
-    out[head & ((z > top - 95) | ((v[:, 1] < neck_y - 20) & (z > top - 190)))] = hair
-    # shoes
+    hair = head & ((z > top - 95) | ((v[:, 1] < neck_y - 20) & (z > top - 190)))
     ankle_z = max(J[JOINT_INDEX["l_ankle"], 2], J[JOINT_INDEX["r_ankle"], 2])
-    out[np.isin(names, ["l_shin", "r_shin"]) & (z < ankle_z + 25)] = shoes
+    shoes = np.isin(names, ["l_shin", "r_shin"]) & (z < ankle_z + 25)
+    return {"names": names, "legs": legs, "side": side, "belt": belt, "shirt": shirt, "checks": checks,
+            "hair": hair, "shoes": shoes, "trousers": legs & ~shoes}
+
+
+def _srgb(linear: np.ndarray) -> np.ndarray:
+    """Linear [0, 1] -> sRGB-encoded [0, 255] (the inverse of _srgb_to_linear)."""
+    c = np.clip(linear, 0.0, 1.0)
+    return 255.0 * np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
+def wall_palette(room: list, cams: list, probe: Template) -> dict:
+    """Vertex colours (sRGB, 0-255) for a shirt that renders like the room's walls and trousers
+    that render like its floor, as ``cams`` see them under the fixed light of the background
+    images: the median rendered wall and floor colour, divided (in linear light) by the
+    rendering of a mid-grey ``probe`` body standing at rest in the centre. (The room and the
+    body have different materials, so the textures' own colours would not do.)"""
+    grey = 128.0
+    probe = Template(probe.vertices, probe.faces, np.full((probe.n_vertices, 3), grey, np.uint8), probe.weights,
+                     probe.skeleton)
+    r = SceneRenderer(room, cams[0].width, cams[0].height)
+    walls, floors, body = [], [], []
+    try:
+        r.set_lighting(*lighting_at(SynthConfig(illumination_change=False), 0))
+        empty = []
+        for cam in cams:
+            colour, depth = r.render(cam)
+            v, u = np.nonzero(depth > 0)
+            xy1 = np.c_[u, v, np.ones(len(u))] @ np.linalg.inv(cam.K).T
+            z = (cam.centre + (xy1 * depth[v, u, None]) @ cam.R)[:, 2]   # world height of what each pixel sees
+            walls.append(colour[v[z > 5.0], u[z > 5.0]])
+            floors.append(colour[v[z <= 5.0], u[z <= 5.0]])
+            empty.append(depth)
+        r.set_subject(probe.vertices, probe)
+        for cam, room_depth in zip(cams, empty):
+            colour, depth = r.render(cam)
+            body.append(colour[subject_mask(depth, room_depth)])
+    finally:
+        r.close()
+    lin = lambda c: (np.median(np.concatenate(c), axis=0) / 255.0) ** 2.2  # noqa: E731 (the shader's gamma)
+    gain = lin(body) / _srgb_to_linear(np.array([grey] * 3))                 # body colour -> rendered, linear
+    return {"wall": _srgb(lin(walls) / gain), "floor": _srgb(lin(floors) / gain)}
+
+
+def calibration_cameras(n: int = 4, *, radius: float = 4000.0, height: float = 2000.0, fov_deg: float = 50.0,
+                        aspect: float = 490 / 656) -> list:
+    """Small (160 pixels wide) versions of the camera ring, for wall_palette."""
+    return ring(n, radius=radius, height=height, width=160, height_px=max(16, round(160 * aspect)), fov_deg=fov_deg)
+
+
+def dress(template: Template, rng: np.random.Generator, outfit: str = "default",
+          palette: dict | None = None) -> np.ndarray:
+    """Clothing-like vertex colours (V, 3) uint8.
+
+    ``default``: a checked shirt, trousers with side stripes and a belt, so colour carries
+    structure. ``plain``: one flat, muted shirt over flat trousers of a close shade (low
+    contrast). ``wall``: flat shirt and trousers that render like the room's walls and floor
+    (``palette``, from wall_palette), so the subject blends into the room."""
+    g = _regions(template)
+    skin = np.array([214, 170, 140])
+    shoes, hair = np.array([35, 28, 26]), np.array([55, 38, 22])
+    out = np.tile(skin, (len(template.vertices), 1)).astype(np.float64)
+    if outfit == "default":
+        shirt_a, shirt_b = np.array([170, 35, 45]), np.array([235, 225, 195])
+        trousers, seam, belt = np.array([38, 52, 98]), np.array([200, 200, 210]), np.array([90, 55, 30])
+        out[g["legs"]] = trousers
+        out[g["side"]] = seam
+        out[g["belt"]] = belt
+        out[g["shirt"] & g["checks"]] = shirt_a
+        out[g["shirt"] & ~g["checks"]] = shirt_b
+    else:
+        if outfit == "plain":
+            shirt, trousers = np.array([112, 120, 108]), np.array([88, 94, 102])
+        elif outfit == "wall":
+            if palette is None:
+                raise ValueError("the 'wall' outfit needs the room's palette")
+            shirt, trousers = palette["wall"], palette["floor"]
+        else:
+            raise ValueError(f"unknown outfit {outfit!r}; choose one of {', '.join(OUTFITS)}")
+        out[g["legs"]] = trousers
+        out[g["shirt"]] = shirt
+    out[g["hair"]] = hair
+    out[g["shoes"]] = shoes
     out += rng.normal(0, 1.5, out.shape)  # a little fabric grain; more would be finer than the cameras resolve
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
-def make_subject(seed: int = 0, *, subdivide: bool = True) -> Template:
-    """The synthetic subject: MakeHuman body, reshaped, dressed, optionally subdivided once."""
+def loosen(template: Template, regions: dict | None = None, mm: dict | None = None) -> np.ndarray:
+    """Rest vertices (V, 3) of ``template`` in loose clothing: shirt and trousers pushed out from
+    each segment's bone axis (``LOOSE_MM``), the trousers flaring towards the hem; less on the
+    inner side of the legs, so the legs do not swallow each other. Skin, hair, shoes stay."""
+    g = _regions(template) if regions is None else regions
+    mm = LOOSE_MM if mm is None else mm
+    v = template.vertices
+    J = template.skeleton.rest_joints
+    names = g["names"]
+    extra = np.zeros(len(v))
+    shirt, trousers = g["shirt"], g["trousers"]
+    extra[shirt & (names == "torso")] = mm["shirt"]
+    extra[shirt & (names != "torso")] = mm["sleeve"]
+    extra[trousers & (names == "torso")] = mm["hips"]
+    extra[trousers & np.isin(names, ["l_thigh", "r_thigh"])] = mm["thigh"]
+    for side in "lr":
+        shin = trousers & (names == f"{side}_shin")
+        k, a = J[JOINT_INDEX[f"{side}_knee"]], J[JOINT_INDEX[f"{side}_ankle"]]
+        t = np.clip(((v[shin] - k) @ (a - k)) / np.dot(a - k, a - k), 0.0, 1.0)
+        extra[shin] = mm["shin_knee"] + (mm["shin_hem"] - mm["shin_knee"]) * t
+    disp = np.zeros_like(v)
+    for s, seg in enumerate(SEGMENTS):
+        w = template.weights[:, s]
+        use = (w > 0) & (extra > 0)
+        if not use.any():
+            continue
+        o, e = J[JOINT_INDEX[seg.origin]], J[JOINT_INDEX[seg.end]]
+        d = (e - o) / np.linalg.norm(e - o)
+        r = v[use] - o
+        perp = r - (r @ d)[:, None] * d
+        unit = perp / np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-9)
+        amount = extra[use]
+        if seg.name[2:] in ("thigh", "shin"):  # the inner side of a leg gets a third as much
+            lateral = unit[:, 0] * np.sign(o[0])
+            amount = amount * (2.0 + np.clip(lateral, -1.0, 1.0)) / 3.0
+        disp[use] += w[use, None] * amount[:, None] * unit
+    return v + disp
+
+
+def make_subject(seed: int = 0, *, subdivide: bool = True, body: str = "default", outfit: str = "default",
+                 room: list | None = None, cams: list | None = None) -> Template:
+    """The synthetic subject: MakeHuman body reshaped (``BODIES[body]``), optionally subdivided
+    once, dressed (``outfit``; "wall" matches the colours of ``room``, by default the seed's, as
+    ``cams`` see it, by default the default ring: see wall_palette) and, for a loose preset, in
+    loose clothing."""
     from recon.generic import default_body
 
-    body = reshape(default_body(), SUBJECT_SHAPE)
-    body.name = "synthetic-subject"
+    preset = BODIES[body]
+    body_t = reshape(default_body(), preset.shape)
+    body_t.name = "synthetic-subject" if body == "default" else f"synthetic-subject-{body}"
+    if preset.height_mm is not None:
+        s = preset.height_mm / np.ptp(body_t.vertices[:, 2])
+        body_t = Template(body_t.vertices * s, body_t.faces, body_t.colors, body_t.weights,
+                          Skeleton(body_t.skeleton.rest_joints * s), name=body_t.name,
+                          meta=dict(body_t.meta, scale=float(s)))
+    if body != "default":
+        body_t.meta = dict(body_t.meta, body=body)
     if subdivide:
         import trimesh
 
-        v, f, attr = trimesh.remesh.subdivide(body.vertices, body.faces, vertex_attributes={"w": body.weights})
+        v, f, attr = trimesh.remesh.subdivide(body_t.vertices, body_t.faces, vertex_attributes={"w": body_t.weights})
         w = attr["w"] / attr["w"].sum(1, keepdims=True)
-        body = Template(v, f, np.zeros((len(v), 3), np.uint8), w, body.skeleton, name=body.name, meta=body.meta)
-    body.colors = dress(body, np.random.default_rng([seed, 1]))
-    return body
+        body_t = Template(v, f, np.zeros((len(v), 3), np.uint8), w, body_t.skeleton, name=body_t.name,
+                          meta=body_t.meta)
+    palette = None
+    if outfit == "wall":
+        palette = wall_palette(room if room is not None else make_room(np.random.default_rng([seed, 3])),
+                               cams if cams is not None else calibration_cameras(), body_t)
+    body_t.colors = dress(body_t, np.random.default_rng([seed, 1]), outfit, palette)
+    if outfit != "default":
+        body_t.meta = dict(body_t.meta, outfit=outfit)
+    if preset.loose:
+        body_t.vertices = loosen(body_t)
+        body_t.meta = dict(body_t.meta, loose_mm=LOOSE_MM)
+    return body_t
+
+
+def height_mm(template: Template) -> float:
+    """Standing height of a template at rest (the z extent of its mesh), mm."""
+    return float(np.ptp(template.vertices[:, 2]))
 
 
 # --- the room ------------------------------------------------------------------------
@@ -214,6 +416,101 @@ def make_room(rng: np.random.Generator, *, half: float = 6000.0, height: float =
     return [floor] + walls
 
 
+# --- the changed scene (background_change): props and gain drift --------------------
+def _prop_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
+    """A crate-like texture: a saturated colour, a dark frame, a diagonal band and a label."""
+    import colorsys
+
+    import cv2
+
+    hue = rng.uniform(0, 1)
+    base = np.array(colorsys.hsv_to_rgb(hue, rng.uniform(0.6, 0.9), rng.uniform(0.6, 0.9))) * 255
+    img = np.tile(base, (size, size, 1))
+    b = size // 10
+    img[:b], img[-b:], img[:, :b], img[:, -b:] = 0.35 * base, 0.35 * base, 0.35 * base, 0.35 * base
+    yy, xx = np.mgrid[:size, :size]
+    img[np.abs(yy - xx) < b // 2] = 0.5 * base
+    label = np.array(colorsys.hsv_to_rgb((hue + 0.5) % 1.0, 0.3, 0.95)) * 255
+    y0, x0 = rng.integers(2 * b, size // 2, 2)
+    img[y0:y0 + size // 4, x0:x0 + size // 3] = label
+    img += rng.normal(0, 6, img.shape)
+    img = cv2.GaussianBlur(img, (0, 0), 0.8)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _box(centre_xy: np.ndarray, size: np.ndarray, yaw: float, image: np.ndarray):
+    """A textured box standing on the floor: four sides and a top, outward-facing, each face
+    showing the whole ``image``; one trimesh mesh (one draw call), mm."""
+    import trimesh
+    from PIL import Image
+
+    w, d, h = size
+    c, s = np.cos(yaw), np.sin(yaw)
+    ex, ey = np.array([c, s, 0.0]), np.array([-s, c, 0.0])
+    o = np.array([centre_xy[0], centre_xy[1], 0.0])
+    up = np.array([0.0, 0.0, h])
+    quads = []
+    for n, t, half_n, half_t in ((ex, ey, w / 2, d / 2), (ey, -ex, d / 2, w / 2),
+                                 (-ex, -ey, w / 2, d / 2), (-ey, ex, d / 2, w / 2)):
+        base = o + n * half_n
+        quads.append(np.array([base - t * half_t, base + t * half_t, base + t * half_t + up, base - t * half_t + up]))
+    top = o + up
+    quads.append(np.array([top - ex * w / 2 - ey * d / 2, top + ex * w / 2 - ey * d / 2,
+                           top + ex * w / 2 + ey * d / 2, top - ex * w / 2 + ey * d / 2]))
+    uv = np.tile([[0, 0], [1, 0], [1, 1], [0, 1]], (len(quads), 1)).astype(np.float64)
+    faces = np.concatenate([[[4 * k, 4 * k + 1, 4 * k + 2], [4 * k, 4 * k + 2, 4 * k + 3]] for k in range(len(quads))])
+    m = trimesh.Trimesh(np.concatenate(quads), faces, process=False)
+    m.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(image))
+    return m
+
+
+def make_props(cams: list, rng: np.random.Generator, *, half: float = 6000.0) -> tuple[list, list, list]:
+    """Boxes for a changed scene: one per camera, far behind the capture volume as that camera
+    sees it and 13-17 degrees to one side of its view of the centre (so away from the subject).
+    About half are new (absent from the background images), the others were moved there
+    (the background images show them 0.5-0.8 m further out).
+
+    Returns (live meshes, background meshes, a description of each box)."""
+    live, back, info = [], [], []
+    for cam in cams:
+        c = cam.centre[:2]
+        dist = max(float(np.linalg.norm(c)), 1.0)
+        u = -c / dist                           # towards the centre
+        v = np.array([-u[1], u[0]])             # to the side
+        side = float(rng.choice([-1.0, 1.0]))
+        alpha = np.radians(rng.uniform(13.0, 17.0))
+        depth = dist + rng.uniform(3500.0, 4500.0)
+        size = rng.uniform([450.0, 400.0, 450.0], [650.0, 600.0, 750.0])
+        yaw = float(rng.uniform(0, np.pi))
+        moved = bool(rng.random() < 0.5)
+        shift = float(rng.uniform(500.0, 800.0))
+        turn = float(rng.uniform(-0.5, 0.5))
+        tex = _prop_texture(rng)
+        lim = half - 0.5 * np.hypot(size[0], size[1]) - 50.0
+        p = np.clip(c + u * depth + v * side * depth * np.tan(alpha), -lim, lim)
+        live.append(_box(p, size, yaw, tex))
+        entry = {"camera": cam.name, "centre_mm": p.round(1).tolist(), "size_mm": size.round(1).tolist(),
+                 "in_background": "moved" if moved else "absent"}
+        if moved:
+            q = np.clip(p + v * side * shift, -lim, lim)
+            back.append(_box(q, size, yaw + turn, tex))
+            entry["background_centre_mm"] = q.round(1).tolist()
+        info.append(entry)
+    return live, back, info
+
+
+def gain_drift(cfg: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+    """(frames, cameras, 3) slow per-camera gain drift (x the camera's gain): 5-8 % in amplitude
+    with a 4-10 s period and random phase, plus up to 2 % per channel (white balance)."""
+    n = cfg.cameras
+    amp = rng.uniform(0.05, 0.08, (n, 1))
+    period = rng.uniform(4.0, 10.0, (n, 1))
+    phase = rng.uniform(0, 2 * np.pi, (n, 1))
+    wb, wb_phase = rng.uniform(-0.02, 0.02, (n, 3)), rng.uniform(0, 2 * np.pi, (n, 3))
+    t = (np.arange(cfg.frames) / cfg.fps)[:, None, None]
+    return 1.0 + amp * np.sin(2 * np.pi * t / period + phase) + wb * np.sin(2 * np.pi * t / period + wb_phase)
+
+
 # --- rendering -----------------------------------------------------------------------
 def _ensure_gl_platform() -> None:
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -225,19 +522,26 @@ KEY, FILL, AMBIENT = 2.2, 1.5, 0.9
 
 
 class SceneRenderer:
-    """pyrender scene of the room, a light rig and (optionally) the subject mesh."""
+    """pyrender scene of the room, a light rig, (optionally) props and the subject mesh.
+
+    With ``shadows`` the subject, and nothing else, casts shadows of the two directional lights
+    (pyrender's shadow maps; the room and props are hidden from its shadow pass, so an empty
+    room renders as without shadows)."""
 
     RECREATE_EVERY = 40  # pyrender under OSMesa leaks unless the renderer is remade now and then
 
-    def __init__(self, room: list, width: int, height: int):
+    def __init__(self, room: list, width: int, height: int, *, shadows: bool = False):
         _ensure_gl_platform()
         import pyrender
 
         self._pr = pyrender
         self.width, self.height = width, height
+        self.shadows = shadows
+        self.prop_nodes: list = []
+        self._epoch = 0  # counts changes of the subject and lights: shadow maps are redrawn only then
         self.scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[AMBIENT] * 3)
         for m in room:
-            self.scene.add(pyrender.Mesh.from_trimesh(m, smooth=False))
+            self.scene.add(_bounded(pyrender.Mesh.from_trimesh(m, smooth=False)))
         self.key = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=KEY)
         self.fill = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=FILL)
         self.key_node = self.scene.add(self.key, pose=_light_pose(35, 55))
@@ -257,10 +561,12 @@ class SceneRenderer:
         self.fill.intensity = FILL * factor
         self.scene.ambient_light = np.array([AMBIENT] * 3) * factor
         self.scene.set_pose(self.key_node, _light_pose(azimuth, 55))
+        self._epoch += 1
 
     def set_subject(self, vertices: np.ndarray | None, template: Template | None = None) -> None:
         import trimesh
 
+        self._epoch += 1
         if self.subject_node is not None:
             self.scene.remove_node(self.subject_node)
             self.subject_node = None
@@ -270,7 +576,39 @@ class SceneRenderer:
         prim = self._pr.Primitive(positions=vertices.astype(np.float32), normals=normals.astype(np.float32),
                                   color_0=_srgb_to_linear(template.colors) * self.color_scale,
                                   indices=template.faces.astype(np.uint32), material=self.material)
-        self.subject_node = self.scene.add(self._pr.Mesh([prim]))
+        self.subject_node = self.scene.add(_bounded(self._pr.Mesh([prim])))
+
+    def set_props(self, meshes: list) -> None:
+        """Replace the props (trimesh meshes standing in the room) by ``meshes``."""
+        for n in self.prop_nodes:
+            self.scene.remove_node(n)
+        self.prop_nodes = [self.scene.add(_bounded(self._pr.Mesh.from_trimesh(m, smooth=False))) for m in meshes]
+
+    def _subject_only_shadows(self) -> None:
+        """Make the new renderer's shadow pass draw the subject alone (pyrender 0.1.45 has no
+        per-mesh cast-shadow switch: the pass skips meshes that are not visible), and only when
+        the subject or the lights changed since it last drew that light's map (the maps do not
+        depend on the camera, so the cameras of one frame share them)."""
+        inner = getattr(self._renderer, "_renderer", None)
+        original = getattr(inner, "_shadow_mapping_pass", None)
+        if original is None:
+            raise RuntimeError("this pyrender has no shadow mapping pass to restrict; shadows need pyrender 0.1.45")
+        drawn: dict = {}  # light node -> the epoch its map shows
+
+        def shadow_pass(scene, light_node, flags):
+            if drawn.get(light_node) == self._epoch:
+                return None
+            drawn[light_node] = self._epoch
+            hidden = [n.mesh for n in scene.mesh_nodes if n is not self.subject_node and n.mesh.is_visible]
+            for m in hidden:
+                m.is_visible = False
+            try:
+                return original(scene, light_node, flags)
+            finally:
+                for m in hidden:
+                    m.is_visible = True
+
+        inner._shadow_mapping_pass = shadow_pass
 
     def render(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
         """(H, W, 3) float RGB in [0, 255] and (H, W) depth in mm (0 where nothing)."""
@@ -292,15 +630,28 @@ class SceneRenderer:
             if self._renderer is not None:
                 self._renderer.delete()
             self._renderer = pr.OffscreenRenderer(self.width, self.height)
+            if self.shadows:
+                self._subject_only_shadows()
             self._count = 0
         self._count += 1
-        colour, depth = self._renderer.render(self.scene)
+        if self.shadows and self.subject_node is not None:
+            colour, depth = self._renderer.render(self.scene, flags=pr.RenderFlags.SHADOWS_DIRECTIONAL)
+        else:
+            colour, depth = self._renderer.render(self.scene)
         return colour.astype(np.float64), depth.astype(np.float64)
 
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.delete()
             self._renderer = None
+
+
+def _bounded(mesh):
+    """``mesh`` (a pyrender Mesh) with its bounds set: pyrender 0.1.45 computes them with
+    ``np.infty``, which NumPy 2 removed, and its shadow pass needs them (the scene's extent)."""
+    mesh._bounds = np.array([np.min([p.bounds[0] for p in mesh.primitives], axis=0),
+                             np.max([p.bounds[1] for p in mesh.primitives], axis=0)])
+    return mesh
 
 
 def vertex_colour_scale(pr) -> float:
@@ -538,17 +889,30 @@ class Inputs:
     room: list
     poses: np.ndarray
     joints: np.ndarray
+    props: list | None = None            # live-room props (background_change), trimesh meshes
+    background_props: list | None = None  # the props as the background images show them
+    props_info: list | None = None
+    drift: np.ndarray | None = None      # (frames, cameras, 3) gain drift (background_change)
 
 
 def prepare(cfg: SynthConfig) -> Inputs:
-    """Subject, camera ring, gains, room and motion of ``cfg`` (a bad or too short BVH fails here)."""
-    subject = make_subject(cfg.seed)
+    """Subject, camera ring, gains, room, props and motion of ``cfg`` (a bad or too short BVH fails here)."""
     cams = ring(cfg.cameras, radius=cfg.radius, height=cfg.camera_height, width=cfg.width,
                 height_px=cfg.height, fov_deg=cfg.fov_deg)
     gains = camera_gains(cfg.cameras, np.random.default_rng([cfg.seed, 2]), cfg.camera_gain)
     room = make_room(np.random.default_rng([cfg.seed, 3]))
+    calib = None
+    if cfg.outfit == "wall":
+        calib = calibration_cameras(cfg.cameras, radius=cfg.radius, height=cfg.camera_height, fov_deg=cfg.fov_deg,
+                                    aspect=cfg.height / cfg.width)
+    subject = make_subject(cfg.seed, body=cfg.body, outfit=cfg.outfit, room=room, cams=calib)
     poses = make_motion(cfg, subject.skeleton)
-    return Inputs(subject, cams, gains, room, poses, subject.skeleton.joint_centres(poses))
+    inputs = Inputs(subject, cams, gains, room, poses, subject.skeleton.joint_centres(poses))
+    if cfg.background_change:
+        props = make_props(cams, np.random.default_rng([cfg.seed, 5]))
+        inputs.props, inputs.background_props, inputs.props_info = props
+        inputs.drift = gain_drift(cfg, np.random.default_rng([cfg.seed, 6]))
+    return inputs
 
 
 def synthesize(cfg: SynthConfig, out: str | Path, *, progress: bool = True, overwrite: bool = False) -> dict:
@@ -594,7 +958,7 @@ def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *,
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
-    write_text(out / STATE, json.dumps({"tool": TOOL, "digest": digest, "config": asdict(cfg)}, indent=1))
+    write_text(out / STATE, json.dumps({"tool": TOOL, "digest": digest, "config": cfg.as_dict()}, indent=1))
     subject, cams, gains, poses = inputs.subject, inputs.cameras, inputs.gains, inputs.poses
 
     write_easymocap(cams, out)
@@ -604,18 +968,29 @@ def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *,
     export_ply(subject, out / "gt" / "subject_tpose.ply")
 
     ext = ".jpg" if cfg.jpeg_quality > 0 else ".png"
-    r = SceneRenderer(inputs.room, cfg.width, cfg.height)
+    drift = inputs.drift
+
+    def gain(f: int, c: int) -> np.ndarray:
+        return gains[c] if drift is None else gains[c] * drift[f, c]
+
+    r = SceneRenderer(inputs.room, cfg.width, cfg.height, shadows=cfg.shadow)
     try:
         # empty room: background images and the depth that tells the subject's silhouette
         r.set_lighting(*lighting_at(SynthConfig(illumination_change=False), 0))
         room_depth = []
+        if inputs.props is not None:
+            r.set_props(inputs.background_props)  # the room as it was when the backgrounds were taken
         for c, cam in enumerate(cams):
             colour, depth = r.render(cam)
             room_depth.append(depth)
             bg = out / "background" / f"{cam.name}.png"
             if not bg.is_file():
                 write_image(bg, finish(colour, gains[c], 0.0, None))
-        # T-pose capture (for recon build)
+        if inputs.props is not None:
+            # the live room: the silhouette is what is in front of it (a prop may hide the subject)
+            r.set_props(inputs.props)
+            room_depth = [r.render(cam)[1] for cam in cams]
+        # T-pose capture (for recon build), in the live room at the start of the take
         r.set_subject(subject.vertices, subject)
         for c, cam in enumerate(cams):
             p = out / "tpose" / f"{cam.name}.png"
@@ -623,7 +998,7 @@ def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *,
                 continue
             colour, depth = r.render(cam)
             write_image(out / "gt" / "tpose_masks" / f"{cam.name}.png", subject_mask(depth, room_depth[c]).astype(np.uint8) * 255)
-            write_image(p, finish(colour, gains[c], cfg.noise_sigma, np.random.default_rng([cfg.seed, 10**6, c])))
+            write_image(p, finish(colour, gain(0, c), cfg.noise_sigma, np.random.default_rng([cfg.seed, 10**6, c])))
         # the sequence
         todo = [f for f in range(cfg.frames)
                 if not all((out / "images" / cam.name / f"{f:06d}{ext}").is_file() for cam in cams)]
@@ -643,7 +1018,7 @@ def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *,
                 if mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
                     clipped.setdefault(cam.name, []).append(f)
                 write_image(out / "gt" / "masks" / cam.name / f"{f:06d}.png", mask.astype(np.uint8) * 255)
-                img = finish(colour, gains[c], cfg.noise_sigma, np.random.default_rng([cfg.seed, f, c]))
+                img = finish(colour, gain(f, c), cfg.noise_sigma, np.random.default_rng([cfg.seed, f, c]))
                 # the frame goes last: its presence marks the (frame, camera) as done
                 write_image(out / "images" / cam.name / f"{f:06d}{ext}", img, jpeg_quality=cfg.jpeg_quality)
             frame_seconds.append(time.perf_counter() - tf)
@@ -656,8 +1031,12 @@ def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *,
     meta = {
         "format": "gsmocap-sequence", "version": 1, "fps": cfg.fps, "units": "mm", "calibration_units": "m",
         "cameras": [c.name for c in cams], "frames": cfg.frames, "image_ext": ext,
-        "synthetic": {"config": asdict(cfg), "subject": subject.name, "gains": gains.tolist()},
+        "synthetic": {"config": cfg.as_dict(), "subject": subject.name, "gains": gains.tolist(),
+                      "height_mm": round(height_mm(subject), 1)},
     }
+    if inputs.props is not None:
+        meta["synthetic"]["props"] = inputs.props_info
+        meta["synthetic"]["gain_drift"] = np.round(drift, 5).tolist()
     write_text(out / "meta.json", json.dumps(meta, indent=1))
     return {"resumed": len(todo) < cfg.frames, "frames_rendered": len(todo), "clipped": clipped,
             "s_per_frame": elapsed / max(len(todo), 1),
