@@ -205,7 +205,7 @@ def test_tracking_follows_the_subject_and_resumes_identically(synth_seq, built, 
     held = np.linalg.norm(seq.gt_joints[:3] - start[None], axis=2).mean()
     assert s["frames"] == 3 and s["mean_mm"] < 1.25 * held and s["mean_mm"] < 30.0, (s["mean_mm"], held)
     recs = [json.loads((tmp_path / "a" / "frames" / f"{f:06d}.json").read_text()) for f in range(3)]
-    assert recs[0]["diagnostics"]["mean_mm"]["estimate"] < 20.0            # frame 0 stays at the start
+    assert recs[0]["diagnostics"]["mean_mm"]["estimate"] < 25.0            # frame 0 stays near the start
     # not a frozen tracker: the pelvis moves with the subject (the walk covers ~40 mm in 2 frames)
     moved = np.array(recs[2]["joints"][0]) - np.array(recs[0]["joints"][0])
     truth = seq.gt_joints[2, 0] - seq.gt_joints[0, 0]

@@ -41,6 +41,7 @@ from recon.shape import reshape
 from recon.template import Template, export_ply, save
 
 from . import posefile
+from .gl import ensure_gl_platform, vertex_colour_scale
 
 
 @dataclass
@@ -512,10 +513,6 @@ def gain_drift(cfg: SynthConfig, rng: np.random.Generator) -> np.ndarray:
 
 
 # --- rendering -----------------------------------------------------------------------
-def _ensure_gl_platform() -> None:
-    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
-
 # The light rig: a key and a fill directional light and ambient light (pyrender units). Soft,
 # like a capture studio: shading still shows the shape, without deep shadowed sides.
 KEY, FILL, AMBIENT = 2.2, 1.5, 0.9
@@ -531,7 +528,7 @@ class SceneRenderer:
     RECREATE_EVERY = 40  # pyrender under OSMesa leaks unless the renderer is remade now and then
 
     def __init__(self, room: list, width: int, height: int, *, shadows: bool = False):
-        _ensure_gl_platform()
+        ensure_gl_platform()
         import pyrender
 
         self._pr = pyrender
@@ -652,28 +649,6 @@ def _bounded(mesh):
     mesh._bounds = np.array([np.min([p.bounds[0] for p in mesh.primitives], axis=0),
                              np.max([p.bounds[1] for p in mesh.primitives], axis=0)])
     return mesh
-
-
-def vertex_colour_scale(pr) -> float:
-    """pyrender 0.1.45 with PyOpenGL 3.1.10 divides COLOR_0 by 255 on the way to the shader.
-
-    Render a quad of vertex colour 0.5 under pure ambient light once and return the factor
-    that makes it come out as 0.5 (1.0 where vertex colours work as documented)."""
-    quad = np.array([[-1, -1, -5], [1, -1, -5], [1, 1, -5], [-1, 1, -5]], np.float32)
-    scene = pr.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
-    mat = pr.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=1.0, baseColorFactor=[1, 1, 1, 1])
-    prim = pr.Primitive(positions=quad, normals=np.tile([0, 0, 1.0], (4, 1)).astype(np.float32),
-                        color_0=np.full((4, 3), 0.5, np.float32), indices=np.array([[0, 1, 2], [0, 2, 3]], np.uint32),
-                        material=mat)
-    scene.add(pr.Mesh([prim]))
-    scene.add(pr.PerspectiveCamera(yfov=1.0), pose=np.eye(4))
-    r = pr.OffscreenRenderer(8, 8)
-    try:
-        colour, _ = r.render(scene)
-    finally:
-        r.delete()
-    linear = (colour[4, 4, 0] / 255.0) ** 2.2 / 0.96  # the shader's gamma and (1 - min_roughness)
-    return 255.0 if linear < 0.05 else 1.0
 
 
 def _srgb_to_linear(colors: np.ndarray) -> np.ndarray:
