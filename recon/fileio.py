@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -74,6 +75,16 @@ def folder_lock(folder: str | Path) -> Iterator[Path]:
                 lock.unlink(missing_ok=True)
         finally:
             os.close(fd)
+
+
+_TEMP_NAME = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]+(?P<suffix>\.[A-Za-z]+)")
+
+
+def atomic_temp_target(name: str) -> str | None:
+    """The file name that ``name`` is an ``atomic_path`` temporary of (``.stem.XXXX.suffix`` ->
+    ``stem.suffix``; mkstemp's random part is lower-case letters, digits and ``_``), else None."""
+    m = _TEMP_NAME.fullmatch(name)
+    return None if m is None else m["stem"] + m["suffix"]
 
 
 def write_text(path: str | Path, text: str) -> None:

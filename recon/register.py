@@ -271,8 +271,6 @@ def silhouette_pose_fit(template: Template, pose: np.ndarray, cameras, masks, *,
     outline vertex's residual is the silhouette's signed distance at its projection, in mm at its
     depth, i.e. its point-to-plane distance to the cone. Unlike the hull surface, the cones carry
     no excess volume, so few views do not bias the fit."""
-    import trimesh
-
     rng = np.random.default_rng(seed)
     sdf = _signed_distance_maps(masks)
     pose = pose.copy()
@@ -344,7 +342,6 @@ def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
     """Move vertices towards the hull surface (Laplacian-smoothed), keeping the skin weights."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
-    import trimesh
 
     tree = cKDTree(hull_pts)
     L = _laplacian(template.n_vertices, template.faces)

@@ -145,6 +145,8 @@ class Tracker:
                                      chunk=self.config.chunk, backend=backend)
         C, H, W = self.energy.shape
         self.sampler = GradualSampler(self.config.sampling(), H, W, C)
+        self._sigma0 = self.config.sigma_vector()
+        self._partitions = partition_masks(self.config.partitions)
 
     def _body_points(self, x: np.ndarray, rng: np.random.Generator, k: int = 16) -> list[np.ndarray]:
         """Per view, projected vertices of up to ``k`` particles (where the bodies are)."""
@@ -156,14 +158,13 @@ class Tracker:
                  layer: int) -> np.ndarray:
         """Resample by ``w`` and diffuse the DOFs of the next layer's partition (all without partitions)."""
         cfg = self.config
-        sig0 = cfg.sigma_vector() * cfg.p0_scale
+        sig0 = self._sigma0 * cfg.p0_scale
         if cfg.covariance == "schedule":
             std = sig0 * np.sqrt(cov_scale)
         else:
             std = np.maximum(cfg.spread_factor * weighted_std(x, w), cfg.spread_floor * sig0)
-        parts = partition_masks(cfg.partitions)
-        if parts:
-            std = std * parts[(layer - 1) % len(parts)]
+        if self._partitions:
+            std = std * self._partitions[(layer - 1) % len(self._partitions)]
         idx = systematic_resample(w, rng)
         return reflect(x[idx] + rng.normal(0, 1, x.shape) * std)
 
@@ -174,7 +175,7 @@ class Tracker:
         estimate = np.asarray(estimate, float)
         if estimate.shape != (NDOF,):
             raise ValueError(f"estimate must be ({NDOF},), got {estimate.shape}")
-        x = predict(cfg.particles, estimate, cfg.sigma_vector(), rng, previous=previous, velocity=velocity,
+        x = predict(cfg.particles, estimate, self._sigma0, rng, previous=previous, velocity=velocity,
                     config=cfg.temporal())
         working = self.energy.working_images(images)
         self.sampler.start_frame(rng)

@@ -57,13 +57,17 @@ def settings_digest(d: dict) -> str:
     return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def ground_truth_poses(seq: Sequence, template: Template) -> np.ndarray | None:
-    """(F, 25) the template's poses that best fit the sequence's ground-truth joints, or None."""
+def ground_truth_poses(seq: Sequence, template: Template, frames: range | None = None) -> dict[int, np.ndarray] | None:
+    """{frame: (25,) pose}: the template's poses that best fit the sequence's ground-truth joints
+    in ``frames`` (default all), fitted in order with a warm start; None without ground truth."""
     from .motion import fit_poses
 
     if seq.gt_joints is None:
         return None
-    return fit_poses(template.skeleton, seq.gt_joints)[0]
+    frames = [f for f in (range(seq.n_frames) if frames is None else frames) if 0 <= f < len(seq.gt_joints)]
+    if not frames:
+        return {}
+    return dict(zip(frames, fit_poses(template.skeleton, seq.gt_joints[frames])[0], strict=True))
 
 
 def diagnose(tracker: Tracker, images: np.ndarray, poses: dict[str, np.ndarray], gt_joints: np.ndarray | None,
@@ -115,7 +119,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     cams = [seq.cameras[i] for i in cam_idx]
     bgs = np.stack([seq.background(i) for i in cam_idx])
     tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
-    gt_poses = ground_truth_poses(seq, template) if diagnostics else None
+    gt_poses = ground_truth_poses(seq, template, frames) if diagnostics else None
     pose = initial_pose(seq, template, init)
     last, velocity, previous = None, None, None
     done, failures = 0, 0
@@ -147,7 +151,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
         J = template.skeleton.joint_centres(pose[None])[0]
         rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
                "seconds": round(time.perf_counter() - t0, 3)}
-        if gt_poses is not None and f < len(gt_poses):
+        if gt_poses is not None and f in gt_poses:
             rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
                                           seq.gt_joints[f], template.skeleton)
             failures += rec["diagnostics"]["search_failure"]

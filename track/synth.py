@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 import shutil
 import time
 import warnings
@@ -34,7 +33,7 @@ import numpy as np
 from recon.camera import Camera, ring
 from recon.calibration import write_easymocap
 from recon.errors import InputError
-from recon.fileio import folder_lock, write_image, write_text
+from recon.fileio import atomic_temp_target, folder_lock, write_image, write_text
 from recon.mesh import vertex_normals
 from recon.skeleton import JOINT_INDEX, SEGMENTS, Skeleton
 from recon.shape import reshape
@@ -331,7 +330,7 @@ def make_subject(seed: int = 0, *, subdivide: bool = True, body: str = "default"
     body_t = reshape(default_body(), preset.shape)
     body_t.name = "synthetic-subject" if body == "default" else f"synthetic-subject-{body}"
     if preset.height_mm is not None:
-        s = preset.height_mm / np.ptp(body_t.vertices[:, 2])
+        s = preset.height_mm / height_mm(body_t)
         body_t = Template(body_t.vertices * s, body_t.faces, body_t.colors, body_t.weights,
                           Skeleton(body_t.skeleton.rest_joints * s), name=body_t.name,
                           meta=dict(body_t.meta, scale=float(s)))
@@ -561,8 +560,6 @@ class SceneRenderer:
         self._epoch += 1
 
     def set_subject(self, vertices: np.ndarray | None, template: Template | None = None) -> None:
-        import trimesh
-
         self._epoch += 1
         if self.subject_node is not None:
             self.scene.remove_node(self.subject_node)
@@ -724,13 +721,11 @@ STATE = ".synth-config.json"
 # `track overview` writes it there by default)
 SYNTH_ENTRIES = frozenset({"meta.json", STATE, "intri.yml", "extri.yml", "images", "background", "tpose", "gt",
                            "overview.png"})
-_TEMP = re.compile(r"\.(?P<stem>.+)\.[a-z0-9_]+(?P<suffix>\.[A-Za-z]+)")  # recon.fileio.atomic_path's names
 
 
 def _is_temp(name: str) -> bool:
     """Whether ``name`` is an atomic-write temporary of one of SYNTH_ENTRIES."""
-    m = _TEMP.fullmatch(name)
-    return m is not None and m["stem"] + m["suffix"] in SYNTH_ENTRIES
+    return atomic_temp_target(name) in SYNTH_ENTRIES
 
 
 @dataclass

@@ -12,8 +12,7 @@ limits).
 ``DEFAULT_SIGMA0`` was learned from motion statistics: the standard deviation of the
 frame-to-frame change of each DOF at 60 fps in the CMU clips 131_01-03 retargeted onto the
 generic skeleton (``motion_sigma``), times a margin, with floors for the DOFs those walks hardly
-move. ``sigma0_for_fps`` rescales it to another frame rate (a random walk's spread grows with the
-square root of time; velocity-dominated motion grows linearly, the conservative choice used).
+move.
 """
 from __future__ import annotations
 
@@ -56,13 +55,6 @@ def sigma_vector(sigma0: dict) -> np.ndarray:
     if not np.all(np.isfinite(v)) or np.any(v < 0):
         raise ValueError("sigma0 values must be finite and >= 0")
     return v
-
-
-def sigma0_for_fps(sigma: np.ndarray, fps: float) -> np.ndarray:
-    """``sigma`` (measured at 60 fps) for a sequence at ``fps``: scaled by 60 / fps."""
-    if not fps > 0:
-        raise ValueError(f"fps must be > 0, got {fps}")
-    return np.asarray(sigma, float) * (60.0 / fps)
 
 
 def motion_sigma(poses: list[np.ndarray]) -> np.ndarray:
