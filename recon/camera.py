@@ -8,6 +8,7 @@ the top-left pixel, as in OpenCV.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Sequence
 
 import numpy as np
 
@@ -138,6 +139,62 @@ class Camera:
         """(...) bool: pixel coordinates that fall inside the image."""
         uv = np.asarray(uv)
         return (uv[..., 0] >= -0.5) & (uv[..., 0] < self.width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < self.height - 0.5)
+
+
+def project_all(cameras: Sequence[Camera], points) -> tuple[np.ndarray, np.ndarray]:
+    """World points ``(..., N, 3)`` mm seen by every camera: pixels ``(..., C, N, 2)`` and depths
+    ``(..., C, N)`` mm, as ``Camera.project`` gives them (NaN pixels behind a camera), in one
+    parallel numba kernel (the tracker's many particles x views; ``Camera.project`` is its reference)."""
+    X = np.ascontiguousarray(_points(points))
+    cams = list(cameras)
+    lead, n = X.shape[:-2], X.shape[-2]
+    P = np.array([np.c_[c.R, c.t] for c in cams])                       # (C, 3, 4)
+    K = np.array([[c.K[0, 0], c.K[0, 1], c.K[0, 2], c.K[1, 1], c.K[1, 2]] for c in cams])
+    D = np.array([c.dist for c in cams], float)
+    flat = X.reshape(-1, n, 3)
+    uv = np.empty((len(flat), len(cams), n, 2))
+    z = np.empty((len(flat), len(cams), n))
+    _project_kernel()(flat, P, K, D, uv, z)
+    return uv.reshape(lead + uv.shape[1:]), z.reshape(lead + z.shape[1:])
+
+
+def _project_kernel():
+    """Compile the projection kernel on first use."""
+    global _project_batch
+    if _project_batch is not None:
+        return _project_batch
+    import numba as nb
+
+    @nb.njit(parallel=True, cache=True)
+    def project_batch(X, P, K, D, uv, z):
+        for b in nb.prange(X.shape[0]):
+            for c in range(P.shape[0]):
+                k1, k2, p1, p2, k3 = D[c, 0], D[c, 1], D[c, 2], D[c, 3], D[c, 4]
+                distort = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
+                for i in range(X.shape[1]):
+                    x0, x1, x2 = X[b, i, 0], X[b, i, 1], X[b, i, 2]
+                    xc = P[c, 0, 0] * x0 + P[c, 0, 1] * x1 + P[c, 0, 2] * x2 + P[c, 0, 3]
+                    yc = P[c, 1, 0] * x0 + P[c, 1, 1] * x1 + P[c, 1, 2] * x2 + P[c, 1, 3]
+                    zc = P[c, 2, 0] * x0 + P[c, 2, 1] * x1 + P[c, 2, 2] * x2 + P[c, 2, 3]
+                    z[b, c, i] = zc
+                    if zc <= 0.0:
+                        uv[b, c, i, 0] = np.nan
+                        uv[b, c, i, 1] = np.nan
+                        continue
+                    x, y = xc / zc, yc / zc
+                    if distort:
+                        r2 = x * x + y * y
+                        radial = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+                        x, y = (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+                                y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+                    uv[b, c, i, 0] = K[c, 0] * x + K[c, 1] * y + K[c, 2]
+                    uv[b, c, i, 1] = K[c, 3] * y + K[c, 4]
+
+    _project_batch = project_batch
+    return project_batch
+
+
+_project_batch = None
 
 
 def _points(points) -> np.ndarray:

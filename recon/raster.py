@@ -124,6 +124,131 @@ def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors
     return Raster(depth, face, image)
 
 
+class PointRaster(NamedTuple):
+    """The mesh at chosen pixels only: ``colour (B, K, 3) f4``, ``mask (B, K) bool``, ``depth (B, K) f4``
+    (``inf`` where no triangle covers the pixel; padded past each item's own pixel count)."""
+    colour: np.ndarray
+    mask: np.ndarray
+    depth: np.ndarray
+
+
+def _points_kernel():
+    """Compile the chosen-pixel kernel on first use."""
+    global _raster_points
+    if _raster_points is not None:
+        return _raster_points
+    import numba as nb
+
+    @nb.njit(parallel=True, cache=True, fastmath=False)
+    def raster_points(uv, z, faces, colors, view, lookup, starts, background, cull, colour, depth, mask):
+        B = uv.shape[0]
+        H, W = lookup.shape[1], lookup.shape[2]
+        F = faces.shape[0]
+        for b in nb.prange(B):
+            c = view[b]
+            K = starts[c + 1] - starts[c]
+            for k in range(K):
+                depth[b, k] = np.inf
+            for f in range(F):
+                i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+                z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
+                if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6:
+                    continue
+                x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
+                x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
+                x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
+                area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+                if abs(area) < 1e-12 or area * cull > 0.0:
+                    continue
+                xmin = max(int(np.ceil(min(x0, min(x1, x2)))), 0)
+                xmax = min(int(np.floor(max(x0, max(x1, x2)))), W - 1)
+                ymin = max(int(np.ceil(min(y0, min(y1, y2)))), 0)
+                ymax = min(int(np.floor(max(y0, max(y1, y2)))), H - 1)
+                if xmin > xmax or ymin > ymax:
+                    continue
+                inv = 1.0 / area
+                iz0, iz1, iz2 = 1.0 / z0, 1.0 / z1, 1.0 / z2
+                for py in range(ymin, ymax + 1):
+                    for px in range(xmin, xmax + 1):
+                        k = lookup[c, py, px]
+                        if k < 0:
+                            continue
+                        w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
+                        w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+                        w2 = 1.0 - w0 - w1
+                        if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                            continue
+                        d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
+                        if d < depth[b, k]:
+                            depth[b, k] = d
+                            a0, a1, a2 = w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d
+                            for ch in range(3):
+                                colour[b, k, ch] = a0 * colors[i0, ch] + a1 * colors[i1, ch] + a2 * colors[i2, ch]
+            for k in range(K):
+                hit = depth[b, k] < np.inf
+                mask[b, k] = hit
+                if not hit:
+                    for ch in range(3):
+                        colour[b, k, ch] = background[starts[c] + k, ch]
+
+    _raster_points = raster_points
+    return raster_points
+
+
+_raster_points = None
+
+
+def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray, pixels: Sequence[np.ndarray],
+                     height: int, width: int, *, view: np.ndarray | None = None,
+                     background: Sequence[np.ndarray] | None = None, cull_back_faces: bool = False) -> PointRaster:
+    """Rasterise already-projected vertices (``uv (B, V, 2)``, ``z (B, V)``, as ``rasterize_projected``)
+    at chosen pixels only, with no whole-image buffers: ``pixels[c]`` flat indices ``y * width + x``
+    of view ``c`` (distinct), ``view (B,)`` the view of each batch item (default all 0).
+    ``background[c] (K_c, 3)`` fills the pixels no triangle covers (default 0). Pixel ``k`` of item
+    ``b`` is ``pixels[view[b]][k]``; the same triangles, depths and colours as ``rasterize_projected``."""
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
+        raise ValueError(f"uv must be (B, V, 2) and z (B, V), got {uv.shape} and {z.shape}")
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
+        raise ValueError("faces must be (F, 3) indices into the vertices")
+    col = np.ascontiguousarray(colors, dtype=np.float32)
+    if col.shape != (uv.shape[1], 3):
+        raise ValueError(f"colors must be (V, 3), got {col.shape}")
+    B, C = uv.shape[0], len(pixels)
+    view = np.zeros(B, np.int64) if view is None else np.asarray(view, np.int64)
+    if view.shape != (B,) or (B and (view.min() < 0 or view.max() >= C)):
+        raise ValueError(f"view must be ({B},) indices into the {C} pixel sets")
+    lookup = np.full((C, height, width), -1, np.int32)
+    sizes = np.array([len(p) for p in pixels], np.int64)
+    for c, p in enumerate(pixels):
+        p = np.asarray(p, np.int64)
+        if len(p) and (p.min() < 0 or p.max() >= height * width):
+            raise ValueError(f"pixels of view {c} fall outside the {width}x{height} image")
+        lookup[c].flat[p] = np.arange(len(p), dtype=np.int32)
+        if (lookup[c] >= 0).sum() != len(p):
+            raise ValueError(f"pixels of view {c} are not distinct")
+    starts = np.r_[0, np.cumsum(sizes)].astype(np.int64)
+    if background is None:
+        bg = np.zeros((int(starts[-1]), 3), np.float32)
+    else:
+        bg = np.concatenate([np.asarray(b, np.float32).reshape(-1, 3) for b in background]) if C else np.zeros((0, 3), np.float32)
+        if len(background) != C or any(len(b) != s for b, s in zip(background, sizes)):
+            raise ValueError("background must give one colour per pixel of each view")
+    K = int(sizes.max()) if C else 0
+    colour = np.zeros((B, K, 3), np.float32)
+    depth = np.empty((B, K), np.float32)
+    mask = np.zeros((B, K), bool)
+    uv = np.where(np.isfinite(uv), uv, -1e9)
+    if B and K:
+        _points_kernel()(uv, z, faces, col, view, lookup, starts, np.ascontiguousarray(bg), 1.0 if cull_back_faces else 0.0,
+                         colour, depth, mask)
+    else:
+        depth[:] = np.inf
+    return PointRaster(colour, mask, depth)
+
+
 def rasterize(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, faces: np.ndarray,
               colors: np.ndarray | None = None) -> Raster:
     """Rasterise meshes: vertices (B, V, 3) or (V, 3) world mm, one camera per batch item

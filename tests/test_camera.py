@@ -63,3 +63,19 @@ def test_invalid_rotation_is_refused():
         Camera("bad", np.eye(3), np.diag([1, 1, -1.0]), np.zeros(3), 10, 10)
     with pytest.raises(ValueError, match="not a rotation"):
         Camera("bad", np.eye(3), np.eye(3) * 1.1, np.zeros(3), 10, 10)
+
+
+def test_project_all_matches_each_camera(cam, rng):
+    """The batched kernel gives every camera's own projection, distortion and NaN-behind included."""
+    from recon.camera import project_all
+
+    cams = [cam, replace(cam, dist=np.array([0.12, -0.03, 0.002, -0.001, 0.01])), ring(4)[2]]
+    X = rng.normal(0, 1500, (3, 40, 3)) + [0, 0, 1000]
+    uv, z = project_all(cams, X)
+    assert uv.shape == (3, 3, 40, 2) and z.shape == (3, 3, 40)
+    for c, k in enumerate(cams):
+        u2, z2 = k.project(X, return_depth=True)
+        assert np.array_equal(np.isnan(uv[:, c]), np.isnan(u2))
+        assert np.allclose(np.nan_to_num(uv[:, c]), np.nan_to_num(u2), atol=1e-9)
+        assert np.allclose(z[:, c], z2)
+    assert np.isnan(uv).any()                                  # some points fall behind a camera

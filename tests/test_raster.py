@@ -64,3 +64,36 @@ def test_back_face_culling_changes_nothing_on_a_closed_mesh(template, scene):
                             cam.width, background=bg)
     assert c.image.dtype == np.uint8 and np.all(c.image[~c.mask] == 7)
     assert np.abs(c.image[c.mask].astype(float) - a.image[a.mask] * 255.0).max() <= 0.5 + 1e-3
+
+
+def test_chosen_pixel_raster_matches_the_whole_image_raster(template, rng):
+    """``rasterize_points`` gives, at the chosen pixels, exactly the whole-image raster's coverage,
+    depth and colour, with the background where nothing covers them, for several views at once."""
+    from recon.raster import rasterize_points, rasterize_projected
+
+    cams = ring(3, width=160, height_px=120)
+    poses = np.repeat(template.skeleton.rest_pose()[None], 2, 0)
+    poses[1, 2] += 60.0                                        # second particle moved 60 mm
+    V = template.posed_vertices(poses)                          # (2, V, 3)
+    uv = np.stack([c.project(V, return_depth=True)[0] for c in cams], 1).reshape(6, -1, 2)
+    z = np.stack([c.project(V, return_depth=True)[1] for c in cams], 1).reshape(6, -1)
+    cols = template.colors.astype(np.float32)
+    full = rasterize_projected(uv, z, template.faces, cols, 120, 160, cull_back_faces=True)
+    pix = [np.sort(rng.choice(120 * 160, n, replace=False)) for n in (500, 4000, 120 * 160)]
+    bg = [rng.uniform(0, 255, (len(p), 3)).astype(np.float32) for p in pix]
+    view = np.tile(np.arange(3), 2)
+    pts = rasterize_points(uv, z, template.faces, cols, pix, 120, 160, view=view, background=bg, cull_back_faces=True)
+    assert pts.colour.shape == (6, 120 * 160, 3)
+    for b in range(6):
+        c, px = view[b], pix[view[b]]
+        m = full.mask[b].ravel()[px]
+        assert m.sum() > 0.01 * len(px)
+        assert np.array_equal(pts.mask[b, :len(px)], m)
+        ref = np.where(m[:, None], full.image[b].reshape(-1, 3)[px], bg[c])
+        assert np.abs(pts.colour[b, :len(px)] - ref).max() < 1e-3
+        assert np.array_equal(pts.depth[b, :len(px)][m], full.depth[b].ravel()[px][m])
+        assert np.all(np.isinf(pts.depth[b, :len(px)][~m]))
+    with pytest.raises(ValueError, match="distinct"):
+        rasterize_points(uv, z, template.faces, cols, [np.array([5, 5])] * 3, 120, 160, view=view)
+    with pytest.raises(ValueError, match="outside"):
+        rasterize_points(uv, z, template.faces, cols, [np.array([120 * 160])] * 3, 120, 160, view=view)

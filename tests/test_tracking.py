@@ -124,7 +124,7 @@ def test_energy_is_lowest_at_the_true_pose(synth_seq, built, name):
     pose = _true_pose(seq, template)
     bgs = np.stack([seq.background(i) for i in range(4)])
     tr = Tracker(template, seq.cameras, bgs, make_likelihood(name), APFConfig(particles=8, layers=1, gradual=False))
-    level = tr.energy.level(tr.energy.working_images(seq.frame(0)), 0.0)
+    level = tr.energy.level(seq.frame(0))
     offsets = [0.0, 30.0, 80.0, 160.0]       # mm sideways
     P = np.repeat(pose[None], len(offsets), 0)
     P[:, DOF_INDEX["root_tx"]] += offsets
@@ -171,6 +171,60 @@ def test_numba_and_pyrender_backends_agree(synth_seq, built):
         assert (ma & mb).sum() / (ma | mb).sum() >= 0.98
         both = ma & mb
         assert np.abs(a.images[0, c][both] - b.images[0, c][both]).mean() < 12.0   # grey levels
+
+
+@pytest.mark.parametrize("name", ["mi", "silhouette"])
+@pytest.mark.parametrize("factor", [1.0, 1.5, 2.0])
+def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, name, factor):
+    """The fast path (only the sampled pixels rasterised) gives the reference's energies and
+    per-pixel errors on the same pixels, at the working level and at coarser pyramid levels."""
+    from track.energy import ParticleEnergy
+
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    template, _ = built
+    pose = _true_pose(seq, template)
+    bgs = np.stack([seq.background(i) for i in range(4)])
+    rng = np.random.default_rng(3)
+    poses = pose[None] + rng.normal(0, 0.05, (6, 25)) * (np.arange(25) >= 3)
+    like = make_likelihood(name)
+    fast = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="sampled")
+    ref = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="images")
+    C, H, W = fast.shape
+    pixels = [np.sort(rng.choice(H * W, 5000, replace=False)) for _ in range(C)]
+    frame = seq.frame(0)
+    a = fast(poses, fast.level(frame, factor=factor), pixels)
+    b = ref(poses, ref.level(frame, factor=factor), pixels)
+    assert np.allclose(a.per_view, b.per_view, rtol=1e-4, atol=1e-6)
+    assert a.energies.std() > 0                           # the poses differ, and so do their energies
+    for ea, eb, px in zip(a.pixel_errors, b.pixel_errors, pixels):
+        assert ea.shape == px.shape and np.allclose(ea, eb, atol=1e-3)
+    with pytest.raises(ValueError, match="images path"):
+        fast.level(frame, blur=1.0)
+
+
+def test_level_pixels_map_working_pixels_to_the_coarser_level():
+    from track.energy import level_pixels
+
+    W = 10
+    px = np.array([0, 1, 10, 11, 2, 99])                     # (0,0) (0,1) (1,0) (1,1) (0,2) (9,9)
+    lp, inv = level_pixels(px, W, 2.0, (5, 5))
+    assert lp.tolist() == [0, 1, 24] and inv.tolist() == [0, 0, 0, 0, 1, 2]
+    same, inv1 = level_pixels(px, W, 1.0, (10, 10))
+    assert np.array_equal(same, px) and np.array_equal(inv1, np.arange(6))
+
+
+def test_pyramid_levels_follow_the_blur_schedule():
+    from track.apf import level_factor
+
+    cfg = APFConfig()
+    factors = [cfg.level_of(cfg.schedule(m)[1]) for m in range(cfg.layers)]
+    assert factors[0] == (2.0, 0.0) and factors[-1] == (1.0, 0.0)
+    assert all(a[0] >= b[0] for a, b in zip(factors, factors[1:]))      # coarse to fine
+    assert APFConfig(resolution="blur").level_of(2.0) == (1.0, 2.0)
+    assert level_factor(0.9) == 1.5
+    with pytest.raises(ValueError, match="resolution"):
+        APFConfig(resolution="mip").check()
 
 
 def test_tracking_follows_the_subject_and_resumes_identically(synth_seq, built, tmp_path):

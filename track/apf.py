@@ -4,8 +4,12 @@
 ``(N, 25)``), each layer:
 
 1. particles from the temporal model (first layer, ``track.temporal``) or the last layer;
-2. energies on the pixels gradual sampling chose (``track.sampling``; all pixels without it), on
-   images blurred by the layer's ``blur`` (``track.energy``);
+2. energies on the pixels gradual sampling chose (``track.sampling``; all pixels without it)
+   (``track.energy``), coarse early and fine late: with ``resolution="pyramid"`` (the default) a
+   layer whose schedule says ``blur`` px is compared at an image level ``level_factor(blur)`` =
+   1 + blur / 2 times coarser than the working level, rounded to quarters, only the sampled
+   pixels synthesised; ``resolution="blur"`` is the paper's form, whole images rendered at the
+   working level and blurred by ``blur`` px (slower; kept for the ablation);
 3. the block errors for the next layer's pixel choice (eq. 4-5);
 4. ``lambda_m`` from the survival rate ``alpha`` and the weights (``track.annealing``);
 5. resampling and a perturbation: ``P_m = P_{m-1} alpha`` (the paper, ``covariance="schedule"``)
@@ -50,6 +54,7 @@ class APFConfig:
     beta_last: float = 0.2
     blur_first: float = 2.0            # Gaussian blur sigma (px at the working level), first layer
     blur_last: float = 0.0
+    resolution: str = "pyramid"        # "pyramid": coarser image levels for blurred layers; "blur": blurred images
     distance: str = "silhouette"       # gradual sampling's distance from the body: "silhouette" or "centroid"
     sigma_px: float = 24.0             # silhouette distance kept at full weight (px)
     min_block_pixels: int = 4          # floor per block the body touches
@@ -73,6 +78,8 @@ class APFConfig:
             raise ValueError("alpha (survival rate) must be in (0, 1)")
         if not 0 < self.scale <= 1:
             raise ValueError("scale must be in (0, 1]")
+        if self.resolution not in ("pyramid", "blur"):
+            raise ValueError(f"resolution must be 'pyramid' or 'blur', got {self.resolution!r}")
         if self.covariance not in ("spread", "schedule"):
             raise ValueError(f"covariance must be 'spread' or 'schedule', got {self.covariance!r}")
         if not (self.spread_factor > 0 and self.spread_floor >= 0):
@@ -97,6 +104,18 @@ class APFConfig:
         """(beta_m, blur_m) of layer m (0-based); no blur without gradual sampling."""
         beta, blur = self.sampling().schedule(m, self.layers)
         return beta, (blur if self.gradual else 0.0)
+
+    def level_of(self, blur: float) -> tuple[float, float]:
+        """(factor, blur) of the image level a layer with schedule ``blur`` is compared at."""
+        if self.resolution == "blur":
+            return 1.0, blur
+        return level_factor(blur), 0.0
+
+
+def level_factor(blur: float) -> float:
+    """How much coarser than the working level a layer of schedule ``blur`` px is compared:
+    1 + blur / 2, rounded to quarters (so a few levels serve all layers)."""
+    return round(4 * (1 + max(blur, 0.0) / 2)) / 4
 
 
 # DOF groups for partitioned annealing (Deutscher and Reid): the torso with the root and neck,
@@ -129,6 +148,7 @@ class FrameResult(NamedTuple):
     pose: np.ndarray              # (25,) the estimate
     particles: ParticleSet        # the last layer, for the next frame's temporal model
     layers: list                  # per-layer diagnostics
+    stages: dict                  # seconds per stage (skinning, rasterising, likelihood, sampling, ...)
 
 
 class Tracker:
@@ -142,7 +162,8 @@ class Tracker:
             template = decimate(template, self.config.render_faces)
         self.template = template
         self.energy = ParticleEnergy(template, cameras, backgrounds, likelihood, scale=self.config.scale,
-                                     chunk=self.config.chunk, backend=backend)
+                                     chunk=self.config.chunk, backend=backend,
+                                     path="sampled" if self.config.resolution == "pyramid" else "images")
         C, H, W = self.energy.shape
         self.sampler = GradualSampler(self.config.sampling(), H, W, C)
         self._sigma0 = self.config.sigma_vector()
@@ -151,7 +172,8 @@ class Tracker:
     def _body_points(self, x: np.ndarray, rng: np.random.Generator, k: int = 16) -> list[np.ndarray]:
         """Per view, projected vertices of up to ``k`` particles (where the bodies are)."""
         pick = x if len(x) <= k else x[rng.choice(len(x), k, replace=False)]
-        uv = self.energy.project(pick)                                  # (k, C, V, 2)
+        with self.energy.clock("sampling"):
+            uv = self.energy.project(pick)                              # (k, C, V, 2)
         return [uv[:, c] for c in range(uv.shape[1])]
 
     def _perturb(self, x: np.ndarray, w: np.ndarray, cov_scale: float, rng: np.random.Generator,
@@ -177,7 +199,7 @@ class Tracker:
             raise ValueError(f"estimate must be ({NDOF},), got {estimate.shape}")
         x = predict(cfg.particles, estimate, self._sigma0, rng, previous=previous, velocity=velocity,
                     config=cfg.temporal())
-        working = self.energy.working_images(images)
+        self.energy.clock.take()
         self.sampler.start_frame(rng)
         levels: dict = {}
         diags: list[dict] = []
@@ -185,25 +207,28 @@ class Tracker:
         def evaluate(m: int, x: np.ndarray) -> np.ndarray:
             t0 = time.perf_counter()
             beta, blur = cfg.schedule(m)
-            key = round(blur, 3)
+            key = self.config.level_of(blur)
             if key not in levels:
-                levels[key] = self.energy.level(working, blur)
-            pixels = self.sampler.pixels(beta, self._body_points(x, rng), rng) if cfg.gradual \
-                else self.energy.all_pixels()
+                levels[key] = self.energy.level(images, factor=key[0], blur=key[1])
+            body = self._body_points(x, rng) if cfg.gradual else None
+            with self.energy.clock("sampling"):
+                pixels = self.sampler.pixels(beta, body, rng) if cfg.gradual else self.energy.all_pixels()
             res = self.energy(x, levels[key], pixels)
             if cfg.gradual:
-                self.sampler.update(pixels, res.pixel_errors)
+                with self.energy.clock("sampling"):
+                    self.sampler.update(pixels, res.pixel_errors)
             diags.append({"layer": m + 1, "energy_min": float(res.energies.min()),
-                          "energy_mean": float(res.energies.mean()), "beta": beta, "blur_px": blur,
+                          "energy_mean": float(res.energies.mean()), "beta": beta, "blur_px": blur, "level_factor": key[0],
                           "pixels_per_view": float(np.mean([len(p) for p in pixels])),
                           "seconds": round(time.perf_counter() - t0, 4)})
             return res.energies
 
         def perturb(m: int, x: np.ndarray, w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-            return self._perturb(x, w, cfg.alpha ** (m + 1), rng, m + 1)     # P_m = P_{m-1} alpha_m
+            with self.energy.clock("resampling"):
+                return self._perturb(x, w, cfg.alpha ** (m + 1), rng, m + 1)  # P_m = P_{m-1} alpha_m
 
         x, last, history = anneal_layers(x, evaluate, perturb, layers=cfg.layers, alpha=cfg.alpha, rng=rng)
         for d, layer in zip(diags, history, strict=True):
             d.update({"lambda": layer.lam, "survival": layer.survival})
         est = reflect(weighted_mean(x, last.weights))
-        return FrameResult(est, ParticleSet(x, last.weights), diags)
+        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take())

@@ -141,6 +141,14 @@ def _cmd_run(a) -> int:
               cameras=a.cameras.split(",") if a.cameras else None, init=a.init, resume=a.resume,
               progress=not a.quiet, template_path=str(Path(a.template).resolve()))
     print(json.dumps({"out": str(a.out), **res}))
+    if a.profile:
+        from .run import stage_profile
+
+        prof = stage_profile(a.out)
+        total = prof.get("seconds_per_frame", 0.0) or 1.0
+        print(f"median seconds a frame over {prof.get('frames', 0)} frames: {total:.3f}", file=sys.stderr)
+        for k, v in sorted(prof.get("stages", {}).items(), key=lambda kv: -kv[1]):
+            print(f"  {k:<12} {v:8.3f} s  {100 * v / total:5.1f} %", file=sys.stderr)
     return 0
 
 
@@ -223,6 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--init", help="poses CSV whose first row is the first frame's pose (default: from ground truth)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--resume", action="store_true", help="continue a stopped run in the same folder")
+    s.add_argument("--profile", action="store_true",
+                   help="print the median time a frame spends in each stage (also in each frame's record)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_run)
 

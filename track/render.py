@@ -35,6 +35,12 @@ def scale_image(img: np.ndarray, scale: float) -> np.ndarray:
     return cv2.resize(img, (int(round(w * scale)), int(round(h * scale))), interpolation=cv2.INTER_AREA)
 
 
+def can_cull(template: Template) -> bool:
+    """Whether back faces can be skipped: the mesh is closed and oriented outward."""
+    m = template.to_trimesh()
+    return bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
+
+
 class ParticleRenderer:
     """Render poses (P, 25) of ``template`` in ``cameras`` over ``backgrounds`` (C, H, W, 3)."""
 
@@ -51,8 +57,7 @@ class ParticleRenderer:
             raise ValueError(f"backgrounds must be ({C}, {H}, {W}, 3), got {self.backgrounds.shape}")
         self.backend = backend
         self.colors = template.colors.astype(np.float32)
-        m = template.to_trimesh()
-        self.cull = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)  # closed, outward
+        self.cull = can_cull(template)
         self._gl = None
 
     @property

@@ -76,7 +76,7 @@ def diagnose(tracker: Tracker, images: np.ndarray, poses: dict[str, np.ndarray],
     pose's mean and per-joint errors (mm) when ``gt_joints (15, 3)`` is given, and
     ``search_failure``: the estimate's energy above the ground truth's (the search, not the
     likelihood, is at fault)."""
-    level = tracker.energy.level(tracker.energy.working_images(images), 0.0)
+    level = tracker.energy.level(images)
     names = list(poses)
     E = tracker.energy.full(np.stack([poses[n] for n in names]), level).energies
     out = {"energy": {n: float(e) for n, e in zip(names, E, strict=True)}}
@@ -150,7 +150,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
         last, pose, previous = res.pose, res.pose, res.particles
         J = template.skeleton.joint_centres(pose[None])[0]
         rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
-               "seconds": round(time.perf_counter() - t0, 3)}
+               "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages}
         if gt_poses is not None and f in gt_poses:
             rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
                                           seq.gt_joints[f], template.skeleton)
@@ -162,6 +162,20 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     write_outputs(out, template, seq.fps)
     return {"frames_tracked": done, "seconds": round(time.perf_counter() - t_run, 2),
             **({"search_failures": failures} if gt_poses is not None else {})}
+
+
+def stage_profile(out: str | Path) -> dict:
+    """Per stage of the tracker (skinning, projection, rasterising, likelihood, sampling,
+    resampling, levels; "other" for the rest of a frame): the median seconds a frame over the
+    frames tracked in ``out``, and the median seconds a frame in all."""
+    recs = [r for r in load_frames(out) if "stages" in r and r.get("seconds") is not None]
+    if not recs:
+        return {}
+    names = sorted({k for r in recs for k in r["stages"]})
+    per = {k: [r["stages"].get(k, 0.0) for r in recs] for k in names}
+    per["other"] = [r["seconds"] - sum(r["stages"].values()) for r in recs]
+    return {"frames": len(recs), "seconds_per_frame": float(np.median([r["seconds"] for r in recs])),
+            "stages": {k: round(float(np.median(v)), 4) for k, v in per.items()}}
 
 
 def write_outputs(out: Path, template: Template, fps: float) -> None:

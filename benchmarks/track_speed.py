@@ -1,0 +1,107 @@
+"""Stage-two speed: seconds a frame of the tracker, the fast path against the whole-image baseline.
+
+    .venv/bin/python benchmarks/track_speed.py [--sequence SEQ --template T.npz] [--frames 8]
+        [--particles 200] [--layers 10] [--seeds 0 1 2] [--work DIR]
+
+Without ``--sequence`` a 4-camera 656x490 synthetic walk is made in --work (once) and its template
+built by ``recon build``. Each variant tracks the same frames from the first frame's ground-truth
+pose, for every seed, in this process:
+
+* ``images+blur`` — the previous tracker: every particle's views rendered as whole images,
+  composited, blurred in the early layers (``resolution="blur"``, ``track.energy`` images path);
+* ``sampled+pyramid`` — the default: only the sampled pixels rasterised, early layers on coarser
+  pyramid levels (``resolution="pyramid"``).
+
+Printed: median seconds a frame per variant (over frames and seeds), its ratio to the baseline
+timed in the same run, microseconds per particle per layer per camera, the median seconds per
+stage (skinning, projection, rasterising or rendering, blurring, likelihood, sampling, resampling,
+levels), and the mean joint error (mm) as a check that speed was not bought with accuracy.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+VARIANTS = {"images+blur": {"resolution": "blur"}, "sampled+pyramid": {"resolution": "pyramid"}}
+
+
+def make_sequence(work: Path):
+    from recon.build import build
+    from track.synth import SynthConfig, synthesize
+
+    seq = work / "seq"
+    synthesize(SynthConfig(frames=12, cameras=4, seed=0), seq, progress=True)
+    tpl = work / "template" / "subject.npz"
+    if not tpl.is_file():
+        build(seq, tpl, quiet=True)
+    return seq, tpl
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sequence")
+    ap.add_argument("--template")
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--particles", type=int, default=200)
+    ap.add_argument("--layers", type=int, default=10)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--work", default="/tmp/track-speed")
+    a = ap.parse_args()
+
+    from recon.template import load
+    from track.apf import APFConfig, Tracker
+    from track.gl import ensure_gl_platform
+    from track.likelihood import make_likelihood
+    from track.run import ground_truth_poses
+    from track.sequence import open_sequence
+
+    ensure_gl_platform()
+    if a.sequence:
+        seq_path, tpl_path = Path(a.sequence), Path(a.template)
+    else:
+        seq_path, tpl_path = make_sequence(Path(a.work))
+    seq, template = open_sequence(seq_path), load(tpl_path)
+    frames = list(range(min(a.frames, seq.n_frames)))
+    gt = ground_truth_poses(seq, template, frames)
+    bgs = np.stack([seq.background(i) for i in range(len(seq.cameras))])
+    images = {f: np.stack([seq.image(i, f) for i in range(len(seq.cameras))]) for f in frames}
+    C = len(seq.cameras)
+    results = {}
+    for name, over in VARIANTS.items():
+        cfg = APFConfig(particles=a.particles, layers=a.layers, **over)
+        tracker = Tracker(template, seq.cameras, bgs, make_likelihood("mi"), cfg)
+        tracker.track_frame(images[frames[0]], gt[frames[0]], np.random.default_rng(99))   # compile, warm caches
+        secs, stages, errs = [], [], []
+        for seed in a.seeds:
+            pose, prev = gt[frames[0]], None
+            for f in frames:
+                t0 = time.perf_counter()
+                r = tracker.track_frame(images[f], pose, np.random.default_rng([seed, f]), previous=prev)
+                secs.append(time.perf_counter() - t0)
+                stages.append(r.stages)
+                pose, prev = r.pose, r.particles
+                J = template.skeleton.joint_centres(pose[None])[0]
+                errs.append(float(np.linalg.norm(J - seq.gt_joints[f], axis=1).mean()))
+            print(f"{name} seed {seed}: {np.median(secs[-len(frames):]):.2f} s/frame, "
+                  f"{np.mean(errs[-len(frames):]):.1f} mm", flush=True)
+        keys = sorted({k for s in stages for k in s})
+        results[name] = {"s_per_frame": float(np.median(secs)), "mean_mm": float(np.mean(errs)),
+                         "us_per_particle_layer_camera": 1e6 * float(np.median(secs)) / (a.particles * a.layers * C),
+                         "stages": {k: round(float(np.median([s.get(k, 0.0) for s in stages])), 3) for k in keys}}
+    base = results["images+blur"]["s_per_frame"]
+    for r in results.values():
+        r["speedup"] = round(base / r["s_per_frame"], 2)
+    print(json.dumps({"sequence": str(seq_path), "frames": len(frames), "seeds": a.seeds, "particles": a.particles,
+                      "layers": a.layers, "cameras": C, "variants": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
