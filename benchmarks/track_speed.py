@@ -53,7 +53,16 @@ def main() -> int:
     ap.add_argument("--layers", type=int, default=10)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--work", default="/tmp/track-speed")
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
+                    help="another variant: APF settings over the defaults, e.g. 'fine={\"blur_first\": 0}'")
+    ap.add_argument("--only", nargs="+", help="run only these variants (the baseline is still needed for ratios)")
     a = ap.parse_args()
+    variants = dict(VARIANTS)
+    for v in a.variant:
+        name, _, js = v.partition("=")
+        variants[name] = json.loads(js)
+    if a.only:
+        variants = {k: v for k, v in variants.items() if k in a.only}
 
     from recon.template import load
     from track.apf import APFConfig, Tracker
@@ -74,7 +83,7 @@ def main() -> int:
     images = {f: np.stack([seq.image(i, f) for i in range(len(seq.cameras))]) for f in frames}
     C = len(seq.cameras)
     results = {}
-    for name, over in VARIANTS.items():
+    for name, over in variants.items():
         cfg = APFConfig(particles=a.particles, layers=a.layers, **over)
         tracker = Tracker(template, seq.cameras, bgs, make_likelihood("mi"), cfg)
         tracker.track_frame(images[frames[0]], gt[frames[0]], np.random.default_rng(99))   # compile, warm caches
@@ -95,9 +104,10 @@ def main() -> int:
         results[name] = {"s_per_frame": float(np.median(secs)), "mean_mm": float(np.mean(errs)),
                          "us_per_particle_layer_camera": 1e6 * float(np.median(secs)) / (a.particles * a.layers * C),
                          "stages": {k: round(float(np.median([s.get(k, 0.0) for s in stages])), 3) for k in keys}}
-    base = results["images+blur"]["s_per_frame"]
-    for r in results.values():
-        r["speedup"] = round(base / r["s_per_frame"], 2)
+    if "images+blur" in results:
+        base = results["images+blur"]["s_per_frame"]
+        for r in results.values():
+            r["speedup"] = round(base / r["s_per_frame"], 2)
     print(json.dumps({"sequence": str(seq_path), "frames": len(frames), "seeds": a.seeds, "particles": a.particles,
                       "layers": a.layers, "cameras": C, "variants": results}, indent=1))
     return 0

@@ -203,15 +203,23 @@ def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, 
         fast.level(frame, blur=1.0)
 
 
-def test_level_pixels_map_working_pixels_to_the_coarser_level():
-    from track.energy import level_pixels
+def test_a_level_map_covers_the_working_pixels_once_and_averages_over_areas():
+    from track.energy import level_map
 
-    W = 10
-    px = np.array([0, 1, 10, 11, 2, 99])                     # (0,0) (0,1) (1,0) (1,1) (0,2) (9,9)
-    lp, inv = level_pixels(px, W, 2.0, (5, 5))
-    assert lp.tolist() == [0, 1, 24] and inv.tolist() == [0, 0, 0, 0, 1, 2]
-    same, inv1 = level_pixels(px, W, 1.0, (10, 10))
-    assert np.array_equal(same, px) and np.array_equal(inv1, np.arange(6))
+    m = level_map(10, 7, 2.0)
+    assert (m.height, m.width) == (5, 4)
+    assert sorted(m.order.tolist()) == list(range(70))                 # every working pixel once
+    assert np.array_equal(m.of[[0, 1, 7, 8, 2, 69]], [0, 0, 0, 0, 1, 19])
+    members, first = m.members(np.array([0, 19]))
+    assert sorted(members[first[0]:first[1]].tolist()) == [0, 1, 7, 8]
+    assert sorted(members[first[1]:first[2]].tolist()) == [62, 69]       # the last column is 1 px wide
+    v = np.arange(70, dtype=float)[:, None]
+    avg = m.average(v)
+    assert avg.shape == (20, 1) and avg[0, 0] == 4.0 and avg[19, 0] == 65.5
+    m15 = level_map(9, 9, 1.5)
+    assert (m15.height, m15.width) == (6, 6) and set(np.diff(m15.starts)) <= {1, 2, 4}
+    with pytest.raises(ValueError):
+        level_map(10, 10, 0.5)
 
 
 def test_pyramid_levels_follow_the_blur_schedule():

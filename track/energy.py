@@ -1,13 +1,14 @@
 """Energies of many poses against one frame: poses + frame level + pixel sets -> ``EnergyResult``.
 
-``ParticleEnergy`` holds the template, the cameras and mean backgrounds, and a likelihood
-(``track.likelihood``). Pixels are chosen at the *working level* (full resolution x ``scale``);
-a frame is compared at a ``Level``: an image-pyramid level ``factor`` times coarser than the
-working level (1: the working level itself), optionally blurred by ``blur`` px, with the observed
-images converted to CIELab and the likelihood built for them once. ``level(images, factor=,
-blur=)`` makes one from a full-resolution frame. ``__call__(poses (P, 25), level, pixels)`` maps
-the working-level pixels to the level's pixels, synthesises each particle's views there over the
-mean backgrounds, and returns:
+``ParticleEnergy`` holds the template, the cameras and mean backgrounds at the *working level*
+(full resolution x ``scale``), and a likelihood (``track.likelihood``). Pixels are chosen at the
+working level. A frame is compared at a ``Level``: ``level(images, factor=, blur=)`` takes the
+working-level images, blurred by ``blur`` px (the paper's form), and, for ``factor`` > 1, averages
+them over the pixels of a pyramid level ``factor`` times coarser (``LevelMap``: each level pixel
+is the area of the working pixels whose centres fall in it), converts them to CIELab and builds
+the likelihood for them, once per frame and level. ``__call__(poses (P, 25), level, pixels)``
+maps the working-level pixels to the level's, synthesises each particle's views at the working
+pixels those cover (over the mean backgrounds), averages them over the same areas, and returns:
 
 * ``energies (P,)`` — the mean over views of each view's energy (the paper's eq. 3);
 * ``per_view (P, C)``;
@@ -15,14 +16,13 @@ mean backgrounds, and returns:
   of the CIELab distance between synthesised and observed colour at the level pixel each maps to
   (gradual sampling's error statistics).
 
-Two paths compute the same thing (``path``):
+A coarse level is thus a box-filtered comparison, observed and synthesised sides filtered alike,
+with fewer, less noisy pixels for the likelihood. Two paths synthesise the views (``path``):
 
-* ``"sampled"`` (the tracker's): only the evaluated pixels are rasterised
-  (``recon.raster.rasterize_points``), composited over the background and converted to Lab; no
-  whole-image buffer per particle. It has no blur: coarse layers use coarser levels instead.
+* ``"sampled"`` (the tracker's): only the needed pixels are rasterised
+  (``recon.raster.rasterize_points``) and composited; no whole-image buffer per particle; no blur.
 * ``"images"`` (the slow reference, and the paper's blurred layers): whole images per particle
-  and view (``track.render``), composited, blurred like the observation around the sampled pixels,
-  and read at them.
+  and view (``track.render``), composited, blurred like the observation around the pixels, read there.
 """
 from __future__ import annotations
 
@@ -59,10 +59,46 @@ class Level(NamedTuple):
     likelihood: object
 
 
-class _Views(NamedTuple):
-    cameras: list                 # Camera per view at the level
-    backgrounds: np.ndarray       # (C, H, W, 3) float32
-    renderer: object              # ParticleRenderer (images path) or None
+class LevelMap(NamedTuple):
+    """How the pixels of a level ``factor`` times coarser than the working level (``height x
+    width``) cover the working level's: level pixel ``l`` is the area of working pixels
+    ``order[starts[l]:starts[l + 1]]`` (those whose centres fall in it), ``of (H*W,)`` the level
+    pixel of each working pixel."""
+    factor: float
+    height: int
+    width: int
+    of: np.ndarray
+    order: np.ndarray
+    starts: np.ndarray
+
+    def average(self, values: np.ndarray) -> np.ndarray:
+        """Per-pixel values ``(..., H*W, D)`` at the working level -> ``(..., h*w, D)`` area means."""
+        v = np.asarray(values, np.float32)[..., self.order, :]
+        sums = np.add.reduceat(v, self.starts[:-1], axis=-2)
+        return sums / np.diff(self.starts)[:, None].astype(np.float32)
+
+    def members(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The working pixels of level pixels ``(K,)`` (grouped by level pixel, in order) and
+        where each group starts ``(K + 1,)``."""
+        px = np.asarray(pixels, np.int64)
+        a, b = self.starts[px], self.starts[px + 1]
+        n = b - a
+        first = np.r_[0, np.cumsum(n)]
+        idx = np.repeat(a - first[:-1], n) + np.arange(first[-1])
+        return self.order[idx], first
+
+
+def level_map(height: int, width: int, factor: float) -> LevelMap:
+    """The ``LevelMap`` of a level ``factor`` (>= 1) times coarser than a ``height x width`` image."""
+    if factor < 1:
+        raise ValueError(f"a level is at least as coarse as the working level (factor >= 1), got {factor}")
+    ly = ((np.arange(height) + 0.5) / factor).astype(np.int64)
+    lx = ((np.arange(width) + 0.5) / factor).astype(np.int64)
+    h, w = int(ly[-1]) + 1, int(lx[-1]) + 1
+    of = (ly[:, None] * w + lx[None, :]).ravel()
+    order = np.argsort(of, kind="stable")
+    starts = np.r_[0, np.cumsum(np.bincount(of, minlength=h * w))]
+    return LevelMap(factor, h, w, of, order, starts)
 
 
 class StageClock:
@@ -92,20 +128,6 @@ def blur_images(images: np.ndarray, blur: float) -> np.ndarray:
     return np.stack([cv2.GaussianBlur(im, (0, 0), blur) for im in images])
 
 
-def level_pixels(pixels: np.ndarray, width: int, factor: float, level_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Working-level flat pixels ``(K,)`` (image ``width`` wide) -> the distinct pixels of a level
-    ``factor`` times coarser (``level_shape`` = (H, W)) whose areas hold their centres, and for
-    each input pixel the index of its level pixel."""
-    px = np.asarray(pixels, np.int64)
-    if factor == 1.0:
-        return px, np.arange(len(px))
-    H, W = level_shape
-    y, x = np.divmod(px, width)
-    ly = np.minimum(((y + 0.5) / factor).astype(np.int64), H - 1)
-    lx = np.minimum(((x + 0.5) / factor).astype(np.int64), W - 1)
-    return np.unique(ly * W + lx, return_inverse=True)
-
-
 class ParticleEnergy:
     """The energy of poses of ``template`` seen by ``cameras`` (full resolution) over
     ``backgrounds`` (full resolution), at the working level ``scale``."""
@@ -127,22 +149,19 @@ class ParticleEnergy:
         self.colors = template.colors.astype(np.float32)
         self.cull = can_cull(template)
         self.likelihood = likelihood.with_template(rgb_to_lab(self.colors))
-        self._views: dict[float, _Views] = {}
+        self.cameras = [c.scaled(scale) for c in self.full_cameras]
+        self.backgrounds = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
+        self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds, backend=backend) \
+            if path == "images" else None
+        self._maps: dict[float, LevelMap] = {}
         self.clock = StageClock()
-        self.cameras = self.views(1.0).cameras
-        self.backgrounds = self.views(1.0).backgrounds
 
-    def views(self, factor: float) -> _Views:
-        """Cameras, backgrounds (and the images path's renderer) of the level ``factor`` (cached)."""
-        if factor < 1:
-            raise ValueError(f"a level is at least as coarse as the working level (factor >= 1), got {factor}")
-        if factor not in self._views:
-            s = self.scale / factor
-            cams = [c.scaled(s) for c in self.full_cameras]
-            bgs = np.stack([scale_image(np.asarray(b), s) for b in self.full_backgrounds]).astype(np.float32)
-            ren = ParticleRenderer(self.template, cams, bgs, backend=self.backend) if self.path == "images" else None
-            self._views[factor] = _Views(cams, bgs, ren)
-        return self._views[factor]
+    def level_map(self, factor: float) -> LevelMap:
+        """The (cached) ``LevelMap`` of the level ``factor``."""
+        if factor not in self._maps:
+            _, H, W = self.shape
+            self._maps[factor] = level_map(H, W, factor)
+        return self._maps[factor]
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -150,19 +169,26 @@ class ParticleEnergy:
         c = self.cameras[0]
         return len(self.cameras), c.height, c.width
 
-    def working_images(self, images: np.ndarray, factor: float = 1.0) -> np.ndarray:
-        """Full-resolution frame ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the level ``factor``."""
-        s = self.scale / factor
-        return np.stack([scale_image(np.asarray(im), s) for im in images]).astype(np.float32)
+    def working_images(self, images: np.ndarray) -> np.ndarray:
+        """Full-resolution frame ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level."""
+        return np.stack([scale_image(np.asarray(im), self.scale) for im in images]).astype(np.float32)
 
     def level(self, images: np.ndarray, *, factor: float = 1.0, blur: float = 0.0) -> Level:
-        """The ``Level`` of a full-resolution frame ``(C, H0, W0, 3)``."""
+        """The ``Level`` of a full-resolution frame ``(C, H0, W0, 3)``: the working-level images,
+        blurred by ``blur`` px, averaged over the areas of the level's pixels."""
         if blur > 0 and self.path != "images":
             raise ValueError("blurred levels need the images path (path='images'); the sampled path uses coarser levels")
-        v = self.views(factor)
         with self.clock("levels"):
-            obs = observation(blur_images(self.working_images(images, factor), blur), blur_images(v.backgrounds, blur))
-            return Level(factor, blur, obs, self.likelihood.frame(obs))
+            C = len(images)
+            obs, bgs = (blur_images(v, blur).reshape(C, -1, 3) for v in (self.working_images(images), self.backgrounds))
+            if factor != 1.0:
+                m = self.level_map(factor)
+                obs, bgs = m.average(obs), m.average(bgs)
+                shape = (C, m.height, m.width, 3)
+            else:
+                shape = (C,) + self.backgrounds.shape[1:]
+            ob = observation(obs.reshape(shape), bgs.reshape(shape))
+            return Level(factor, blur, ob, self.likelihood.frame(ob))
 
     def project(self, poses: np.ndarray) -> np.ndarray:
         """(P, C, V, 2) pixel positions of the posed template's vertices at the working level."""
@@ -177,12 +203,30 @@ class ParticleEnergy:
         C, H, W = self.shape
         if len(pixels) != C:
             raise ValueError(f"need a pixel set per view ({C}), got {len(pixels)}")
-        v = self.views(level.factor)
-        lshape = (v.cameras[0].height, v.cameras[0].width)
-        mapped = [level_pixels(px, W, level.factor, lshape) for px in pixels]
-        lpix = [m[0] for m in mapped]
-        per_view, err = (self._sampled if self.path == "sampled" else self._images)(poses, level, v, lpix)
-        return EnergyResult(per_view.mean(1), per_view, [e[m[1]] / len(poses) for e, m in zip(err, mapped, strict=True)])
+        pixels = [np.asarray(p, np.int64) for p in pixels]
+        if level.factor == 1.0:     # the level's pixels are the working pixels
+            lpix, inverse, members = pixels, [np.arange(len(p)) for p in pixels], None
+        else:
+            m = self.level_map(level.factor)
+            lpix, inverse = zip(*(np.unique(m.of[p], return_inverse=True) for p in pixels), strict=True)
+            members = [m.members(lp) for lp in lpix]
+        work = pixels if members is None else [mb[0] for mb in members]
+        P = len(poses)
+        per_view = np.zeros((P, C))
+        err = [np.zeros(len(px)) for px in lpix]
+        synth = self._sampled if self.path == "sampled" else self._images
+        for s in range(0, P, self.chunk):
+            for c, (rgb, mask) in enumerate(synth(poses[s:s + self.chunk], level.blur, work)):
+                if len(lpix[c]) == 0:
+                    continue
+                if members is not None:     # area means over each level pixel's working pixels
+                    first = members[c][1]
+                    cnt = np.diff(first).astype(np.float32)
+                    rgb = np.add.reduceat(rgb, first[:-1], axis=1) / cnt[None, :, None]
+                    mask = np.add.reduceat(mask.astype(np.float32), first[:-1], axis=1) / cnt[None] >= 0.5
+                per_view[s:s + len(rgb), c], e = self._score(level, c, rgb, mask, lpix[c])
+                err[c] += e
+        return EnergyResult(per_view.mean(1), per_view, [e[i] / P for e, i in zip(err, inverse, strict=True)])
 
     def _score(self, level: Level, c: int, rgb: np.ndarray, mask: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n,) energies and (K,) summed Lab errors of view ``c`` from synthesised RGB ``(n, K, 3)``."""
@@ -191,58 +235,42 @@ class ParticleEnergy:
             e = level.likelihood.view_energy(c, lab, mask, px)
             return e, np.linalg.norm(lab - level.obs.lab[c][px][None], axis=2).sum(0)
 
-    def _sampled(self, poses, level, v, lpix):
-        P, C = len(poses), len(v.cameras)
-        H, W = v.cameras[0].height, v.cameras[0].width
-        per_view = np.zeros((P, C))
-        err = [np.zeros(len(px)) for px in lpix]
-        bg = [v.backgrounds[c].reshape(-1, 3)[px] for c, px in enumerate(lpix)]
-        for s in range(0, P, self.chunk):
-            with self.clock("skinning"):
-                V = self.template.posed_vertices(poses[s:s + self.chunk])        # (n, Vn, 3)
-            n = len(V)
-            with self.clock("projection"):
-                uv, z = project_all(v.cameras, V)                              # (n, C, Vn, 2), (n, C, Vn)
-            with self.clock("rasterising"):
-                r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.colors,
-                                     lpix, H, W, view=np.tile(np.arange(C), n), background=bg, cull_back_faces=self.cull)
-            col = r.colour.reshape(n, C, -1, 3)
-            mask = r.mask.reshape(n, C, -1)
-            for c, px in enumerate(lpix):
-                if len(px):
-                    K = len(px)
-                    per_view[s:s + n, c], e = self._score(level, c, col[:, c, :K], mask[:, c, :K], px)
-                    err[c] += e
-        return per_view, err
+    def _sampled(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
+        """Per view, synthesised RGB ``(n, K_c, 3)`` and silhouette ``(n, K_c)`` at working-level
+        ``pixels``: only those pixels rasterised."""
+        C, H, W = self.shape
+        with self.clock("skinning"):
+            V = self.template.posed_vertices(poses)                            # (n, Vn, 3)
+        n = len(V)
+        with self.clock("projection"):
+            uv, z = project_all(self.cameras, V)                               # (n, C, Vn, 2), (n, C, Vn)
+        bg = [self.backgrounds[c].reshape(-1, 3)[px] for c, px in enumerate(pixels)]
+        with self.clock("rasterising"):
+            r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.colors,
+                                 pixels, H, W, view=np.tile(np.arange(C), n), background=bg, cull_back_faces=self.cull)
+        col, mask = r.colour.reshape(n, C, -1, 3), r.mask.reshape(n, C, -1)
+        return [(col[:, c, :len(px)], mask[:, c, :len(px)]) for c, px in enumerate(pixels)]
 
-    def _images(self, poses, level, v, lpix):
-        P, C = len(poses), len(v.cameras)
-        H, W = v.cameras[0].height, v.cameras[0].width
-        blur = level.blur
-        per_view = np.zeros((P, C))
-        err = [np.zeros(len(px)) for px in lpix]
-        yx = [np.divmod(px, W) for px in lpix]
-        for s in range(0, P, self.chunk):
-            with self.clock("rendering"):
-                r = v.renderer.render(poses[s:s + self.chunk], composite=blur > 0, uint8=True)
-            n = len(r.masks)
-            for c in range(C):
-                ys, xs = yx[c]
-                if len(ys) == 0:
-                    continue
-                m = r.masks[:, c, ys, xs]                                   # (n, K)
-                if blur > 0:   # blur the composited view around the chosen pixels, then take them
-                    m3 = int(np.ceil(3 * blur)) + 1
-                    y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
-                    x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
-                    with self.clock("blurring"):
-                        rgb = np.stack([cv2.GaussianBlur(im[y0:y1, x0:x1], (0, 0), blur)[ys - y0, xs - x0]
-                                        for im in r.images[:, c]]).astype(np.float32)
-                else:
-                    rgb = np.where(m[..., None], r.images[:, c, ys, xs], v.backgrounds[c][ys, xs][None])
-                per_view[s:s + n, c], e = self._score(level, c, rgb, m, lpix[c])
-                err[c] += e
-        return per_view, err
+    def _images(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
+        """The same from whole rendered images (composited and blurred by ``blur`` px when > 0)."""
+        C, H, W = self.shape
+        with self.clock("rendering"):
+            r = self.renderer.render(poses, composite=blur > 0, uint8=True)
+        out = []
+        for c, px in enumerate(pixels):
+            ys, xs = np.divmod(px, W)
+            m = r.masks[:, c, ys, xs]                                           # (n, K)
+            if blur > 0 and len(px):   # blur the composited view around the chosen pixels, then take them
+                m3 = int(np.ceil(3 * blur)) + 1
+                y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
+                x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
+                with self.clock("blurring"):
+                    rgb = np.stack([cv2.GaussianBlur(im[y0:y1, x0:x1], (0, 0), blur)[ys - y0, xs - x0]
+                                    for im in r.images[:, c]]).astype(np.float32)
+            else:
+                rgb = np.where(m[..., None], r.images[:, c, ys, xs], self.backgrounds[c][ys, xs][None])
+            out.append((rgb, m))
+        return out
 
     def full(self, poses: np.ndarray, level: Level) -> EnergyResult:
         """Energies on every pixel of every view (no sampling)."""

@@ -9,7 +9,7 @@ camera's mean background, and its silhouette. Two backends behind one interface:
 * ``"pyrender"`` — OpenGL (EGL on a GPU machine, OSMesa otherwise), unlit so it shows the same
   vertex colours; slow on a CPU, kept for GPU machines and to check the numba rasteriser.
 
-Cameras and backgrounds are those of one pyramid level (``Camera.scaled``); see ``level_views``.
+Cameras and backgrounds are those of one image level (``Camera.scaled``).
 """
 from __future__ import annotations
 
