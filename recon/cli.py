@@ -210,8 +210,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
+
+
 def run(argv, parser, prog: str) -> int:
+    """Run a command line: ``error: <file>: <what>`` and exit 2 for bad input, 130 when stopped by
+    Ctrl-C or SIGTERM (handled alike: what is complete is kept, nothing half-written)."""
+    import signal
+
+    import numba
+
+    # OpenMP before TBB: the TBB here is too old for numba, and probing it prints a warning every run
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
     args = parser.parse_args(argv)
+    old = signal.signal(signal.SIGTERM, _terminate) if threading_main() else None
     try:
         return int(args.func(args) or 0)
     except InputError as e:
@@ -223,6 +236,15 @@ def run(argv, parser, prog: str) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; completed outputs are kept, partial ones were not written", file=sys.stderr)
         return 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 def main(argv=None) -> int:

@@ -76,3 +76,26 @@ def test_track_retarget_writes_bvh(tmp_path, capsys):
     p, _, fps = read_poses(tmp_path / "m.bvh")
     f, q = read_csv(tmp_path / "m.poses.csv")
     assert np.abs(p - q).max() < 1e-6 and fps == pytest.approx(30, rel=1e-3)
+
+
+def test_sigterm_stops_a_command_like_ctrl_c(tmp_path):
+    """SIGTERM ends a command with the interrupted message and exit 130 (not a silent kill), and
+    the numba threading layer is chosen without the TBB warning."""
+    import signal
+    import time
+
+    script = (
+        "import argparse, sys, time\n"
+        "from recon.cli import run\n"
+        "p = argparse.ArgumentParser()\n"
+        "def slow(a):\n"
+        "    print('started', flush=True)\n"
+        "    time.sleep(60)\n"
+        "p.set_defaults(func=slow)\n"
+        "sys.exit(run([], p, 'track'))\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "started"
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err

@@ -291,3 +291,72 @@ def test_a_corrupt_frame_is_skipped_with_a_warning(synth_seq, built, tmp_path):
             template_path=str(tpath))
     frames = json.loads((tmp_path / "o" / "poses.json").read_text())["frames"]
     assert [f["frame"] for f in frames] == [0, 1, 2] and "cannot be decoded" in frames[1]["skipped"]
+
+
+def test_a_skipped_frame_is_counted_and_retried_by_resume(synth_seq, built, tmp_path):
+    from track.run import run
+
+    root, _ = synth_seq
+    template, tpath = built
+    seq_dir = tmp_path / "seq"
+    shutil.copytree(root, seq_dir)
+    good = (seq_dir / "images" / "cam2" / "000001.jpg").read_bytes()
+    (seq_dir / "images" / "cam2" / "000001.jpg").write_bytes(b"\xff\xd8broken")
+    kw = dict(config=APFConfig(particles=12, layers=2), frames=range(3), progress=False, template_path=str(tpath),
+              diagnostics=False)
+    with pytest.warns(UserWarning, match="frame 1 skipped"):
+        s = run(open_sequence(seq_dir), template, tmp_path / "o", **kw)
+    assert s["frames_skipped"] == 1 and s["frames_tracked"] == 2
+    (seq_dir / "images" / "cam2" / "000001.jpg").write_bytes(good)          # the user mends the file
+    s = run(open_sequence(seq_dir), template, tmp_path / "o", resume=True, **kw)
+    assert s["frames_skipped"] == 0 and s["frames_tracked"] == 1              # only frame 1 was tracked again
+    rec = json.loads((tmp_path / "o" / "frames" / "000001.json").read_text())
+    assert "skipped" not in rec and len(rec["layers"]) == 2
+
+
+def test_start_frame_begins_from_its_own_ground_truth(synth_seq, built):
+    from track.run import initial_pose
+
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    template, _ = built
+    J = template.skeleton.joint_centres
+    p0, p2 = initial_pose(seq, template, None, 0), initial_pose(seq, template, None, 2)
+    assert np.linalg.norm(J(p2[None])[0] - seq.gt_joints[2], axis=1).mean() < 15.0
+    assert np.linalg.norm(J(p0[None])[0] - seq.gt_joints[2], axis=1).mean() > 20.0   # frame 0 is elsewhere
+
+
+def test_run_refuses_bad_frame_ranges_and_a_changed_template_on_resume(synth_seq, built, tmp_path, capsys):
+    from recon.template import Template, save
+    from track.cli import main as track_main
+
+    root, _ = synth_seq
+    template, tpath = built
+    tcopy = tmp_path / "t.npz"
+    shutil.copy(tpath, tcopy)
+    base = ["run", str(root), "--template", str(tcopy), "--particles", "8", "--layers", "1", "--quiet"]
+    assert track_main(base + ["-o", str(tmp_path / "x"), "--start", "999"]) == 2
+    assert "--start 999" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    assert track_main(base + ["-o", str(tmp_path / "x"), "--frames", "0"]) == 2
+    assert not (tmp_path / "x").exists()
+    assert track_main(base + ["-o", str(tmp_path / "r"), "--frames", "1"]) == 0
+    t = template
+    save(Template(t.vertices, t.faces, 255 - t.colors, t.weights, t.skeleton), tcopy)    # rebuilt at the same path
+    assert track_main(base + ["-o", str(tmp_path / "r"), "--frames", "1", "--resume"]) == 2
+    assert "other settings" in capsys.readouterr().err
+
+
+def test_group_means_kernel_equals_numpy():
+    from track.energy import group_means
+
+    rng = np.random.default_rng(1)
+    first = np.r_[0, np.cumsum(rng.integers(1, 5, 40))]
+    rgb = rng.uniform(0, 255, (3, first[-1], 3)).astype(np.float32)
+    mask = rng.random((3, first[-1])) < 0.5
+    col, m = group_means(rgb, mask, first)
+    cnt = np.diff(first)
+    ref = np.add.reduceat(rgb, first[:-1], axis=1) / cnt[None, :, None]
+    cov = np.add.reduceat(mask.astype(float), first[:-1], axis=1) / cnt[None]
+    assert np.allclose(col, ref, atol=1e-3) and np.array_equal(m, cov >= 0.5)
+    with pytest.raises(ValueError):
+        group_means(rgb, mask, np.r_[0, 0, first[1:]])

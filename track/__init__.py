@@ -3,7 +3,7 @@
 Modules: ``sequence``, ``posefile`` (CSV), ``bvh``, ``motion`` (retargeting, walk), ``synth``,
 ``overview``, ``gl``; the tracker: ``temporal`` (first layer), ``sampling`` (gradual sampling),
 ``render`` (particles x cameras), ``likelihood`` (MI, silhouette), ``energy``, ``annealing``,
-``apf`` (Algorithm 1), ``records`` and ``run`` (resumable tracking); ``evaluate``, ``demo``, ``cli``.
+``refine`` (local search after the last layer), ``apf`` (Algorithm 1), ``records`` and ``run`` (resumable tracking); ``evaluate``, ``demo``, ``cli``.
 
 Importing is cheap: submodules are imported on use. ``track`` imports from ``recon``, never the reverse.
 """

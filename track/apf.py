@@ -19,7 +19,9 @@
    one DOF group each in turn (torso, legs, arms), so that 200 particles search a few DOFs at a
    time instead of 25; ``partitions=""`` diffuses every DOF in every layer, as the paper does.
 
-The estimate is the weighted mean of the last layer. Every random choice draws from the
+The estimate is the weighted mean of the last layer, then (``refine_iterations`` > 0) refined
+by a local compass search on the full image at the working level (``track.refine``), and the
+particle set moved with it for the next frame. Every random choice draws from the
 ``numpy.random.Generator`` passed in; each layer's lambda, survival rate, energies, pixels and
 time go into the diagnostics.
 """
@@ -38,7 +40,8 @@ from recon.template import Template
 
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
 from .energy import ParticleEnergy
-from .sampling import GradualSampler, SamplingConfig
+from .refine import pattern_search
+from .sampling import GradualSampler, SamplingConfig, body_region
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
 
 
@@ -69,6 +72,10 @@ class APFConfig:
     propagate: bool = True             # the first layer resamples the last frame's particles
     root_velocity: float = 0.7         # damped root velocity in the temporal model (0: none)
     p0_scale: float = 1.0              # multiplies sigma0
+    refine_iterations: int = 12        # local compass search after the last layer (0: none)
+    refine_step: float = 0.5           # its first step per DOF, in units of sigma0
+    refine_pixels: str = "region"      # "region": the blocks near the estimate's projection; "full": every pixel
+    refine_stride: int = 2             # every refine_stride-th pixel in x and y
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
@@ -82,6 +89,10 @@ class APFConfig:
             raise ValueError(f"resolution must be 'pyramid' or 'blur', got {self.resolution!r}")
         if self.covariance not in ("spread", "schedule"):
             raise ValueError(f"covariance must be 'spread' or 'schedule', got {self.covariance!r}")
+        if self.refine_iterations < 0 or not self.refine_step > 0 or self.refine_stride < 1:
+            raise ValueError("refine_iterations must be >= 0, refine_step > 0 and refine_stride >= 1")
+        if self.refine_pixels not in ("region", "full"):
+            raise ValueError(f"refine_pixels must be 'region' or 'full', got {self.refine_pixels!r}")
         if not (self.spread_factor > 0 and self.spread_floor >= 0):
             raise ValueError("spread_factor must be > 0 and spread_floor >= 0")
         self.sampling().check()
@@ -149,6 +160,7 @@ class FrameResult(NamedTuple):
     particles: ParticleSet        # the last layer, for the next frame's temporal model
     layers: list                  # per-layer diagnostics
     stages: dict                  # seconds per stage (skinning, rasterising, likelihood, sampling, ...)
+    refine: dict | None = None    # the local search's start and end energies, evaluations (None: off)
 
 
 class Tracker:
@@ -231,4 +243,25 @@ class Tracker:
         for d, layer in zip(diags, history, strict=True):
             d.update({"lambda": layer.lam, "survival": layer.survival})
         est = reflect(weighted_mean(x, last.weights))
-        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take())
+        refined = None
+        if cfg.refine_iterations:
+            key = (1.0, 0.0)
+            if key not in levels:
+                levels[key] = self.energy.level(images)
+            if cfg.refine_pixels == "region":
+                uv = self.energy.project(est)[0]                              # (C, V, 2)
+                region = [body_region(self.sampler.grid, uv[c], cfg.sigma_px) for c in range(len(uv))]
+            else:
+                region = self.energy.all_pixels()
+            if cfg.refine_stride > 1:
+                W, s = self.energy.shape[2], cfg.refine_stride
+                region = [p[((p // W) % s == 0) & ((p % W) % s == 0)] for p in region]
+            with self.energy.clock("refining"):
+                t0 = time.perf_counter()
+                ref = pattern_search(lambda p: self.energy(p, levels[key], region, errors=False).energies, est,
+                                     cfg.refine_step * self._sigma0 * cfg.p0_scale, cfg.refine_iterations)
+            refined = {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
+                       "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4)}
+            x = reflect(x + (ref.pose - est))          # the particle set moves with the estimate
+            est = ref.pose
+        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)

@@ -135,6 +135,10 @@ def _cmd_run(a) -> int:
     except ValueError as e:
         raise InputError(a.config, f"bad tracker setting: {e}") from None
     seq = open_sequence(a.sequence)
+    if not 0 <= a.start < seq.n_frames:
+        raise InputError(seq.root, f"--start {a.start} is outside the sequence's frames 0..{seq.n_frames - 1}")
+    if a.frames is not None and a.frames < 1:
+        raise InputError(seq.root, f"--frames must be at least 1, got {a.frames}")
     template = load(a.template)
     stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
     res = run(seq, template, a.out, config=cfg, likelihood=a.likelihood, seed=a.seed, frames=range(a.start, stop),

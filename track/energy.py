@@ -31,6 +31,7 @@ from contextlib import contextmanager
 from typing import NamedTuple, Sequence
 
 import cv2
+import numba as nb
 import numpy as np
 
 from recon.camera import Camera, project_all
@@ -86,6 +87,37 @@ class LevelMap(NamedTuple):
         first = np.r_[0, np.cumsum(n)]
         idx = np.repeat(a - first[:-1], n) + np.arange(first[-1])
         return self.order[idx], first
+
+
+@nb.njit(parallel=True, cache=True)
+def _group_means(rgb, mask, first, out_rgb, out_mask):
+    for p in nb.prange(rgb.shape[0]):
+        for k in range(len(first) - 1):
+            a, b = first[k], first[k + 1]
+            r = g = bl = cov = 0.0
+            for j in range(a, b):
+                r += rgb[p, j, 0]
+                g += rgb[p, j, 1]
+                bl += rgb[p, j, 2]
+                cov += mask[p, j]
+            n = b - a
+            out_rgb[p, k, 0], out_rgb[p, k, 1], out_rgb[p, k, 2] = r / n, g / n, bl / n
+            out_mask[p, k] = cov >= 0.5 * n
+
+
+def group_means(rgb: np.ndarray, mask: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Synthesised ``rgb (n, M, 3)`` and silhouette ``mask (n, M)`` at working pixels grouped by
+    level pixel (group ``k`` is ``first[k]:first[k + 1]``) -> the groups' mean colours
+    ``(n, K, 3)`` float32 and whether at least half of each group is covered ``(n, K)``."""
+    rgb = np.ascontiguousarray(rgb, np.float32)
+    mask = np.ascontiguousarray(mask, np.bool_)
+    first = np.ascontiguousarray(first, np.int64)
+    if np.any(np.diff(first) < 1) or first[0] != 0 or first[-1] != rgb.shape[1]:
+        raise ValueError("groups must be non-empty and cover the pixels in order")
+    out_rgb = np.empty((rgb.shape[0], len(first) - 1, 3), np.float32)
+    out_mask = np.empty((rgb.shape[0], len(first) - 1), np.bool_)
+    _group_means(rgb, mask, first, out_rgb, out_mask)
+    return out_rgb, out_mask
 
 
 def level_map(height: int, width: int, factor: float) -> LevelMap:
@@ -198,7 +230,8 @@ class ParticleEnergy:
         C, H, W = self.shape
         return [np.arange(H * W) for _ in range(C)]
 
-    def __call__(self, poses: np.ndarray, level: Level, pixels: list[np.ndarray]) -> EnergyResult:
+    def __call__(self, poses: np.ndarray, level: Level, pixels: list[np.ndarray], *, errors: bool = True) -> EnergyResult:
+        """``errors=False`` skips the per-pixel errors (``pixel_errors`` then all zero)."""
         poses = np.atleast_2d(np.asarray(poses, float))
         C, H, W = self.shape
         if len(pixels) != C:
@@ -220,20 +253,19 @@ class ParticleEnergy:
                 if len(lpix[c]) == 0:
                     continue
                 if members is not None:     # area means over each level pixel's working pixels
-                    first = members[c][1]
-                    cnt = np.diff(first).astype(np.float32)
-                    rgb = np.add.reduceat(rgb, first[:-1], axis=1) / cnt[None, :, None]
-                    mask = np.add.reduceat(mask.astype(np.float32), first[:-1], axis=1) / cnt[None] >= 0.5
-                per_view[s:s + len(rgb), c], e = self._score(level, c, rgb, mask, lpix[c])
+                    rgb, mask = group_means(rgb, mask, members[c][1])
+                per_view[s:s + len(rgb), c], e = self._score(level, c, rgb, mask, lpix[c], errors)
                 err[c] += e
         return EnergyResult(per_view.mean(1), per_view, [e[i] / P for e, i in zip(err, inverse, strict=True)])
 
-    def _score(self, level: Level, c: int, rgb: np.ndarray, mask: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(n,) energies and (K,) summed Lab errors of view ``c`` from synthesised RGB ``(n, K, 3)``."""
+    def _score(self, level: Level, c: int, rgb: np.ndarray, mask: np.ndarray, px: np.ndarray,
+               errors: bool = True) -> tuple[np.ndarray, np.ndarray | float]:
+        """(n,) energies and (K,) summed Lab errors (0 when not ``errors``) of view ``c`` from
+        synthesised RGB ``(n, K, 3)``."""
         with self.clock("likelihood"):
             lab = rgb_to_lab(rgb)
             e = level.likelihood.view_energy(c, lab, mask, px)
-            return e, np.linalg.norm(lab - level.obs.lab[c][px][None], axis=2).sum(0)
+            return e, (np.linalg.norm(lab - level.obs.lab[c][px][None], axis=2).sum(0) if errors else 0.0)
 
     def _sampled(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
         """Per view, synthesised RGB ``(n, K_c, 3)`` and silhouette ``(n, K_c)`` at working-level

@@ -6,7 +6,8 @@ Outputs in ``<out>/``:
   seconds, and ``skipped`` with the reason when the frame could not be read (written atomically;
   their presence is the resume state);
 * ``poses.csv``, ``poses.json``, ``joints.csv`` (mm), ``motion.bvh``, ``diagnostics.json`` —
-  rewritten (atomically) after every frame from the frame files, so they are always complete;
+  rewritten (atomically) from the frame files every 30 s and at the end, each complete (a long
+  run no longer rewrites them after every frame);
 * ``run.json`` — the settings; ``--resume`` refuses a folder whose settings differ.
 
 Frame ``k``'s randomness comes from ``numpy.random.default_rng([seed, k])`` and its temporal
@@ -36,25 +37,44 @@ from .records import load_frames, read_particles, read_record, record_path, writ
 from .sequence import Sequence
 
 
-def initial_pose(seq: Sequence, template: Template, init: str | None) -> np.ndarray:
-    """Frame 0's pose: from a poses CSV (``init``), else fitted to the sequence's ground-truth joints."""
+def initial_pose(seq: Sequence, template: Template, init: str | None, start: int = 0) -> np.ndarray:
+    """The pose of frame ``start``, where tracking begins: from a poses CSV (``init``: its row for
+    that frame, else its first row), else fitted to the sequence's ground-truth joints there."""
     from .motion import fit_poses
 
     if init:
         frames, poses = posefile.read_poses(init)
         if len(poses) == 0:
             raise InputError(init, "no poses")
-        return poses[0]
-    if seq.gt_joints is not None:
-        p, _ = fit_poses(template.skeleton, seq.gt_joints[:1])
+        rows = np.flatnonzero(np.asarray(frames) == start)
+        return poses[rows[0] if len(rows) else 0]
+    if seq.gt_joints is not None and start < len(seq.gt_joints):
+        p, _ = fit_poses(template.skeleton, seq.gt_joints[start:start + 1])
         return p[0]
-    if seq.gt_poses is not None:
-        return seq.gt_poses[0]
-    raise InputError(seq.root, "no initial pose: give --init poses.csv or a sequence with gt/joints.csv")
+    if seq.gt_poses is not None and start < len(seq.gt_poses):
+        return seq.gt_poses[start]
+    raise InputError(seq.root, f"no initial pose for frame {start}: give --init poses.csv or a sequence with gt/joints.csv")
+
+
+def content_digest(seq: Sequence, template_path: str | None) -> dict:
+    """What a resumed run must share with the stopped one beyond its settings: the template file's
+    bytes and the sequence's cameras and length (a template rebuilt at the same path differs)."""
+    h = hashlib.sha1()
+    for c in seq.cameras:
+        h.update(c.name.encode())
+        for a in (c.K, c.R, c.t, c.dist):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    out = {"cameras_sha1": h.hexdigest()[:16], "n_frames": seq.n_frames}
+    if template_path and Path(template_path).is_file():
+        out["template_sha1"] = hashlib.sha1(Path(template_path).read_bytes()).hexdigest()[:16]
+    return out
 
 
 def settings_digest(d: dict) -> str:
     return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+OUTPUT_EVERY_S = 30.0   # poses.csv etc. are rewritten from the records at most this often, and at the end
 
 
 def ground_truth_poses(seq: Sequence, template: Template, frames: range | None = None) -> dict[int, np.ndarray] | None:
@@ -105,7 +125,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
                 "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config),
-                "diagnostics": diagnostics, "state": 2}
+                "diagnostics": diagnostics, "state": 3, **content_digest(seq, template_path)}
     digest = settings_digest(settings)
     state = out / "run.json"
     if out.exists() and any(out.iterdir()):
@@ -120,18 +140,17 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     bgs = np.stack([seq.background(i) for i in cam_idx])
     tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
     gt_poses = ground_truth_poses(seq, template, frames) if diagnostics else None
-    pose = initial_pose(seq, template, init)
+    pose = initial_pose(seq, template, init, frames.start if len(frames) else 0)
     last, velocity, previous = None, None, None
     done, failures = 0, 0
     bar = tqdm(list(frames), desc="track", unit="frame", disable=not progress)
-    t_run = time.perf_counter()
+    t_run = t_written = time.perf_counter()
     for f in bar:
         path = record_path(out, f)
-        if path.is_file():
-            rec = read_record(path)
-            velocity = None if last is None or rec.get("skipped") else np.array(rec["pose"]) - last
-            pose = np.array(rec["pose"])
-            last = None if rec.get("skipped") else pose
+        rec = read_record(path) if path.is_file() else None
+        if rec is not None and not rec.get("skipped"):     # done; a skipped frame is tried again
+            velocity = None if last is None else np.array(rec["pose"]) - last
+            pose = last = np.array(rec["pose"])
             previous = read_particles(out, f)
             failures += bool(rec.get("diagnostics", {}).get("search_failure"))
             continue
@@ -150,17 +169,21 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
         last, pose, previous = res.pose, res.pose, res.particles
         J = template.skeleton.joint_centres(pose[None])[0]
         rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
-               "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages}
+               "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages,
+               **({"refine": res.refine} if res.refine else {})}
         if gt_poses is not None and f in gt_poses:
             rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
                                           seq.gt_joints[f], template.skeleton)
             failures += rec["diagnostics"]["search_failure"]
         write_record(out, rec, res.particles)
         done += 1
-        write_outputs(out, template, seq.fps)
+        if time.perf_counter() - t_written > OUTPUT_EVERY_S:   # the records are the state; outputs now and then
+            write_outputs(out, template, seq.fps)
+            t_written = time.perf_counter()
         bar.set_postfix(s_per_frame=f"{rec['seconds']:.1f}")
     write_outputs(out, template, seq.fps)
-    return {"frames_tracked": done, "seconds": round(time.perf_counter() - t_run, 2),
+    skipped = sum(bool(r.get("skipped")) for r in load_frames(out))
+    return {"frames_tracked": done, "frames_skipped": skipped, "seconds": round(time.perf_counter() - t_run, 2),
             **({"search_failures": failures} if gt_poses is not None else {})}
 
 

@@ -170,6 +170,14 @@ def block_errors(grid: BlockGrid, pixels: np.ndarray, errors: np.ndarray, previo
     return np.where(c > 0, s / np.maximum(c, 1), prev)
 
 
+def body_region(grid: BlockGrid, uv: np.ndarray, margin_px: float) -> np.ndarray:
+    """Sorted flat pixels of the blocks within ``margin_px`` of the blocks that the projected
+    points ``uv (..., 2)`` touch: where a pose near them can change the synthesised view."""
+    near = np.flatnonzero(silhouette_distance(grid, uv) <= margin_px)
+    return np.sort(np.concatenate([grid.order[grid.starts[b]:grid.starts[b + 1]] for b in near])) \
+        if len(near) else np.zeros(0, np.int64)
+
+
 @dataclass(frozen=True)
 class SamplingConfig:
     """Gradual sampling's settings (pixels at the working level)."""

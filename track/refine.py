@@ -1,0 +1,65 @@
+"""Local refinement after the last annealing layer: a batched compass (pattern) search.
+
+The annealed particle filter ends with a cloud of particles around the likelihood's minimum; its
+weighted mean is closer than any one particle, but measured on the full image it stays above the
+ground-truth pose's energy (on held-out walks every frame did: the search, not the likelihood, was
+short). A few steps of deterministic local search from the mean close that gap, as Gall et al.
+(IJCV 2010) follow stochastic global optimisation with local optimisation.
+
+``pattern_search(energy, x0, step, iterations)``: in each iteration the ``2 D`` poses one step
+up and down each DOF are evaluated in one batch, together with the move that takes every DOF's
+better step at once and half of it; the best of these replaces the current pose if it lowers the
+energy, and each DOF whose steps lowered nothing halves its step. ``energy`` maps poses ``(M, 25)`` to ``(M,)``; the
+candidates are folded into the joint limits (``track.temporal.reflect``). No randomness.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from .temporal import reflect
+
+
+class RefineResult(NamedTuple):
+    pose: np.ndarray          # (25,)
+    energy: float
+    start_energy: float
+    evaluations: int
+    accepted: int             # iterations that moved the pose
+
+
+def pattern_search(energy: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, step: np.ndarray, iterations: int, *,
+                   fold: Callable[[np.ndarray], np.ndarray] = reflect) -> RefineResult:
+    """Compass search from ``x0 (D,)`` with per-DOF ``step (D,)`` (0: that DOF stays) for
+    ``iterations`` batches (see the module docstring)."""
+    x = np.asarray(x0, float).copy()
+    step = np.asarray(step, float).copy()
+    if step.shape != x.shape or np.any(step < 0):
+        raise ValueError(f"step must be {x.shape} and >= 0")
+    dofs = np.flatnonzero(step > 0)
+    e0 = float(energy(x[None])[0])
+    e, n_eval, accepted = e0, 1, 0
+    for _ in range(iterations):
+        if len(dofs) == 0:
+            break
+        D = np.zeros((len(dofs), len(x)))
+        D[np.arange(len(dofs)), dofs] = step[dofs]
+        cand = fold(np.concatenate([x + D, x - D]))
+        ec = energy(cand)
+        up, down = ec[:len(dofs)], ec[len(dofs):]
+        delta = np.zeros_like(x)
+        better_up = (up < down) & (up < e)
+        better_down = ~better_up & (down < e)
+        delta[dofs] = np.where(better_up, step[dofs], np.where(better_down, -step[dofs], 0.0))
+        combo = fold(np.stack([x + delta, x + 0.5 * delta]))
+        eb = energy(combo)
+        n_eval += len(cand) + len(combo)
+        options = np.concatenate([eb, ec])
+        k = int(np.argmin(options))
+        step[dofs[~(better_up | better_down)]] *= 0.5      # a DOF that found nothing looks closer
+        if options[k] < e:
+            x = combo[k] if k < 2 else cand[k - 2]
+            e = float(options[k])
+            accepted += 1
+    return RefineResult(x, e, e0, n_eval, accepted)
