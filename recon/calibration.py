@@ -80,6 +80,9 @@ def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
     try:
         names = _names(fi, intri)
         enames = _names(fe, extri)
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise InputError(intri, f"camera name(s) {dupes} listed more than once")
         if sorted(names) != sorted(enames):
             raise InputError(extri, f"camera names {enames} differ from those in {intri.name}: {names}")
         cams = []

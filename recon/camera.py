@@ -29,10 +29,15 @@ class Camera:
         t = np.asarray(self.t, dtype=np.float64).reshape(3)
         d = np.zeros(5)
         dist = np.asarray(self.dist, dtype=np.float64).ravel()
+        if dist.size in (1, 2, 3):
+            raise ValueError(f"camera {self.name}: {dist.size} distortion coefficients; give 4 or 5 "
+                             "(OpenCV's order k1 k2 p1 p2 [k3]), or none")
         if dist.size > 5:
             if np.any(dist[5:] != 0):
                 raise ValueError(f"camera {self.name}: only 4 or 5 distortion coefficients are supported")
             dist = dist[:5]
+        if not np.all(np.isfinite(dist)):
+            raise ValueError(f"camera {self.name}: non-finite distortion coefficients")
         d[: dist.size] = dist
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
             raise ValueError(f"camera {self.name}: non-finite calibration values")

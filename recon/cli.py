@@ -102,6 +102,7 @@ def _cmd_check(a) -> int:
     from .generic import default_template
     from .template import load
 
+    baseline = quality.load_baseline(a.baseline) if a.baseline else None     # checked before any work or output
     t = default_template() if a.template == "default" else load(a.template)
     pose = np.array(t.meta["capture_pose"]) if "capture_pose" in t.meta else t.skeleton.rest_pose()
     V = t.posed_vertices(pose)[0]
@@ -133,7 +134,7 @@ def _cmd_check(a) -> int:
 
         write_text(a.out, json.dumps({"metrics": metrics}, indent=1))
     if a.baseline:
-        problems = quality.compare(metrics, quality.load_baseline(a.baseline))
+        problems = quality.compare(metrics, baseline)
         if problems:
             print("regression against " + str(a.baseline) + ":\n  " + "\n  ".join(problems), file=sys.stderr)
             return 1

@@ -10,6 +10,8 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path, *, suffix: str | None = None) -> Iterator[Path]:
@@ -113,7 +115,9 @@ def write_image(path: str | Path, rgb, *, jpeg_quality: int = 95) -> None:
 
 
 def read_image(path: str | Path):
-    """Read an image file as RGB uint8 (H, W, 3); InputError if missing or unreadable."""
+    """Read an image file as RGB uint8 (H, W, 3); InputError if missing, unreadable, or a JPEG or
+    PNG whose end is missing (a truncated file decodes with a warning into a half-grey picture,
+    which must not be tracked as if it were a frame)."""
     import cv2
 
     from .errors import InputError
@@ -121,7 +125,45 @@ def read_image(path: str | Path):
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "image file is missing")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise InputError(path, f"cannot be read ({e.strerror or e})") from None
+    if truncated_image(data):
+        raise InputError(path, "image file is truncated (its end marker is missing)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
     if img is None:
         raise InputError(path, "image cannot be decoded (corrupt or not an image)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def image_file_problem(path: str | Path) -> str | None:
+    """What is wrong with an image file, from its first and last bytes only (cheap enough for
+    every frame of a sequence): missing, empty, or a truncated JPEG/PNG; None when it looks whole."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size == 0:
+            return "image file is empty"
+        with open(path, "rb") as f:
+            head = f.read(8)
+            f.seek(max(size - 1024, 0))
+            tail = f.read()
+    except FileNotFoundError:
+        return "image file is missing"
+    except OSError as e:
+        return f"cannot be read ({e.strerror or e})"
+    if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail:
+        return "image file is truncated (its end marker is missing)"
+    if head == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail[-64:]:
+        return "image file is truncated (its end marker is missing)"
+    return None
+
+
+def truncated_image(data: bytes) -> bool:
+    """A JPEG without its end-of-image marker near the end, or a PNG without its IEND chunk."""
+    if data[:2] == b"\xff\xd8":
+        return data.rfind(b"\xff\xd9") < len(data) - 1024
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return data.rfind(b"IEND") < len(data) - 64
+    return False

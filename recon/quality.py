@@ -109,7 +109,10 @@ def compare(metrics: dict, baseline: dict) -> list[str]:
     tol = {**DEFAULT_TOLERANCES, **{k: tuple(v) for k, v in baseline.get("tolerances", {}).items()}}
     problems = []
     for key, (better, t) in tol.items():
-        if key not in base or key not in metrics:
+        if key not in base:
+            continue
+        if key not in metrics:     # a gate that silently skips what it did not measure cannot fail
+            problems.append(f"{key}: in the baseline but not measured now (give the same --reference / --images)")
             continue
         now, then = float(metrics[key]), float(base[key])
         worse = now - then if better == "lower" else then - now
@@ -123,6 +126,20 @@ def load_baseline(path) -> dict:
     if not path.is_file():
         raise InputError(path, "baseline file is missing")
     try:
-        return json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise InputError(path, f"not valid JSON ({e})") from None
+    base = data.get("metrics", data) if isinstance(data, dict) else None
+    if not isinstance(base, dict):
+        raise InputError(path, "must hold a JSON object of metrics (as recon check --out writes)")
+    known = [k for k in DEFAULT_TOLERANCES if k in base]
+    if not known:
+        raise InputError(path, f"holds none of the metrics a regression is judged on ({sorted(DEFAULT_TOLERANCES)})")
+    bad = [k for k in known if not isinstance(base[k], (int, float)) or not np.isfinite(float(base[k]))]
+    if bad:
+        raise InputError(path, f"metric(s) {bad} are not finite numbers")
+    tol = data.get("tolerances", {}) if isinstance(data, dict) else {}
+    if not isinstance(tol, dict) or not all(isinstance(v, (list, tuple)) and len(v) == 2 and v[0] in ("lower", "higher")
+                                            and isinstance(v[1], (int, float)) for v in tol.values()):
+        raise InputError(path, "'tolerances' must map metric names to [\"lower\"|\"higher\", tolerance]")
+    return data

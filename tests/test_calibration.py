@@ -147,3 +147,21 @@ def test_middlebury_bad_line(tmp_path):
     (tmp_path / "x_par.txt").write_text("1\nimg.png 1 0 0\n")
     with pytest.raises(InputError, match="line 2"):
         read_middlebury(tmp_path / "x_par.txt", image_size=(10, 10))
+
+
+def test_distortion_of_one_to_three_values_is_refused_not_padded(cams, tmp_path):
+    with pytest.raises(ValueError, match="3 distortion coefficients"):
+        replace(cams[0], dist=np.array([0.1, 0.01, 0.001]))
+    with pytest.raises(ValueError, match="non-finite distortion"):
+        replace(cams[0], dist=np.array([0.1, np.nan, 0, 0]))
+    assert np.array_equal(replace(cams[0], dist=np.array([0.1, 0.01, 0.0, 0.0])).dist, [0.1, 0.01, 0, 0, 0])
+    write_easymocap(cams, tmp_path)
+    text = (tmp_path / "intri.yml").read_text()
+    name = cams[0].name
+    i = text.index(f"dist_{name}:")
+    j = text.index("data:", i)
+    k = text.index("]", j)
+    bad = text[:i] + f"dist_{name}: !!opencv-matrix\n   rows: 1\n   cols: 3\n   dt: d\n   data: [ 0.1, 0.01, 0.001 ]" + text[k + 1:]
+    (tmp_path / "intri.yml").write_text(bad)
+    with pytest.raises(InputError, match="intri.yml.*3 distortion coefficients"):
+        read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")

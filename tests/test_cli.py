@@ -99,3 +99,20 @@ def test_sigterm_stops_a_command_like_ctrl_c(tmp_path):
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+
+
+def test_track_info_names_empty_and_truncated_frames(synth_seq, tmp_path, capsys):
+    import shutil
+
+    root, _ = synth_seq
+    seq = tmp_path / "seq"
+    shutil.copytree(root, seq)
+    assert track_main(["info", str(seq)]) == 0
+    assert json.loads(capsys.readouterr().out)["bad_images"] == 0
+    jpg = seq / "images" / "cam1" / "000001.jpg"
+    jpg.write_bytes(jpg.read_bytes()[:3000])
+    (seq / "images" / "cam3" / "000002.jpg").write_bytes(b"")
+    assert track_main(["info", str(seq)]) == 2
+    cap = capsys.readouterr()
+    assert json.loads(cap.out)["bad_images"] == 2
+    assert "000001.jpg: image file is truncated" in cap.err and "000002.jpg: image file is empty" in cap.err

@@ -134,3 +134,19 @@ def test_bad_captures_are_refused_and_nothing_is_written(synth_seq, tmp_path):
     with pytest.raises(InputError, match="for a person|no common volume"):
         build(bad, out, quiet=True)
     assert not out.exists() and not list((tmp_path / "o").glob("*.npz"))
+
+
+def test_a_baseline_gate_cannot_pass_on_nothing(tmp_path, capsys):
+    """An empty or unrelated baseline is refused, and a baseline metric that was not measured
+    (no --reference) is a regression, not a silent pass."""
+    from recon.quality import compare
+
+    (tmp_path / "empty.json").write_text("{}")
+    (tmp_path / "other.json").write_text(json.dumps({"name": "not metrics", "values": [1, 2]}))
+    for name in ("empty.json", "other.json"):
+        assert recon_main(["check", "default", "--baseline", str(tmp_path / name)]) == 2
+        assert f"{name}: holds none of the metrics" in capsys.readouterr().err
+    base = json.loads(BASELINE.read_text())
+    assert any("not measured" in p for p in compare({"watertight": True}, base))
+    assert recon_main(["check", "default", "--baseline", str(BASELINE)]) == 1
+    assert "surface_mean_mm: in the baseline but not measured" in capsys.readouterr().err

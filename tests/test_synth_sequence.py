@@ -126,12 +126,27 @@ def test_image_of_the_wrong_size(synth_seq, tmp_path):
 
 def test_corrupt_image_and_missing_meta(synth_seq, tmp_path):
     s = _copy(synth_seq, tmp_path)
-    (s / "images" / "cam1" / "000003.jpg").write_bytes(b"\xff\xd8garbage")
+    (s / "images" / "cam1" / "000003.jpg").write_bytes(b"\xff\xd8garbage\xff\xd9")
     seq = open_sequence(s)
     with pytest.raises(InputError, match=r"000003\.jpg: image cannot be decoded"):
         seq.image("cam1", 3)
+    half = (s / "images" / "cam2" / "000002.jpg").read_bytes()
+    (s / "images" / "cam2" / "000002.jpg").write_bytes(half[:len(half) // 2])
+    with pytest.raises(InputError, match=r"000002\.jpg: image file is truncated"):
+        seq.image("cam2", 2)
     (s / "meta.json").unlink()
     with pytest.raises(InputError, match="meta.json"):
+        open_sequence(s)
+
+
+def test_meta_with_nan_fps_or_duplicate_cameras_is_refused(synth_seq, tmp_path):
+    s = _copy(synth_seq, tmp_path)
+    meta = json.loads((s / "meta.json").read_text())
+    (s / "meta.json").write_text(json.dumps({**meta, "fps": float("nan")}))
+    with pytest.raises(InputError, match="fps"):
+        open_sequence(s)
+    (s / "meta.json").write_text(json.dumps({**meta, "cameras": meta["cameras"] + meta["cameras"][:1]}))
+    with pytest.raises(InputError, match="more than once"):
         open_sequence(s)
 
 
@@ -317,6 +332,10 @@ def test_default_settings_keep_their_digest_and_state():
         SynthConfig(body="giant").check()
     with pytest.raises(ValueError, match="unknown outfit"):
         SynthConfig(outfit="tuxedo").check()
+    for bad, what in (({"fps": -30.0}, "fps"), ({"fps": float("nan")}, "fps"), ({"fov_deg": 180.0}, "fov"),
+                      ({"radius": 0.0}, "radius"), ({"camera_height": -5.0}, "height"), ({"noise_sigma": -1.0}, "noise")):
+        with pytest.raises(ValueError, match=what):
+            SynthConfig(**bad).check()
 
 
 def test_body_presets_have_their_heights_and_the_truth_is_the_rendered_body(tmp_path):

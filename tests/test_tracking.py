@@ -290,7 +290,7 @@ def test_a_corrupt_frame_is_skipped_with_a_warning(synth_seq, built, tmp_path):
         run(seq, template, tmp_path / "o", config=APFConfig(particles=20, layers=2), frames=range(3), progress=False,
             template_path=str(tpath))
     frames = json.loads((tmp_path / "o" / "poses.json").read_text())["frames"]
-    assert [f["frame"] for f in frames] == [0, 1, 2] and "cannot be decoded" in frames[1]["skipped"]
+    assert [f["frame"] for f in frames] == [0, 1, 2] and "truncated" in frames[1]["skipped"]
 
 
 def test_a_skipped_frame_is_counted_and_retried_by_resume(synth_seq, built, tmp_path):
@@ -307,6 +307,14 @@ def test_a_skipped_frame_is_counted_and_retried_by_resume(synth_seq, built, tmp_
     with pytest.warns(UserWarning, match="frame 1 skipped"):
         s = run(open_sequence(seq_dir), template, tmp_path / "o", **kw)
     assert s["frames_skipped"] == 1 and s["frames_tracked"] == 2
+    from track.cli import main as track_main
+
+    (tmp_path / "o" / "frames" / "000002.json").rename(tmp_path / "frame2.json")      # as if the run had stopped
+    assert track_main(["eval", str(tmp_path / "o"), "--gt", str(seq_dir), "--frames", "0"]) == 0
+    summary = json.loads((tmp_path / "o" / "eval" / "summary.json").read_text())
+    assert summary["frames"] == 1 and summary["skipped_frames"] == [1] and summary["missing_frames"] == [2]
+    assert track_main(["eval", str(tmp_path / "o"), "--gt", str(seq_dir), "--frames", "0,x"]) == 2
+    (tmp_path / "frame2.json").rename(tmp_path / "o" / "frames" / "000002.json")
     (seq_dir / "images" / "cam2" / "000001.jpg").write_bytes(good)          # the user mends the file
     s = run(open_sequence(seq_dir), template, tmp_path / "o", resume=True, **kw)
     assert s["frames_skipped"] == 0 and s["frames_tracked"] == 1              # only frame 1 was tracked again

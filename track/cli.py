@@ -56,14 +56,19 @@ def _cmd_info(a) -> int:
     from .sequence import open_sequence
 
     seq = open_sequence(a.sequence)
+    bad = seq.image_problems()
     print(json.dumps({
-        "root": str(seq.root), "frames": seq.n_frames, "fps": seq.fps,
+        "root": str(seq.root), "frames": seq.n_frames, "fps": seq.fps, "bad_images": len(bad),
         "cameras": {c.name: {"size": [c.width, c.height], "fov_deg": [round(v, 1) for v in c.fov_deg()],
                              "centre_mm": c.centre.round(1).tolist()} for c in seq.cameras},
         "ground_truth": {"joints": seq.gt_joints is not None, "poses": seq.gt_poses is not None},
         "tpose": seq.has_tpose(),
     }, indent=1))
-    return 0
+    for p, why in bad[:20]:
+        print(f"track: error: {p}: {why}", file=sys.stderr)
+    if len(bad) > 20:
+        print(f"track: error: {seq.root}: {len(bad) - 20} more bad image files", file=sys.stderr)
+    return 2 if bad else 0
 
 
 def _cmd_retarget(a) -> int:
@@ -162,11 +167,21 @@ def _cmd_eval(a) -> int:
     from .evaluate import evaluate
     from .sequence import open_sequence
 
+    from recon.errors import InputError
+
+    try:
+        frames = [int(x) for x in a.frames.split(",")] if a.frames else None
+    except ValueError:
+        raise InputError(a.out, f"--frames must be comma-separated frame numbers, got {a.frames!r}") from None
     seq = open_sequence(a.gt)
-    frames = [int(x) for x in a.frames.split(",")] if a.frames else None
     s = evaluate(a.out, seq, template=load(a.template) if a.template else None, frames=frames, dest=a.dest)
     print(f"mean joint error {s['mean_mm']:.1f} +- {s['std_mm']:.1f} mm over {s['frames']} frames "
           f"(worst frame {s['worst_frame']}: {s['max_frame_mm']:.1f} mm); pictures in {s['pictures']}")
+    for key, what in (("skipped_frames", "skipped (unreadable images)"), ("missing_frames", "never tracked (the run stopped?)")):
+        if s[key]:
+            more = ", ..." if len(s[key]) > 10 else ""
+            print(f"warning: {len(s[key])} frame(s) {what}, not in the figures: "
+                  f"{', '.join(map(str, s[key][:10]))}{more}", file=sys.stderr)
     return 0
 
 

@@ -61,7 +61,13 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
             raise InputError(out / "run.json", "does not name the template; pass --template")
         template = load(tp)
     tracked = [r for r in recs if not r.get("skipped")]
+    if not tracked:
+        raise InputError(out / "frames", "every frame was skipped (unreadable images); nothing to evaluate")
     fr = np.array([r["frame"] for r in tracked])
+    asked = run_info.get("frames")
+    expected = range(*asked) if isinstance(asked, list) and len(asked) == 3 else range(0)
+    have = {r["frame"] for r in recs}
+    missing = [f for f in expected if f not in have]          # a stopped run: frames never tracked
     if fr.max() >= seq.n_frames:
         raise InputError(out, f"tracked frame {fr.max()} is beyond the sequence's {seq.n_frames} frames")
     poses = np.array([r["pose"] for r in tracked])
@@ -80,6 +86,7 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
     write_text(dest / "errors_per_joint.csv", buf.getvalue())
     seconds = [r["seconds"] for r in tracked if r.get("seconds") is not None]
     summary = {"frames": int(len(fr)), "skipped_frames": [r["frame"] for r in recs if r.get("skipped")],
+               "missing_frames": missing,
                "mean_mm": float(per_frame.mean()), "std_mm": float(per_frame.std()), "max_frame_mm": float(per_frame.max()),
                "worst_frame": int(fr[np.argmax(per_frame)]), "median_s_per_frame": float(np.median(seconds)) if seconds else None,
                "per_joint_mean_mm": {n: float(E[:, j].mean()) for j, n in enumerate(JOINTS)}}

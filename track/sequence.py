@@ -65,6 +65,22 @@ class Sequence:
         name = self.camera(cam).name
         return self.root / "images" / name / f"{frame:06d}{self.meta.get('image_ext', '.jpg')}"
 
+    def image_problems(self) -> list[tuple[Path, str]]:
+        """(file, what is wrong) for every frame image that is missing, empty or truncated, judged
+        from each file's first and last bytes (videos are checked when read)."""
+        from recon.fileio import image_file_problem
+
+        out = []
+        for c in self.camera_names:
+            if c in self._videos:
+                continue
+            for f in range(self.n_frames):
+                p = self.image_path(c, f)
+                why = image_file_problem(p)
+                if why:
+                    out.append((p, why))
+        return out
+
     def image(self, cam: int | str, frame: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB of ``frame`` from camera ``cam``; InputError naming the file if bad."""
         if not 0 <= frame < self.n_frames:
@@ -152,9 +168,18 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
             raise InputError(meta_path, f"missing '{key}'")
     if meta.get("units", "mm") != "mm":
         raise InputError(meta_path, f"units must be 'mm', got {meta['units']!r}")
-    n_frames, fps = int(meta["frames"]), float(meta["fps"])
-    if n_frames < 1 or fps <= 0:
+    try:
+        n_frames, fps = int(meta["frames"]), float(meta["fps"])
+    except (TypeError, ValueError):
+        raise InputError(meta_path, f"frames and fps must be numbers, got {meta['frames']!r} and {meta['fps']!r}") from None
+    if n_frames < 1 or not np.isfinite(fps) or fps <= 0:
         raise InputError(meta_path, f"frames ({n_frames}) and fps ({fps}) must be positive")
+    names = meta["cameras"]
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
+        raise InputError(meta_path, "'cameras' must be a non-empty list of camera names")
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise InputError(meta_path, f"camera name(s) {dupes} listed more than once")
     cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"))
     by_name = {c.name: c for c in cams}
     missing = [n for n in meta["cameras"] if n not in by_name]

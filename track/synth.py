@@ -73,6 +73,16 @@ class SynthConfig:
             raise ValueError("image size must be at least 16x16")
         if not 0 <= self.jpeg_quality <= 100:
             raise ValueError("jpeg_quality must be 0 (PNG) to 100")
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be a positive number, got {self.fps}")
+        if not (np.isfinite(self.fov_deg) and 5.0 <= self.fov_deg <= 150.0):
+            raise ValueError(f"fov must be between 5 and 150 degrees (a pinhole camera), got {self.fov_deg}")
+        if not (np.isfinite(self.radius) and self.radius >= 1000.0):
+            raise ValueError(f"camera ring radius must be at least 1000 mm (the subject must fit), got {self.radius}")
+        if not (np.isfinite(self.camera_height) and 0.0 < self.camera_height <= 10000.0):
+            raise ValueError(f"camera height must be in (0, 10000] mm, got {self.camera_height}")
+        if not (np.isfinite(self.noise_sigma) and self.noise_sigma >= 0):
+            raise ValueError(f"noise must be >= 0 grey levels, got {self.noise_sigma}")
         if self.body not in BODIES:
             raise ValueError(f"unknown body {self.body!r}; choose one of {', '.join(BODIES)}")
         if self.outfit not in OUTFITS:

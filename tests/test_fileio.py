@@ -1,0 +1,27 @@
+"""Reading images: truncated and empty files are refused, naming the file."""
+import cv2
+import numpy as np
+import pytest
+
+from recon.errors import InputError
+from recon.fileio import read_image
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".png"])
+def test_truncated_and_empty_images_are_refused(tmp_path, ext):
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (0, 0), 2)
+    path = tmp_path / f"000000{ext}"
+    assert cv2.imwrite(str(path), img)
+    good = read_image(path)
+    assert np.array_equal(good, cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])           # half a file: decodes, with a warning, into grey
+    with pytest.raises(InputError, match="truncated") as e:
+        read_image(path)
+    assert str(path) in str(e.value)
+    path.write_bytes(b"")
+    with pytest.raises(InputError, match="cannot be decoded"):
+        read_image(path)
+    with pytest.raises(InputError, match="missing"):
+        read_image(tmp_path / "nope.jpg")
