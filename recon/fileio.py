@@ -163,7 +163,9 @@ def image_file_problem(path: str | Path) -> str | None:
 def truncated_image(data: bytes) -> bool:
     """A JPEG without its end-of-image marker near the end, or a PNG without its IEND chunk."""
     if data[:2] == b"\xff\xd8":
-        return data.rfind(b"\xff\xd9") < len(data) - 1024
+        i = data.rfind(b"\xff\xd9")
+        return i < 0 or i < len(data) - 1024
     if data[:8] == b"\x89PNG\r\n\x1a\n":
-        return data.rfind(b"IEND") < len(data) - 64
+        i = data.rfind(b"IEND")
+        return i < 0 or i < len(data) - 64
     return False

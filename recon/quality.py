@@ -115,6 +115,9 @@ def compare(metrics: dict, baseline: dict) -> list[str]:
             problems.append(f"{key}: in the baseline but not measured now (give the same --reference / --images)")
             continue
         now, then = float(metrics[key]), float(base[key])
+        if not np.isfinite(now):
+            problems.append(f"{key}: {now} (not a finite number) vs baseline {then:.4g}")
+            continue
         worse = now - then if better == "lower" else then - now
         if worse > t:
             problems.append(f"{key}: {now:.4g} vs baseline {then:.4g} (tolerance {t})")

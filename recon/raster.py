@@ -233,19 +233,17 @@ def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: n
     if background is None:
         bg = np.zeros((int(starts[-1]), 3), np.float32)
     else:
-        bg = np.concatenate([np.asarray(b, np.float32).reshape(-1, 3) for b in background]) if C else np.zeros((0, 3), np.float32)
-        if len(background) != C or any(len(b) != s for b, s in zip(background, sizes)):
-            raise ValueError("background must give one colour per pixel of each view")
+        if len(background) != C or any(np.shape(b) != (s, 3) for b, s in zip(background, sizes)):
+            raise ValueError("background must give one colour (K_c, 3) per pixel of each view")
+        bg = np.concatenate([np.asarray(b, np.float32) for b in background]) if C else np.zeros((0, 3), np.float32)
     K = int(sizes.max()) if C else 0
     colour = np.zeros((B, K, 3), np.float32)
-    depth = np.empty((B, K), np.float32)
+    depth = np.full((B, K), np.inf, np.float32)
     mask = np.zeros((B, K), bool)
     uv = np.where(np.isfinite(uv), uv, -1e9)
     if B and K:
         _points_kernel()(uv, z, faces, col, view, lookup, starts, np.ascontiguousarray(bg), 1.0 if cull_back_faces else 0.0,
                          colour, depth, mask)
-    else:
-        depth[:] = np.inf
     return PointRaster(colour, mask, depth)
 
 

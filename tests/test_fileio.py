@@ -25,3 +25,11 @@ def test_truncated_and_empty_images_are_refused(tmp_path, ext):
         read_image(path)
     with pytest.raises(InputError, match="missing"):
         read_image(tmp_path / "nope.jpg")
+
+
+def test_a_small_truncated_jpeg_is_truncated():
+    from recon.fileio import truncated_image
+
+    assert truncated_image(b"\xff\xd8" + b"x" * 500)
+    assert not truncated_image(b"\xff\xd8" + b"x" * 500 + b"\xff\xd9")
+    assert truncated_image(b"\x89PNG\r\n\x1a\n" + b"x" * 30)

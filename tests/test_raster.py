@@ -93,6 +93,9 @@ def test_chosen_pixel_raster_matches_the_whole_image_raster(template, rng):
         assert np.abs(pts.colour[b, :len(px)] - ref).max() < 1e-3
         assert np.array_equal(pts.depth[b, :len(px)][m], full.depth[b].ravel()[px][m])
         assert np.all(np.isinf(pts.depth[b, :len(px)][~m]))
+    with pytest.raises(ValueError, match="one colour"):
+        rasterize_points(uv, z, template.faces, cols, pix, 120, 160, view=view,
+                         background=[np.zeros((len(p), 2)) for p in pix])
     with pytest.raises(ValueError, match="distinct"):
         rasterize_points(uv, z, template.faces, cols, [np.array([5, 5])] * 3, 120, 160, view=view)
     with pytest.raises(ValueError, match="outside"):

@@ -265,9 +265,10 @@ def test_tracking_follows_the_subject_and_resumes_identically(synth_seq, built, 
     template = load(tpath)
     start = template.skeleton.joint_centres(_true_pose(seq, template)[None])[0]
     held = np.linalg.norm(seq.gt_joints[:3] - start[None], axis=2).mean()
-    assert s["frames"] == 3 and s["mean_mm"] < 1.25 * held and s["mean_mm"] < 30.0, (s["mean_mm"], held)
+    # measured: 13.6 mm at seed 0 (12.8-15.5 over seeds 0-2) against 22.9 for holding the start pose
+    assert s["frames"] == 3 and s["mean_mm"] < 0.8 * held and s["mean_mm"] < 20.0, (s["mean_mm"], held)
     recs = [json.loads((tmp_path / "a" / "frames" / f"{f:06d}.json").read_text()) for f in range(3)]
-    assert recs[0]["diagnostics"]["mean_mm"]["estimate"] < 25.0            # frame 0 stays near the start
+    assert recs[0]["diagnostics"]["mean_mm"]["estimate"] < 18.0            # frame 0 stays near the start
     # not a frozen tracker: the pelvis moves with the subject (the walk covers ~40 mm in 2 frames)
     moved = np.array(recs[2]["joints"][0]) - np.array(recs[0]["joints"][0])
     truth = seq.gt_joints[2, 0] - seq.gt_joints[0, 0]
@@ -347,6 +348,15 @@ def test_run_refuses_bad_frame_ranges_and_a_changed_template_on_resume(synth_seq
     assert "--start 999" in capsys.readouterr().err and not (tmp_path / "x").exists()
     assert track_main(base + ["-o", str(tmp_path / "x"), "--frames", "0"]) == 2
     assert not (tmp_path / "x").exists()
+    assert track_main(base + ["-o", str(tmp_path / "x"), "--cameras", "cam1,cam9"]) == 2
+    assert "unknown camera(s) ['cam9']" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    from track import posefile
+
+    frames, poses = posefile.read_poses(root / "gt" / "poses.csv")
+    posefile.write_poses(tmp_path / "init.csv", frames[:2], poses[:2])            # rows for frames 0 and 1 only
+    assert track_main(base + ["-o", str(tmp_path / "x"), "--start", "2", "--init", str(tmp_path / "init.csv")]) == 2
+    assert "init.csv: has no row for frame 2" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
     assert track_main(base + ["-o", str(tmp_path / "r"), "--frames", "1"]) == 0
     t = template
     save(Template(t.vertices, t.faces, 255 - t.colors, t.weights, t.skeleton), tcopy)    # rebuilt at the same path
@@ -368,3 +378,31 @@ def test_group_means_kernel_equals_numpy():
     assert np.allclose(col, ref, atol=1e-3) and np.array_equal(m, cov >= 0.5)
     with pytest.raises(ValueError):
         group_means(rgb, mask, np.r_[0, 0, first[1:]])
+
+
+def test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles(synth_seq, built):
+    from track.annealing import weighted_mean
+
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    template, _ = built
+    pose = _true_pose(seq, template)
+    bgs = np.stack([seq.background(i) for i in range(4)])
+    frame = seq.frame(1)
+    out = {}
+    for it in (0, 6):
+        tr = Tracker(template, seq.cameras, bgs, make_likelihood("mi"),
+                     APFConfig(particles=24, layers=2, refine_iterations=it))
+        out[it] = tr.track_frame(frame, pose, np.random.default_rng(5))
+    plain, refined = out[0], out[6]
+    assert plain.refine is None and refined.refine["evaluations"] == 1 + 6 * (2 * 25 + 2)
+    assert refined.refine["energy"] < refined.refine["energy_start"] and refined.refine["accepted"] >= 1
+    # the same annealing (same seed), then the local search moved the estimate and the set with it
+    assert np.allclose(weighted_mean(plain.particles.particles, plain.particles.weights), plain.pose)
+    shift = refined.pose - plain.pose
+    assert np.abs(shift).max() > 0
+    moved = refined.particles.particles - plain.particles.particles
+    assert np.median(np.abs(moved - shift)) < 1e-9                  # (particles folded at a limit differ)
+    level = tr.energy.level(frame)
+    E = tr.energy.full(np.stack([plain.pose, refined.pose]), level).energies
+    assert E[1] < E[0]                                  # lower on the full image too

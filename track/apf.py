@@ -72,10 +72,12 @@ class APFConfig:
     propagate: bool = True             # the first layer resamples the last frame's particles
     root_velocity: float = 0.7         # damped root velocity in the temporal model (0: none)
     p0_scale: float = 1.0              # multiplies sigma0
+    limb_proposals: float = 0.0        # fraction of the first layer's particles that search one limb widely
+    limb_scale: float = 4.0            # ... with this many times sigma0
     refine_iterations: int = 12        # local compass search after the last layer (0: none)
     refine_step: float = 0.5           # its first step per DOF, in units of sigma0
     refine_pixels: str = "region"      # "region": the blocks near the estimate's projection; "full": every pixel
-    refine_stride: int = 2             # every refine_stride-th pixel in x and y
+    refine_stride: int = 1             # every refine_stride-th pixel in x and y (2 measured worse)
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
@@ -109,7 +111,8 @@ class APFConfig:
                               sigma_px=self.sigma_px, min_block=self.min_block_pixels, min_view=self.min_view_pixels)
 
     def temporal(self) -> TemporalConfig:
-        return TemporalConfig(propagate=self.propagate, root_velocity=self.root_velocity, p0_scale=self.p0_scale)
+        return TemporalConfig(propagate=self.propagate, root_velocity=self.root_velocity, p0_scale=self.p0_scale,
+                              limb_proposals=self.limb_proposals, limb_scale=self.limb_scale)
 
     def schedule(self, m: int) -> tuple[float, float]:
         """(beta_m, blur_m) of layer m (0-based); no blur without gradual sampling."""

@@ -6,7 +6,7 @@ Outputs in ``<out>/``:
   seconds, and ``skipped`` with the reason when the frame could not be read (written atomically;
   their presence is the resume state);
 * ``poses.csv``, ``poses.json``, ``joints.csv`` (mm), ``motion.bvh``, ``diagnostics.json`` —
-  rewritten (atomically) from the frame files every 30 s and at the end, each complete (a long
+  rewritten (atomically) from the frame files every 30 s and at the end (also when stopped), each complete (a long
   run no longer rewrites them after every frame);
 * ``run.json`` — the settings; ``--resume`` refuses a folder whose settings differ.
 
@@ -47,7 +47,11 @@ def initial_pose(seq: Sequence, template: Template, init: str | None, start: int
         if len(poses) == 0:
             raise InputError(init, "no poses")
         rows = np.flatnonzero(np.asarray(frames) == start)
-        return poses[rows[0] if len(rows) else 0]
+        if len(rows):
+            return poses[rows[0]]
+        if len(poses) > 1:
+            raise InputError(init, f"has no row for frame {start}, where tracking starts")
+        return poses[0]
     if seq.gt_joints is not None and start < len(seq.gt_joints):
         p, _ = fit_poses(template.skeleton, seq.gt_joints[start:start + 1])
         return p[0]
@@ -121,6 +125,9 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
 
     out = Path(out)
     frames = range(seq.n_frames) if frames is None else frames
+    unknown = [c for c in cameras or [] if c not in seq.camera_names]
+    if unknown:
+        raise InputError(seq.root, f"unknown camera(s) {unknown}; the sequence has {seq.camera_names}")
     cam_idx = list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
     settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
@@ -128,6 +135,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 "diagnostics": diagnostics, "state": 3, **content_digest(seq, template_path)}
     digest = settings_digest(settings)
     state = out / "run.json"
+    pose = initial_pose(seq, template, init, frames.start if len(frames) else 0)   # before any output
     if out.exists() and any(out.iterdir()):
         if not resume:
             raise InputError(out, "output folder is not empty; use --resume to continue a stopped run, or another folder")
@@ -140,48 +148,49 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     bgs = np.stack([seq.background(i) for i in cam_idx])
     tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
     gt_poses = ground_truth_poses(seq, template, frames) if diagnostics else None
-    pose = initial_pose(seq, template, init, frames.start if len(frames) else 0)
     last, velocity, previous = None, None, None
     done, failures = 0, 0
     bar = tqdm(list(frames), desc="track", unit="frame", disable=not progress)
     t_run = t_written = time.perf_counter()
-    for f in bar:
-        path = record_path(out, f)
-        rec = read_record(path) if path.is_file() else None
-        if rec is not None and not rec.get("skipped"):     # done; a skipped frame is tried again
-            velocity = None if last is None else np.array(rec["pose"]) - last
-            pose = last = np.array(rec["pose"])
-            previous = read_particles(out, f)
-            failures += bool(rec.get("diagnostics", {}).get("search_failure"))
-            continue
-        rng = np.random.default_rng([seed, f])
-        t0 = time.perf_counter()
-        try:
-            images = np.stack([seq.image(i, f) for i in cam_idx])
-        except InputError as e:  # one unreadable frame: say so, mark it, keep the last pose, go on
-            warnings.warn(f"frame {f} skipped: {e}")
-            write_record(out, {"frame": f, "skipped": str(e), "pose": pose.tolist()})
-            last, velocity, previous = None, None, None
-            continue
-        predicted = pose.copy()
-        res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity)
-        velocity = None if last is None else res.pose - pose
-        last, pose, previous = res.pose, res.pose, res.particles
-        J = template.skeleton.joint_centres(pose[None])[0]
-        rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
-               "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages,
-               **({"refine": res.refine} if res.refine else {})}
-        if gt_poses is not None and f in gt_poses:
-            rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
-                                          seq.gt_joints[f], template.skeleton)
-            failures += rec["diagnostics"]["search_failure"]
-        write_record(out, rec, res.particles)
-        done += 1
-        if time.perf_counter() - t_written > OUTPUT_EVERY_S:   # the records are the state; outputs now and then
-            write_outputs(out, template, seq.fps)
-            t_written = time.perf_counter()
-        bar.set_postfix(s_per_frame=f"{rec['seconds']:.1f}")
-    write_outputs(out, template, seq.fps)
+    try:   # the outputs follow the records however the loop ends (Ctrl-C, SIGTERM, a bad record)
+        for f in bar:
+            path = record_path(out, f)
+            rec = read_record(path) if path.is_file() else None
+            if rec is not None and not rec.get("skipped"):     # done; a skipped frame is tried again
+                velocity = None if last is None else np.array(rec["pose"]) - last
+                pose = last = np.array(rec["pose"])
+                previous = read_particles(out, f)
+                failures += bool(rec.get("diagnostics", {}).get("search_failure"))
+                continue
+            rng = np.random.default_rng([seed, f])
+            t0 = time.perf_counter()
+            try:
+                images = np.stack([seq.image(i, f) for i in cam_idx])
+            except InputError as e:  # one unreadable frame: say so, mark it, keep the last pose, go on
+                warnings.warn(f"frame {f} skipped: {e}")
+                write_record(out, {"frame": f, "skipped": str(e), "pose": pose.tolist()})
+                last, velocity, previous = None, None, None
+                continue
+            predicted = pose.copy()
+            res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity)
+            velocity = None if last is None else res.pose - pose
+            last, pose, previous = res.pose, res.pose, res.particles
+            J = template.skeleton.joint_centres(pose[None])[0]
+            rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
+                   "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages,
+                   **({"refine": res.refine} if res.refine else {})}
+            if gt_poses is not None and f in gt_poses:
+                rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
+                                              seq.gt_joints[f], template.skeleton)
+                failures += rec["diagnostics"]["search_failure"]
+            write_record(out, rec, res.particles)
+            done += 1
+            if time.perf_counter() - t_written > OUTPUT_EVERY_S:   # the records are the state; outputs now and then
+                write_outputs(out, template, seq.fps)
+                t_written = time.perf_counter()
+            bar.set_postfix(s_per_frame=f"{rec['seconds']:.1f}")
+    finally:
+        write_outputs(out, template, seq.fps)
     skipped = sum(bool(r.get("skipped")) for r in load_frames(out))
     return {"frames_tracked": done, "frames_skipped": skipped, "seconds": round(time.perf_counter() - t_run, 2),
             **({"search_failures": failures} if gt_poses is not None else {})}

@@ -7,7 +7,11 @@ last estimate, as the first version of this tracker did). It then adds a damped 
 root (its translation moves tens of mm a frame while a Gaussian around the last pose has no
 direction) and Gaussian noise of per-DOF standard deviations ``sigma0`` (``P0``), and folds the
 result back inside the joint limits by reflection (clipping would pile particles onto the
-limits).
+limits). A fraction ``limb_proposals`` of the particles search one limb (an arm or a leg, drawn
+at random) ``limb_scale`` times wider than ``sigma0``: a limb the filter has lost (its particles
+all in a wrong basin of the likelihood, where ``sigma0`` of frame-to-frame motion never reaches
+the right one) can be found again, and the annealing discards these particles where the limb
+was not lost.
 
 ``DEFAULT_SIGMA0`` was learned from motion statistics: the standard deviation of the
 frame-to-frame change of each DOF at 60 fps in the CMU clips 131_01-03 retargeted onto the
@@ -43,6 +47,9 @@ DEFAULT_SIGMA0 = {
     "l_hip_rx": 0.10, "l_hip_ry": 0.05, "l_hip_rz": 0.09, "l_knee": 0.16,
     "r_hip_rx": 0.10, "r_hip_ry": 0.05, "r_hip_rz": 0.09, "r_knee": 0.16,
 }
+LIMBS = {side + limb: np.isin(DOF_NAMES, [f"{side}_{d}" for d in dofs])
+         for side in "lr" for limb, dofs in (("arm", ("shoulder_ry", "shoulder_rz", "shoulder_rx", "elbow")),
+                                             ("leg", ("hip_rx", "hip_ry", "hip_rz", "knee")))}
 ROOT_VELOCITY_DOFS = (DOF_INDEX["root_tx"], DOF_INDEX["root_ty"], DOF_INDEX["root_tz"], DOF_INDEX["root_rz"])
 
 
@@ -76,8 +83,12 @@ class TemporalConfig:
     propagate: bool = True          # resample the last frame's particles (False: all from the estimate)
     root_velocity: float = 0.7      # damping of the root's velocity (0: no velocity)
     p0_scale: float = 1.0           # multiplies sigma0
+    limb_proposals: float = 0.0     # fraction of particles that search one limb widely (off: measured worse)
+    limb_scale: float = 4.0         # ... with this many times sigma0
 
     def check(self) -> None:
+        if not 0 <= self.limb_proposals <= 0.5 or not self.limb_scale >= 1:
+            raise ValueError("limb_proposals must be in [0, 0.5] and limb_scale >= 1")
         if not 0 <= self.root_velocity <= 1:
             raise ValueError("root_velocity (damping) must be in [0, 1]")
         if not self.p0_scale > 0:
@@ -105,5 +116,10 @@ def predict(n: int, estimate: np.ndarray, sigma0: np.ndarray, rng: np.random.Gen
         dofs = list(ROOT_VELOCITY_DOFS)
         shift[dofs] = config.root_velocity * np.asarray(velocity, float)[dofs]
         base = base + shift
-    x = base + rng.normal(0.0, 1.0, base.shape) * (np.asarray(sigma0, float) * config.p0_scale)
-    return reflect(x)
+    std = np.repeat((np.asarray(sigma0, float) * config.p0_scale)[None], n, 0)
+    k = int(round(config.limb_proposals * n))
+    if k:
+        masks = np.stack(list(LIMBS.values()))                      # (4, 25)
+        pick = rng.choice(n, k, replace=False)
+        std[pick] *= np.where(masks[rng.integers(0, len(masks), k)], config.limb_scale, 1.0)
+    return reflect(base + rng.normal(0.0, 1.0, base.shape) * std)
