@@ -8,9 +8,12 @@ built by ``recon build``. Each variant tracks the same frames from the first fra
 pose, for every seed, in this process:
 
 * ``images+blur`` — the previous tracker: every particle's views rendered as whole images,
-  composited, blurred in the early layers (``resolution="blur"``, ``track.energy`` images path);
+  composited, blurred in the early layers (``resolution="blur"``, ``track.energy`` images path),
+  no local refinement;
 * ``sampled+pyramid`` — the default: only the sampled pixels rasterised, early layers on coarser
-  pyramid levels (``resolution="pyramid"``).
+  area-averaged levels (``resolution="pyramid"``), then the local refinement (``track.refine``).
+
+``--variant NAME=JSON`` adds others (e.g. ``'norefine={"refine_iterations": 0}'``).
 
 Printed: median seconds a frame per variant (over frames and seeds), its ratio to the baseline
 timed in the same run, microseconds per particle per layer per camera, the median seconds per
@@ -29,7 +32,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-VARIANTS = {"images+blur": {"resolution": "blur"}, "sampled+pyramid": {"resolution": "pyramid"}}
+VARIANTS = {"images+blur": {"resolution": "blur", "refine_iterations": 0},
+            "sampled+pyramid": {"resolution": "pyramid"}}
 
 
 def make_sequence(work: Path):
