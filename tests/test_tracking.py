@@ -406,3 +406,47 @@ def test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles(sy
     level = tr.energy.level(frame)
     E = tr.energy.full(np.stack([plain.pose, refined.pose]), level).energies
     assert E[1] < E[0]                                  # lower on the full image too
+
+
+def test_cameras_of_different_sizes_are_refused_before_any_output(synth_seq, built, tmp_path):
+    from dataclasses import replace
+
+    from recon.errors import InputError
+    from track.run import run
+
+    root, _ = synth_seq
+    template, tpath = built
+    seq = open_sequence(root)
+    mixed = replace(seq, cameras=[seq.cameras[0].scaled(0.5)] + seq.cameras[1:])
+    with pytest.raises(InputError, match="image sizes differ"):
+        run(mixed, template, tmp_path / "o", config=APFConfig(particles=8, layers=1), frames=range(1), progress=False)
+    assert not (tmp_path / "o").exists()
+
+
+def test_profile_lists_the_stages_of_a_run(synth_seq, built, tmp_path):
+    from track.run import run, stage_profile
+
+    root, _ = synth_seq
+    template, tpath = built
+    run(open_sequence(root), template, tmp_path / "o", config=APFConfig(particles=10, layers=2, refine_iterations=1),
+        frames=range(2), progress=False, diagnostics=False)
+    prof = stage_profile(tmp_path / "o")
+    assert prof["frames"] == 2 and prof["seconds_per_frame"] > 0
+    assert {"skinning", "projection", "rasterising", "likelihood", "sampling", "resampling", "refining",
+            "output", "other"} <= set(prof["stages"])
+    assert prof["stages"]["other"] >= -0.005     # nested stages are counted once (up to rounding)
+
+
+def test_stage_clock_counts_nested_stages_once():
+    import time
+
+    from track.energy import StageClock
+
+    clock = StageClock()
+    with clock("outer"):
+        time.sleep(0.02)
+        with clock("inner"):
+            time.sleep(0.03)
+    s = clock.take()
+    assert 0.025 <= s["inner"] < 0.06 and 0.015 <= s["outer"] < 0.04
+    assert clock.take() == {}

@@ -134,22 +134,30 @@ def level_map(height: int, width: int, factor: float) -> LevelMap:
 
 
 class StageClock:
-    """Seconds spent in named stages (skinning, rasterising, ...), summed until ``take()``."""
+    """Seconds spent in named stages (skinning, rasterising, ...), summed until ``take()``.
+    Stages nest: a stage's time leaves out the stages timed inside it (so the stages of a frame
+    add up to its time; "refining" is the local search's own work beyond the energies it asks for)."""
 
     def __init__(self):
         self.seconds: dict[str, float] = {}
+        self._inner: list[float] = []
 
     @contextmanager
     def __call__(self, stage: str):
         t0 = time.perf_counter()
+        self._inner.append(0.0)
         try:
             yield
         finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+            elapsed = time.perf_counter() - t0
+            inner = self._inner.pop()
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + elapsed - inner
+            if self._inner:
+                self._inner[-1] += elapsed
 
     def take(self) -> dict[str, float]:
         """The sums so far (rounded to 0.1 ms), and start again from zero."""
-        out, self.seconds = {k: round(v, 4) for k, v in self.seconds.items()}, {}
+        out, self.seconds, self._inner = {k: round(v, 4) for k, v in self.seconds.items()}, {}, []
         return out
 
 

@@ -68,6 +68,7 @@ def content_digest(seq: Sequence, template_path: str | None) -> dict:
         h.update(c.name.encode())
         for a in (c.K, c.R, c.t, c.dist):
             h.update(np.ascontiguousarray(a, np.float64).tobytes())
+        h.update(np.array([c.width, c.height], np.int64).tobytes())
     out = {"cameras_sha1": h.hexdigest()[:16], "n_frames": seq.n_frames}
     if template_path and Path(template_path).is_file():
         out["template_sha1"] = hashlib.sha1(Path(template_path).read_bytes()).hexdigest()[:16]
@@ -129,6 +130,10 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     if unknown:
         raise InputError(seq.root, f"unknown camera(s) {unknown}; the sequence has {seq.camera_names}")
     cam_idx = list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
+    sizes = {seq.cameras[i].name: (seq.cameras[i].width, seq.cameras[i].height) for i in cam_idx}
+    if len(set(sizes.values())) > 1:
+        raise InputError(seq.root, f"the cameras' image sizes differ ({sizes}); the tracker needs one size: "
+                                   "choose cameras of one size with --cameras")
     settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
                 "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config),
@@ -152,6 +157,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     done, failures = 0, 0
     bar = tqdm(list(frames), desc="track", unit="frame", disable=not progress)
     t_run = t_written = time.perf_counter()
+    pending_output = 0.0
     try:   # the outputs follow the records however the loop ends (Ctrl-C, SIGTERM, a bad record)
         for f in bar:
             path = record_path(out, f)
@@ -183,11 +189,14 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
                                               seq.gt_joints[f], template.skeleton)
                 failures += rec["diagnostics"]["search_failure"]
+            rec["stages"]["output"] = round(pending_output, 4)   # writing since the last record (the stage clock's "output")
+            t1 = time.perf_counter()
             write_record(out, rec, res.particles)
             done += 1
             if time.perf_counter() - t_written > OUTPUT_EVERY_S:   # the records are the state; outputs now and then
                 write_outputs(out, template, seq.fps)
                 t_written = time.perf_counter()
+            pending_output = time.perf_counter() - t1
             bar.set_postfix(s_per_frame=f"{rec['seconds']:.1f}")
     finally:
         write_outputs(out, template, seq.fps)
@@ -198,14 +207,15 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
 
 def stage_profile(out: str | Path) -> dict:
     """Per stage of the tracker (skinning, projection, rasterising, likelihood, sampling,
-    resampling, levels; "other" for the rest of a frame): the median seconds a frame over the
-    frames tracked in ``out``, and the median seconds a frame in all."""
+    resampling, levels; "output" for writing records and outputs, which a frame's ``seconds``
+    leave out; "other" for the rest of a frame): the median seconds a frame over the frames
+    tracked in ``out``, and the median seconds a frame in all."""
     recs = [r for r in load_frames(out) if "stages" in r and r.get("seconds") is not None]
     if not recs:
         return {}
     names = sorted({k for r in recs for k in r["stages"]})
     per = {k: [r["stages"].get(k, 0.0) for r in recs] for k in names}
-    per["other"] = [r["seconds"] - sum(r["stages"].values()) for r in recs]
+    per["other"] = [r["seconds"] - sum(v for k, v in r["stages"].items() if k != "output") for r in recs]
     return {"frames": len(recs), "seconds_per_frame": float(np.median([r["seconds"] for r in recs])),
             "stages": {k: round(float(np.median(v)), 4) for k, v in per.items()}}
 
