@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Sequence
 
+import numba as nb
 import numpy as np
 
 from .camera import Camera
@@ -34,13 +35,40 @@ class Raster(NamedTuple):
         return self.face >= 0
 
 
+# The triangle set-up and the pixel test that both kernels below share (inlined into each).
+@nb.njit(cache=True, inline="always")
+def _triangle(uv, z, b, i0, i1, i2, cull, H, W):
+    """Triangle (i0, i1, i2) of batch item ``b``: whether it is drawn (in front of the camera, not
+    degenerate, not culled, inside the image), its pixel bounding box, 1 / signed area, the
+    vertices' 1 / depth and their pixel positions."""
+    z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
+    x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
+    x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
+    x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
+    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6 or abs(area) < 1e-12 or area * cull > 0.0:
+        return False, 0, -1, 0, -1, 0.0, 0.0, 0.0, 0.0, x0, y0, x1, y1, x2, y2
+    xmin = max(int(np.ceil(min(x0, min(x1, x2)))), 0)
+    xmax = min(int(np.floor(max(x0, max(x1, x2)))), W - 1)
+    ymin = max(int(np.ceil(min(y0, min(y1, y2)))), 0)
+    ymax = min(int(np.floor(max(y0, max(y1, y2)))), H - 1)
+    return (xmin <= xmax and ymin <= ymax), xmin, xmax, ymin, ymax, 1.0 / area, 1.0 / z0, 1.0 / z1, 1.0 / z2, \
+        x0, y0, x1, y1, x2, y2
+
+
+@nb.njit(cache=True, inline="always")
+def _weights(px, py, x0, y0, x1, y1, x2, y2, inv):
+    """Barycentric weights of pixel centre (px, py) in the triangle (all >= 0: covered)."""
+    w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
+    w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+    return w0, w1, 1.0 - w0 - w1
+
+
 def _kernel():
     """Compile the numba kernel on first use (importing recon compiles nothing)."""
     global _raster_batch
     if _raster_batch is not None:
         return _raster_batch
-    import numba as nb
-
     @nb.njit(parallel=True, cache=True, fastmath=False)
     def raster_batch(uv, z, faces, colors, depth, face_id, image, offset, cull):
         B = uv.shape[0]
@@ -49,28 +77,13 @@ def _kernel():
         for b in nb.prange(B):
             for f in range(F):
                 i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-                z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
-                if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6:
+                ok, xmin, xmax, ymin, ymax, inv, iz0, iz1, iz2, x0, y0, x1, y1, x2, y2 = \
+                    _triangle(uv, z, b, i0, i1, i2, cull, H, W)
+                if not ok:
                     continue
-                x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
-                x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
-                x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
-                area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-                if abs(area) < 1e-12 or area * cull > 0.0:
-                    continue
-                xmin = max(int(np.ceil(min(x0, min(x1, x2)))), 0)
-                xmax = min(int(np.floor(max(x0, max(x1, x2)))), W - 1)
-                ymin = max(int(np.ceil(min(y0, min(y1, y2)))), 0)
-                ymax = min(int(np.floor(max(y0, max(y1, y2)))), H - 1)
-                if xmin > xmax or ymin > ymax:
-                    continue
-                inv = 1.0 / area
-                iz0, iz1, iz2 = 1.0 / z0, 1.0 / z1, 1.0 / z2
                 for py in range(ymin, ymax + 1):
                     for px in range(xmin, xmax + 1):
-                        w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
-                        w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
-                        w2 = 1.0 - w0 - w1
+                        w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
                         if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
                             continue
                         izp = w0 * iz0 + w1 * iz1 + w2 * iz2
@@ -137,8 +150,6 @@ def _points_kernel():
     global _raster_points
     if _raster_points is not None:
         return _raster_points
-    import numba as nb
-
     @nb.njit(parallel=True, cache=True, fastmath=False)
     def raster_points(uv, z, faces, colors, view, lookup, starts, background, cull, colour, depth, mask):
         B = uv.shape[0]
@@ -151,31 +162,16 @@ def _points_kernel():
                 depth[b, k] = np.inf
             for f in range(F):
                 i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-                z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
-                if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6:
+                ok, xmin, xmax, ymin, ymax, inv, iz0, iz1, iz2, x0, y0, x1, y1, x2, y2 = \
+                    _triangle(uv, z, b, i0, i1, i2, cull, H, W)
+                if not ok:
                     continue
-                x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
-                x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
-                x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
-                area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-                if abs(area) < 1e-12 or area * cull > 0.0:
-                    continue
-                xmin = max(int(np.ceil(min(x0, min(x1, x2)))), 0)
-                xmax = min(int(np.floor(max(x0, max(x1, x2)))), W - 1)
-                ymin = max(int(np.ceil(min(y0, min(y1, y2)))), 0)
-                ymax = min(int(np.floor(max(y0, max(y1, y2)))), H - 1)
-                if xmin > xmax or ymin > ymax:
-                    continue
-                inv = 1.0 / area
-                iz0, iz1, iz2 = 1.0 / z0, 1.0 / z1, 1.0 / z2
                 for py in range(ymin, ymax + 1):
                     for px in range(xmin, xmax + 1):
                         k = lookup[c, py, px]
                         if k < 0:
                             continue
-                        w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
-                        w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
-                        w2 = 1.0 - w0 - w1
+                        w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
                         if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
                             continue
                         d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
