@@ -130,7 +130,7 @@ def read_image(path: str | Path):
     except OSError as e:
         raise InputError(path, f"cannot be read ({e.strerror or e})") from None
     if truncated_image(data):
-        raise InputError(path, "image file is truncated (its end marker is missing)")
+        raise InputError(path, TRUNCATED)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
     if img is None:
         raise InputError(path, "image cannot be decoded (corrupt or not an image)")
@@ -153,19 +153,22 @@ def image_file_problem(path: str | Path) -> str | None:
         return "image file is missing"
     except OSError as e:
         return f"cannot be read ({e.strerror or e})"
-    if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail:
-        return "image file is truncated (its end marker is missing)"
-    if head == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail[-64:]:
-        return "image file is truncated (its end marker is missing)"
-    return None
+    return TRUNCATED if _end_marker_missing(head, tail) else None
+
+
+TRUNCATED = "image file is truncated (its end marker is missing)"
+
+
+def _end_marker_missing(head: bytes, tail: bytes) -> bool:
+    """From a file's first 8 and last 1024 bytes: a JPEG without its end-of-image marker there,
+    or a PNG without its IEND chunk in the last 64."""
+    if head[:2] == b"\xff\xd8":
+        return b"\xff\xd9" not in tail
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        return b"IEND" not in tail[-64:]
+    return False
 
 
 def truncated_image(data: bytes) -> bool:
     """A JPEG without its end-of-image marker near the end, or a PNG without its IEND chunk."""
-    if data[:2] == b"\xff\xd8":
-        i = data.rfind(b"\xff\xd9")
-        return i < 0 or i < len(data) - 1024
-    if data[:8] == b"\x89PNG\r\n\x1a\n":
-        i = data.rfind(b"IEND")
-        return i < 0 or i < len(data) - 64
-    return False
+    return _end_marker_missing(data[:8], data[-1024:])

@@ -125,6 +125,19 @@ DOF_INDEX = {n: i for i, n in enumerate(DOF_NAMES)}
 LOWER = np.array([d.lower for d in DOFS])
 UPPER = np.array([d.upper for d in DOFS])
 
+# DOFs by body part (the tracker's partitioned annealing and limb search use them)
+_ROOT = ("root_tx", "root_ty", "root_tz", "root_rz", "root_rx", "root_ry")
+_NECK = ("neck_rx", "neck_ry", "neck_rz")
+_ARM = ("shoulder_ry", "shoulder_rz", "shoulder_rx", "elbow")
+_LEG = ("hip_rx", "hip_ry", "hip_rz", "knee")
+DOF_GROUPS = {
+    "root": _ROOT, "neck": _NECK, "torso": _ROOT + _NECK,
+    "larm": tuple(f"l_{d}" for d in _ARM), "rarm": tuple(f"r_{d}" for d in _ARM),
+    "lleg": tuple(f"l_{d}" for d in _LEG), "rleg": tuple(f"r_{d}" for d in _LEG),
+    "arms": tuple(f"{s}_{d}" for s in "lr" for d in _ARM), "legs": tuple(f"{s}_{d}" for s in "lr" for d in _LEG),
+    "limbs": tuple(f"{s}_{d}" for s in "lr" for d in _ARM + _LEG), "all": DOF_NAMES,
+}
+
 # Which pose columns drive each segment's rotation, in the Euler order's sequence.
 _ROT_COLUMNS: tuple[tuple[int, ...], ...] = (
     (DOF_INDEX["root_rz"], DOF_INDEX["root_rx"], DOF_INDEX["root_ry"]),          # "ZXY"

@@ -35,7 +35,7 @@ import numpy as np
 
 from recon.camera import Camera
 from recon.mesh import decimate
-from recon.skeleton import DOF_NAMES, NDOF
+from recon.skeleton import DOF_GROUPS, DOF_NAMES, NDOF
 from recon.template import Template
 
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
@@ -130,21 +130,6 @@ def level_factor(blur: float) -> float:
     """How much coarser than the working level a layer of schedule ``blur`` px is compared:
     1 + blur / 2, rounded to quarters (so a few levels serve all layers)."""
     return round(4 * (1 + max(blur, 0.0) / 2)) / 4
-
-
-# DOF groups for partitioned annealing (Deutscher and Reid): the torso with the root and neck,
-# both legs, both arms
-_ROOT = ("root_tx", "root_ty", "root_tz", "root_rz", "root_rx", "root_ry")
-_NECK = ("neck_rx", "neck_ry", "neck_rz")
-_ARM = ("shoulder_ry", "shoulder_rz", "shoulder_rx", "elbow")
-_LEG = ("hip_rx", "hip_ry", "hip_rz", "knee")
-DOF_GROUPS = {
-    "root": _ROOT, "neck": _NECK, "torso": _ROOT + _NECK,
-    "larm": tuple(f"l_{d}" for d in _ARM), "rarm": tuple(f"r_{d}" for d in _ARM),
-    "lleg": tuple(f"l_{d}" for d in _LEG), "rleg": tuple(f"r_{d}" for d in _LEG),
-    "arms": tuple(f"{s}_{d}" for s in "lr" for d in _ARM), "legs": tuple(f"{s}_{d}" for s in "lr" for d in _LEG),
-    "limbs": tuple(f"{s}_{d}" for s in "lr" for d in _ARM + _LEG), "all": DOF_NAMES,
-}
 
 
 def partition_masks(spec: str) -> list[np.ndarray]:

@@ -183,13 +183,12 @@ class ParticleEnergy:
         bgs = np.asarray(backgrounds)
         if bgs.ndim != 4 or len(bgs) != len(cameras):
             raise ValueError(f"backgrounds must be (C, H, W, 3) for {len(cameras)} cameras, got {bgs.shape}")
-        self.scale, self.chunk, self.path, self.backend = scale, chunk, path, backend
-        self.full_cameras, self.full_backgrounds = list(cameras), bgs
+        self.scale, self.chunk, self.path = scale, chunk, path
         self.template = template
         self.colors = template.colors.astype(np.float32)
         self.cull = can_cull(template)
         self.likelihood = likelihood.with_template(rgb_to_lab(self.colors))
-        self.cameras = [c.scaled(scale) for c in self.full_cameras]
+        self.cameras = [c.scaled(scale) for c in cameras]
         self.backgrounds = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
         self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds, backend=backend) \
             if path == "images" else None

@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from recon.skeleton import DOF_INDEX, DOF_NAMES, LOWER, NDOF, UPPER
+from recon.skeleton import DOF_GROUPS, DOF_INDEX, DOF_NAMES, LOWER, NDOF, UPPER
 
 from .annealing import systematic_resample
 
@@ -47,9 +47,7 @@ DEFAULT_SIGMA0 = {
     "l_hip_rx": 0.10, "l_hip_ry": 0.05, "l_hip_rz": 0.09, "l_knee": 0.16,
     "r_hip_rx": 0.10, "r_hip_ry": 0.05, "r_hip_rz": 0.09, "r_knee": 0.16,
 }
-LIMBS = {side + limb: np.isin(DOF_NAMES, [f"{side}_{d}" for d in dofs])
-         for side in "lr" for limb, dofs in (("arm", ("shoulder_ry", "shoulder_rz", "shoulder_rx", "elbow")),
-                                             ("leg", ("hip_rx", "hip_ry", "hip_rz", "knee")))}
+LIMBS = {name: np.isin(DOF_NAMES, DOF_GROUPS[name]) for name in ("larm", "lleg", "rarm", "rleg")}
 ROOT_VELOCITY_DOFS = (DOF_INDEX["root_tx"], DOF_INDEX["root_ty"], DOF_INDEX["root_tz"], DOF_INDEX["root_rz"])
 
 
