@@ -25,12 +25,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
+from .lsq import fit_subset
 from .mesh import vertex_normals
 from .shape import reshape
-from .skeleton import DOF_INDEX, LOWER, NDOF, UPPER
+from .silhouette_fit import (POSE_COLS, PRIOR_SCALE, PROXIMAL_COLS, ROOT_COLS, apply_shape, fit_pose_and_shape,
+                             laplacian, silhouette_nonrigid)
+from .skeleton import DOF_INDEX, LOWER, NDOF, SEGMENTS, UPPER
 from .skinning import skin, skinning_matrices
 from .template import Template
 
@@ -96,10 +98,15 @@ def _dense(vertices: np.ndarray, faces: np.ndarray, n: int = 200_000) -> np.ndar
 
 
 def proportions(template: Template, hull_vertices: np.ndarray, hull_faces: np.ndarray) -> dict:
-    """Length factors per segment from the hull's height, crotch height and arm span."""
+    """Length factors per segment from the hull's height, crotch height and arm span; when the
+    hull's span is too short for a T-pose (arms lowered), one factor from the height alone."""
     t = _frontal_measures(_dense(template.vertices, template.faces), np.array([1.0, 0, 0]))
     hull_pts = _dense(hull_vertices, hull_faces)
     h = _frontal_measures(hull_pts, _lateral_axis(hull_pts))
+    if h["span"] < 0.85 * h["height"] * t["span"] / t["height"]:
+        f = h["height"] / t["height"]
+        return {"measures_hull": h, "measures_template": t, "crotch_measured": False, "t_pose": False,
+                "shape": {s.name: (float(f), float(f)) for s in SEGMENTS}}
     # the arms' height is better defined than the crown, which a hull from cameras above the
     # head leaves as a wedge
     overall = h["arm_height"] / t["arm_height"] if np.isfinite(h["arm_height"]) else h["height"] / t["height"]
@@ -118,20 +125,21 @@ def proportions(template: Template, hull_vertices: np.ndarray, hull_faces: np.nd
     f = {"l_thigh": leg, "r_thigh": leg, "l_shin": leg, "r_shin": leg, "torso": upper, "head": upper,
          "l_upperarm": arm, "r_upperarm": arm, "l_forearm": arm, "r_forearm": arm}
     girth = float(np.sqrt(leg * upper))  # keep the body's build as the generic one's, scaled with it
-    return {"measures_hull": h, "measures_template": t, "crotch_measured": bool(crotch_ok),
+    return {"measures_hull": h, "measures_template": t, "crotch_measured": bool(crotch_ok), "t_pose": True,
             "shape": {k: (float(v), girth) for k, v in f.items()}}
 
 
 # --- 2 and 3. rigid and articulated fitting -------------------------------------------------
-def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarray) -> tuple[np.ndarray, float]:
+def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarray,
+                start: np.ndarray | None = None) -> list[tuple[np.ndarray, float]]:
     import open3d as o3d
 
     lateral = _lateral_axis(hull_pts)
     base = np.arctan2(lateral[1], lateral[0])  # template's lateral axis is +x
-    rest = template.skeleton.rest_pose()
+    rest = template.skeleton.rest_pose() if start is None else np.asarray(start, np.float64)
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(hull_pts, dtype=np.float64)))
     target.normals = o3d.utility.Vector3dVector(np.array(hull_normals, dtype=np.float64))
-    best = None
+    fits = []
     for heading in (base, base + np.pi):
         p = rest.copy()
         p[DOF_INDEX["root_rz"]] = heading
@@ -154,33 +162,26 @@ def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarr
         q[:3] = pelvis
         q[3:6] = Rotation.from_matrix(R).as_euler("ZXY")
         score = reg.inlier_rmse if reg.fitness > 0.5 else np.inf
-        if best is None or score < best[1]:
-            best = (np.clip(q, LOWER, UPPER), score)
-    return best
+        # Open3D's ICP sums in parallel, so its result varies in the last bits from run to run;
+        # rounded to a micrometre / microradian, the build is the same bit for bit
+        fits.append((np.round(np.clip(q, LOWER, UPPER), 6), score))
+    return sorted(fits, key=lambda f: f[1])
 
-
-# How firmly each joint angle is held at the T-pose, relative to the prior's base weight:
-# twists (about a bone's own axis) are barely visible in silhouettes or a hull, so hold them hard.
-PRIOR_SCALE = np.ones(NDOF)
-for _name in ("neck_rz", "l_shoulder_rx", "r_shoulder_rx", "l_hip_rz", "r_hip_rz"):
-    PRIOR_SCALE[DOF_INDEX[_name]] = 5.0
-for _name in ("l_knee", "r_knee", "l_elbow", "r_elbow"):
-    PRIOR_SCALE[DOF_INDEX[_name]] = 2.0
 
 _GROUPS = (
-    ("root", [0, 1, 2, 3, 4, 5]),
-    ("shoulders, hips, neck", [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14, 15, 17, 18, 19, 21, 22, 23]),
-    ("elbows, knees", list(range(NDOF))),
+    ("root", ROOT_COLS),
+    ("shoulders, hips, neck", PROXIMAL_COLS),
+    ("elbows, knees", POSE_COLS),
 )
 
 
 def articulated_icp(template: Template, pose: np.ndarray, hull_pts: np.ndarray, hull_normals: np.ndarray, *,
                     n_samples: int = 1500, iterations: int = 4, seed: int = 0,
-                    prior_mm_per_rad: float = 150.0) -> np.ndarray:
+                    prior_mm_per_rad: float = 150.0, prior_pose: np.ndarray | None = None) -> np.ndarray:
     """Fit the 25 DOF to the hull by two-sided closest-point least squares, group by group.
 
-    The capture is a T-pose, so the joint angles are pulled weakly towards it
-    (``prior_mm_per_rad``); this keeps the legs from spreading into the fat a few-view hull
+    The joint angles are pulled weakly towards ``prior_pose`` (default the T-pose) by
+    ``prior_mm_per_rad``; this keeps the legs from spreading into the fat a few-view hull
     leaves between them."""
     rng = np.random.default_rng(seed)
     tree = cKDTree(hull_pts)
@@ -188,154 +189,27 @@ def articulated_icp(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
     sh = rng.choice(len(hull_pts), min(n_samples, len(hull_pts)), replace=False)
     rest_v, w = template.vertices[sv], template.weights[sv]
     pose = pose.copy()
-    eps = 1e-5
-    prior = np.zeros(NDOF)  # rest angles (the root's rotation is free)
+    prior = np.zeros(NDOF) if prior_pose is None else np.asarray(prior_pose, np.float64)
     free = np.arange(NDOF) >= 6
-
-    def posed(P):
-        return skin(template.skeleton, rest_v, w, P)
-
     for _, cols in _GROUPS:
-        cols = np.array(cols)
         for _ in range(iterations):
-            V0 = posed(pose[None])[0]
+            V0 = skin(template.skeleton, rest_v, w, pose[None])[0]
             _, ci = tree.query(V0)
             tgt, nrm = hull_pts[ci], hull_normals[ci]
             _, hv = cKDTree(V0).query(hull_pts[sh])   # hull points -> nearest template sample
 
-            def residual(x):
-                P = pose.copy()
-                P[cols] = x
-                V = posed(P[None])[0]
-                r1 = np.einsum("ij,ij->i", V - tgt, nrm)
-                r2 = (V[hv] - hull_pts[sh]).ravel() * 0.3
-                r3 = prior_mm_per_rad * ((P - prior) * PRIOR_SCALE)[free] * np.sqrt(len(sv) / 100)
-                return np.concatenate([r1, r2, r3])
-
-            def jac(x):
-                P = np.repeat(pose[None], len(cols) + 1, axis=0)
-                P[:, cols] = x
-                P[1:, cols] += np.eye(len(cols)) * eps
-                V = posed(P)
+            def residuals(P):
+                V = skin(template.skeleton, rest_v, w, P)
                 r1 = np.einsum("nij,ij->ni", V - tgt, nrm)
                 r2 = (V[:, hv] - hull_pts[sh]).reshape(len(P), -1) * 0.3
                 r3 = prior_mm_per_rad * ((P - prior) * PRIOR_SCALE)[:, free] * np.sqrt(len(sv) / 100)
-                R = np.concatenate([r1, r2, r3], axis=1)
-                return ((R[1:] - R[0]) / eps).T
+                return np.concatenate([r1, r2, r3], axis=1)
 
-            res = least_squares(residual, pose[cols], jac=jac, bounds=(LOWER[cols], UPPER[cols]),
-                                loss="soft_l1", f_scale=30.0, max_nfev=30, x_scale="jac")
-            pose[cols] = res.x
-    return pose
-
-
-def _signed_distance_maps(masks) -> list[np.ndarray]:
-    import cv2
-
-    out = []
-    for m in masks:
-        m8 = np.asarray(m, np.uint8)
-        out.append(cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5) - cv2.distanceTransform(m8, cv2.DIST_L2, 5))
-    return out
-
-
-def _outline_vertices(cam, V, faces, normals, *, contour_cos: float = 0.35, band_px: float = 2.0) -> np.ndarray:
-    """Indices of vertices on the mesh's outer outline in ``cam``: visible, nearly tangent to the
-    viewing ray, and within ``band_px`` of the edge of the mesh's own silhouette."""
-    from .raster import rasterize, vertex_visibility
-
-    r = rasterize(cam, V, faces)
-    vis = vertex_visibility(cam, V, faces, raster=r)
-    ray = V - cam.centre
-    cos = np.einsum("ij,ij->i", normals, ray / np.linalg.norm(ray, axis=1, keepdims=True))
-    sel = np.flatnonzero(vis & (np.abs(cos) < contour_cos))
-    uv = cam.project(V[sel])
-    ok = cam.in_image(uv)
-    sel, uv = sel[ok], uv[ok]
-    own_sdf = _signed_distance_maps([r.mask[0]])[0]
-    px = np.rint(uv).astype(int)
-    return sel[np.abs(own_sdf[px[:, 1], px[:, 0]]) <= band_px]
-
-
-def _sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    from scipy.ndimage import map_coordinates
-
-    return map_coordinates(img, [uv[..., 1].ravel(), uv[..., 0].ravel()], order=1, mode="nearest").reshape(uv.shape[:-1])
-
-
-def silhouette_pose_fit(template: Template, pose: np.ndarray, cameras, masks, *, iterations: int = 3,
-                        prior_mm_per_rad: float = 150.0, max_vertices_per_view: int = 400, seed: int = 0) -> np.ndarray:
-    """Refine the 25 DOF so that the template's outline lies on every silhouette's outline.
-
-    This is ICP against the silhouette cones (the surfaces the visual hull is cut from): each
-    outline vertex's residual is the silhouette's signed distance at its projection, in mm at its
-    depth, i.e. its point-to-plane distance to the cone. Unlike the hull surface, the cones carry
-    no excess volume, so few views do not bias the fit."""
-    rng = np.random.default_rng(seed)
-    sdf = _signed_distance_maps(masks)
-    pose = pose.copy()
-    free = np.arange(NDOF) >= 6
-    eps = 1e-5
-    for _, cols in _GROUPS:
-        cols = np.array(cols)
-        for _ in range(iterations):
-            V0 = template.posed_vertices(pose)[0]
-            n0 = vertex_normals(V0, template.faces)
-            sets = []
-            for cam in cameras:
-                sel = _outline_vertices(cam, V0, template.faces, n0)
-                if len(sel) > max_vertices_per_view:
-                    sel = rng.choice(sel, max_vertices_per_view, replace=False)
-                sets.append(sel)
-            allv = np.unique(np.concatenate(sets))
-            pos = {v: i for i, v in enumerate(allv)}
-            rest_v, w = template.vertices[allv], template.weights[allv]
-            n_res = sum(len(x) for x in sets)
-
-            def posed(P):
-                return skin(template.skeleton, rest_v, w, P)
-
-            def residuals(P):
-                V = posed(P)
-                out = []
-                for cam, sel, f in zip(cameras, sets, sdf):
-                    idx = np.array([pos[v] for v in sel], dtype=int)
-                    uv, z = cam.project(V[:, idx], return_depth=True)
-                    out.append(_sample(f, np.nan_to_num(uv)) * z / cam.K[0, 0])
-                r = np.concatenate(out, axis=1) if out else np.zeros((len(P), 0))
-                prior = prior_mm_per_rad * (P * PRIOR_SCALE)[:, free] * np.sqrt(max(n_res, 1) / 100)
-                return np.concatenate([r, prior], axis=1)
-
-            def fun(x):
-                P = pose.copy()
-                P[cols] = x
-                return residuals(P[None])[0]
-
-            def jac(x):
-                P = np.repeat(pose[None], len(cols) + 1, axis=0)
-                P[:, cols] = x
-                P[1:, cols] += np.eye(len(cols)) * eps
-                R = residuals(P)
-                return ((R[1:] - R[0]) / eps).T
-
-            res = least_squares(fun, pose[cols], jac=jac, bounds=(LOWER[cols], UPPER[cols]), loss="soft_l1",
-                                f_scale=20.0, max_nfev=30, x_scale="jac")
-            pose[cols] = res.x
+            pose = fit_subset(residuals, pose, cols, LOWER, UPPER, loss="soft_l1", f_scale=30.0, max_nfev=30)
     return pose
 
 
 # --- 4. non-rigid ------------------------------------------------------------------------
-def _laplacian(n: int, faces: np.ndarray):
-    import scipy.sparse as sp
-
-    e = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.vstack([e, e[:, ::-1]])
-    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    A.data[:] = 1.0
-    deg = np.asarray(A.sum(1)).ravel()
-    return sp.diags(np.ones(n)) - sp.diags(1.0 / np.maximum(deg, 1)) @ A
-
-
 def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, hull_normals: np.ndarray,
                     inside_fn, *, smooth: float = 30.0, outward_weight: float = 0.3, max_step_mm: float = 8.0,
                     iterations: int = 3) -> Template:
@@ -344,7 +218,7 @@ def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
     import scipy.sparse.linalg as spla
 
     tree = cKDTree(hull_pts)
-    L = _laplacian(template.n_vertices, template.faces)
+    L = laplacian(template.n_vertices, template.faces)
     LtL = (L.T @ L).tocsc()
     rest = template.vertices.copy()
     A = skinning_matrices(template.skeleton, pose[None])[0]                        # (10, 3, 4)
@@ -371,16 +245,35 @@ def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
                     name=template.name, meta=dict(template.meta))
 
 
+# Arm abductions (degrees below the horizontal) tried as the capture's starting pose: a T-pose,
+# an A-pose, arms hanging
+ARM_CANDIDATES_DEG = (0.0, 45.0, 70.0)
+
+
+def arms_down(template: Template, deg: float) -> np.ndarray:
+    """The template's rest pose with both arms lowered by ``deg`` degrees from the T-pose."""
+    p = template.skeleton.rest_pose()
+    p[DOF_INDEX["l_shoulder_ry"]] = -np.radians(deg)
+    p[DOF_INDEX["r_shoulder_ry"]] = np.radians(deg)
+    return p
+
+
 def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
              outward_weight: float | None = None, cameras=None, masks=None, progress=None,
-             seed: int = 0) -> Registration:
-    """All four steps to the hull's surface mesh (trimesh); ``inside_fn(points) -> bool`` tells
+             seed: int = 0, shape: bool = True) -> Registration:
+    """All steps to the hull's surface mesh (trimesh); ``inside_fn(points) -> bool`` tells
     whether points lie inside the hull.
 
-    With ``cameras`` and ``masks`` the pose is refined against the silhouette cones after the hull
-    ICP. The non-rigid step needs a hull that is close to the body: one more than 1.3 times the
-    fitted template's volume (typical of four views) carries no shape beyond the silhouettes, so
-    the step is skipped (recorded in ``proportions["nonrigid"]``); ``outward_weight=None`` means 0.3."""
+    With ``cameras`` and ``masks`` (what ``recon build`` gives): the starting pose is the candidate
+    (arms by ``ARM_CANDIDATES_DEG``, facing either way along the hull's frontal axis) whose rigid
+    fit overlaps the silhouettes best; after the
+    hull ICP, pose and proportions are fitted to the silhouette cones (``shape``), and the
+    non-rigid step (``nonrigid``) moves the outline onto every silhouette, inside the hull
+    (``recon.silhouette_fit``). Without them, only the hull is used: proportions from three
+    measures, and a hull-driven non-rigid step when the hull is within 1.3 times the template's
+    volume (eight views, not four); ``outward_weight=None`` means 0.3."""
+    from .quality import silhouette_ious
+
     hull_pts = np.array(hull_mesh.vertices, dtype=np.float64)
     hull_normals = np.array(hull_mesh.vertex_normals, dtype=np.float64)
     tree = cKDTree(hull_pts)
@@ -389,19 +282,45 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     t = reshape(generic, props["shape"])
     t.name = "subject"
     dists = []
-    pose, _ = _rigid_init(t, hull_pts, hull_normals)
+    silhouettes = cameras is not None and masks is not None
+    tried = []
+    for deg in ARM_CANDIDATES_DEG if silhouettes else (0.0,):
+        start = arms_down(t, deg)
+        for k, (p, _) in enumerate(_rigid_init(t, hull_pts, hull_normals, start)[: 2 if silhouettes else 1]):
+            score = (float(np.mean(list(silhouette_ious(t.posed_vertices(p)[0], t.faces, cameras, masks).values())))
+                     if silhouettes else 0.0)
+            tried.append((score, deg, p, start))
+    score, deg, pose, start = max(tried, key=lambda c: c[0])
+    props["arms_start_deg"] = deg
+    props["start_candidates"] = [{"arms_deg": d, "heading_deg": round(float(np.degrees(p[DOF_INDEX["root_rz"]])), 1),
+                                  "iou": round(s, 4)} for s, d, p, _ in tried]
     dists.append({"step": "scale + rigid ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
     say(dists[-1])
-    pose = articulated_icp(t, pose, hull_pts, hull_normals, seed=seed)
+    prior = np.zeros(NDOF)
+    prior[6:] = start[6:]
+    pose = articulated_icp(t, pose, hull_pts, hull_normals, seed=seed, prior_pose=prior)
     dists.append({"step": "articulated ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
     say(dists[-1])
-    if cameras is not None and masks is not None:
-        pose = silhouette_pose_fit(t, pose, cameras, masks, seed=seed)
-        dists.append({"step": "articulated ICP to the silhouette cones",
-                      **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
-        say(dists[-1])
     import trimesh
 
+    if silhouettes:
+        prior[:6] = pose[:6]
+        pose, q = fit_pose_and_shape(t, pose, cameras, masks, shape=shape, prior_pose=prior, seed=seed)
+        if shape:
+            t = apply_shape(t, q)
+            props["shape_fit"] = t.meta["shape_fit"]
+        dists.append({"step": "pose and proportions to the silhouettes" if shape else "pose to the silhouettes",
+                      **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+        say(dists[-1])
+        props["nonrigid"] = bool(nonrigid)
+        if nonrigid:
+            t, info = silhouette_nonrigid(t, pose, cameras, masks, inside_fn, hull_pts)
+            props["nonrigid_figures"] = info
+            dists.append({"step": "non-rigid to the silhouettes", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+            say(dists[-1])
+        ratio = float(abs(hull_mesh.volume) / abs(trimesh.Trimesh(t.posed_vertices(pose)[0], t.faces, process=False).volume))
+        props["hull_to_template_volume"] = ratio
+        return Registration(t, pose, dists, props)
     ratio = float(abs(hull_mesh.volume) / abs(trimesh.Trimesh(t.posed_vertices(pose)[0], t.faces, process=False).volume))
     props["hull_to_template_volume"] = ratio
     if outward_weight is None:
@@ -412,5 +331,4 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
         t = nonrigid_refine(t, pose, hull_pts, hull_normals, inside_fn, outward_weight=outward_weight)
         dists.append({"step": "non-rigid", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
         say(dists[-1])
-
     return Registration(t, pose, dists, props)

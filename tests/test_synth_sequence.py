@@ -9,7 +9,7 @@ import pytest
 from recon.errors import InputError
 from recon.template import load
 from track.sequence import open_sequence
-from recon.fileio import folder_lock
+from recon.fileio import folder_lock, read_image
 from track.cli import main as track_main
 from track.synth import SynthConfig, synthesize
 
@@ -315,7 +315,7 @@ from track.synth import BODIES, make_subject  # noqa: E402
 
 # what docs/synth.md promises for each body preset: standing height range, mm
 HEIGHTS = {"default": (1700, 1800), "short-slim": (1550, 1600), "tall": (1900, 1970),
-           "heavy": (1650, 1720), "loose": (1700, 1800)}
+           "heavy": (1650, 1720), "loose": (1700, 1800), "child": (1180, 1220), "hair": (1700, 1840)}
 
 
 def test_default_settings_keep_their_digest_and_state():
@@ -354,7 +354,8 @@ def test_body_presets_have_their_heights_and_the_truth_is_the_rendered_body(tmp_
         seq = open_sequence(root)  # joints.csv comes from this body's skeleton
         assert np.abs(subject.skeleton.joint_centres(seq.gt_poses) - seq.gt_joints).max() < 1e-3
         heights[body] = h
-    assert len({round(h) for b, h in heights.items() if b != "loose"}) == 4
+    assert len({round(h) for b, h in heights.items() if b not in ("loose", "hair")}) == 5
+    assert heights["hair"] > heights["default"] + 10          # the hair stands on the head
     # heavy is broad, short-slim narrow: torso girth at the waist (x extent of the torso vertices)
     def waist(body):
         t = make_subject(0, body=body, subdivide=False)
@@ -364,6 +365,40 @@ def test_body_presets_have_their_heights_and_the_truth_is_the_rendered_body(tmp_
         near = (seg == 0) & (np.abs(z - (pz + 150)) < 30)
         return np.ptp(t.vertices[near, 0]) / np.ptp(t.vertices[:, 2])
     assert waist("heavy") > 1.25 * waist("default") > 1.25 * 0.95 * waist("short-slim")
+
+
+def test_hair_adds_volume_behind_and_above_the_head_not_on_the_face():
+    plain, hair = make_subject(0, subdivide=False), make_subject(0, body="hair", subdivide=False)
+    d = hair.vertices - plain.vertices
+    seg = np.argmax(plain.weights, axis=1)
+    head = seg == [s.name for s in __import__("recon.skeleton", fromlist=["SEGMENTS"]).SEGMENTS].index("head")
+    y = plain.vertices[:, 1]
+    back = head & (y < y[head].min() + 40)        # the back of the head (the subject faces +y)
+    face = head & (y > y[head].max() - 30)        # nose, lips, brows
+    assert np.linalg.norm(d[back], axis=1).mean() > 25.0
+    assert np.median(np.linalg.norm(d[face], axis=1)) < 2.0   # a hairline at the top of the forehead only
+    assert np.array_equal(hair.skeleton.rest_joints, plain.skeleton.rest_joints)
+
+
+def test_an_a_pose_capture_lowers_the_arms_and_records_the_pose(tmp_path):
+    from track import posefile
+    from track.synth import A_POSE_DEG
+
+    assert SynthConfig(capture_pose="t").digest() == SynthConfig().digest()
+    with pytest.raises(ValueError, match="capture pose"):
+        SynthConfig(capture_pose="x").check()
+    t_root, a_root = tmp_path / "t", tmp_path / "a"
+    _micro(t_root)
+    _micro(a_root, capture_pose="a")
+    assert not (t_root / "gt" / "capture_pose.csv").exists()
+    _, p = posefile.read_poses(a_root / "gt" / "capture_pose.csv")
+    from recon.skeleton import DOF_INDEX
+
+    assert np.degrees(p[0, DOF_INDEX["l_shoulder_ry"]]) == pytest.approx(A_POSE_DEG["l_shoulder_ry"])
+    mt = read_image(t_root / "gt" / "tpose_masks" / "cam1.png") > 127
+    ma = read_image(a_root / "gt" / "tpose_masks" / "cam1.png") > 127
+    assert (mt != ma).sum() > 0.1 * mt.sum()      # the arms are elsewhere
+    assert (read_image(t_root / "images" / "cam1" / "000000.jpg") == read_image(a_root / "images" / "cam1" / "000000.jpg")).all()
 
 
 def test_loose_clothing_stands_off_the_body_and_leaves_the_skin():

@@ -33,7 +33,8 @@ def _cmd_synth(a) -> int:
                       radius=a.radius, camera_height=a.camera_height, fps=a.fps, motion=a.motion,
                       motion_start=a.start, seed=a.seed, illumination_change=not a.no_illumination_change,
                       camera_gain=not a.no_gain, noise_sigma=a.noise, jpeg_quality=0 if a.png else a.jpeg_quality,
-                      body=a.body, outfit=a.outfit, shadow=a.shadow, background_change=a.background_change)
+                      body=a.body, outfit=a.outfit, shadow=a.shadow, background_change=a.background_change,
+                      capture_pose=a.capture_pose)
     figures = synthesize(cfg, a.out, progress=not a.quiet, overwrite=a.overwrite)
     print(json.dumps({"out": str(a.out), **figures}))
     return 0
@@ -209,7 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--png", action="store_true", help="lossless PNG frames instead of JPEG")
     s.add_argument("--body", default="default",
                    help="body preset: default (1.75 m), short-slim (1.57 m), tall (1.95 m), heavy (1.68 m, broad), "
-                        "loose (default body, loose clothing)")
+                        "loose (default body, loose clothing), child (1.2 m, large head), hair (default body, "
+                        "long hair)")
+    s.add_argument("--capture-pose", choices=("t", "a"), default="t",
+                   help="the subject's pose in the capture for recon build (tpose/): t (T-pose) or a (A-pose, "
+                        "arms hanging 50 degrees below the horizontal)")
     s.add_argument("--outfit", default="default",
                    help="clothing colours: default (checked shirt, trousers with side stripes), plain (flat, low "
                         "contrast), wall (shirt and trousers in the room's wall and floor colours)")

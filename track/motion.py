@@ -11,9 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from recon.errors import InputError
+from recon.lsq import fit_subset
 from recon.skeleton import DOF_INDEX, JOINT_INDEX, JOINTS, LOWER, NDOF, UPPER, Skeleton
 
 from .bvh import Bvh, read, read_poses, is_own_skeleton
@@ -127,31 +127,20 @@ def fit_poses(skeleton: Skeleton, targets: np.ndarray, *, smooth_mm_per_rad: flo
     rms = np.zeros(F)
     prev = _initial_pose(skeleton, targets[0]) if init is None else np.clip(init, LOWER, UPPER)
     rot = np.arange(3, NDOF)
-    eps = 1e-6
-
-    def residual(p, target, anchor, w):
-        J = skeleton.joint_centres(p[None])[0]
-        return np.concatenate([(J - target).ravel(), w * (p[rot] - anchor[rot])])
-
-    def jacobian(p, target, anchor, w):
-        # one batched FK call for all 25 finite differences
-        P = np.repeat(p[None], NDOF + 1, axis=0)
-        P[1:] += np.eye(NDOF) * eps
-        J = skeleton.joint_centres(P).reshape(NDOF + 1, -1)
-        jac_j = ((J[1:] - J[0]) / eps).T
-        jac_r = np.zeros((len(rot), NDOF))
-        jac_r[np.arange(len(rot)), rot] = w
-        return np.vstack([jac_j, jac_r])
 
     for f in range(F):
         # the first frame is free to move far from the initial guess
         w = smooth_mm_per_rad if f > 0 else 1.0
-        x0 = np.clip(prev, LOWER + 1e-9, UPPER - 1e-9)
-        res = least_squares(residual, x0, jac=jacobian, bounds=(LOWER, UPPER),
-                            args=(targets[f], prev, w), method="trf", x_scale="jac", max_nfev=200)
-        poses[f] = res.x
-        rms[f] = np.sqrt(np.mean(np.sum((skeleton.joint_centres(res.x[None])[0] - targets[f]) ** 2, axis=1)))
-        prev = res.x
+
+        def residuals(P, target=targets[f], anchor=prev, w=w):
+            J = skeleton.joint_centres(P).reshape(len(P), -1)
+            return np.concatenate([J - target.ravel(), w * (P[:, rot] - anchor[rot])], axis=1)
+
+        x = fit_subset(residuals, np.clip(prev, LOWER + 1e-9, UPPER - 1e-9), np.arange(NDOF), LOWER, UPPER,
+                       eps=1e-6, max_nfev=200)
+        poses[f] = x
+        rms[f] = np.sqrt(np.mean(np.sum((skeleton.joint_centres(x[None])[0] - targets[f]) ** 2, axis=1)))
+        prev = x
         if progress is not None:
             progress(f + 1, F)
     return poses, rms

@@ -65,6 +65,7 @@ class SynthConfig:
     outfit: str = "default"         # a name in OUTFITS
     shadow: bool = False            # the subject casts shadows (not in background/*.png)
     background_change: bool = False  # props absent from / moved in background/*.png, gain drift
+    capture_pose: str = "t"         # the pose of the capture for recon build (tpose/): "t" or "a" (arms hanging)
 
     def check(self) -> None:
         if self.frames < 1 or self.cameras < 1:
@@ -85,6 +86,8 @@ class SynthConfig:
             raise ValueError(f"noise must be >= 0 grey levels, got {self.noise_sigma}")
         if self.body not in BODIES:
             raise ValueError(f"unknown body {self.body!r}; choose one of {', '.join(BODIES)}")
+        if self.capture_pose not in CAPTURE_POSES:
+            raise ValueError(f"unknown capture pose {self.capture_pose!r}; choose one of {', '.join(CAPTURE_POSES)}")
         if self.outfit not in OUTFITS:
             raise ValueError(f"unknown outfit {self.outfit!r}; choose one of {', '.join(OUTFITS)}")
         if self.motion != "walk" and not Path(self.motion).is_file():
@@ -107,7 +110,27 @@ class SynthConfig:
         return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
-LATER_DEFAULTS = {"body": "default", "outfit": "default", "shadow": False, "background_change": False}
+LATER_DEFAULTS = {"body": "default", "outfit": "default", "shadow": False, "background_change": False,
+                  "capture_pose": "t"}
+
+# The capture's pose: "t" the rest T-pose; "a" arms hanging 50 degrees below the horizontal,
+# elbows a little bent, feet a little apart (as many people stand for a scan)
+CAPTURE_POSES = ("t", "a")
+A_POSE_DEG = {"l_shoulder_ry": -50.0, "r_shoulder_ry": 50.0, "l_elbow": 12.0, "r_elbow": 12.0,
+              "l_hip_ry": 4.0, "r_hip_ry": -4.0}
+
+
+def capture_pose(skeleton: Skeleton, kind: str = "t") -> np.ndarray:
+    """(25,) the pose of the subject in the capture for recon build (see CAPTURE_POSES)."""
+    from recon.skeleton import DOF_INDEX
+
+    p = skeleton.rest_pose()
+    if kind == "a":
+        for name, deg in A_POSE_DEG.items():
+            p[DOF_INDEX[name]] = np.radians(deg)
+    elif kind != "t":
+        raise ValueError(f"unknown capture pose {kind!r}")
+    return p
 
 
 # --- the subject ---------------------------------------------------------------------
@@ -140,6 +163,7 @@ class Body:
     height_mm: float | None = None  # None: the height the reshape gives
     loose: bool = False
     about: str = ""
+    hair_mm: float = 0.0            # long hair / a hat: volume on the top and back of the head (see add_hair)
 
 
 BODIES = {
@@ -154,6 +178,12 @@ BODIES = {
                          "forearm": (1.0, 1.22), "thigh": (1.0, 1.42), "shin": (1.0, 1.22)}),
                   1680.0, False, "broad torso, thick limbs"),
     "loose": Body(SUBJECT_SHAPE, None, True, "the default body in loose clothing: wide shirt, flared trousers"),
+    # a child's proportions: a large head, short legs, a narrow build, 1.2 m
+    "child": Body(_both({"torso": (0.92, 0.96), "head": (1.28, 1.26), "upperarm": (0.92, 0.92),
+                         "forearm": (0.92, 0.92), "thigh": (0.86, 0.96), "shin": (0.86, 0.96)}),
+                  1200.0, False, "a child of 1.2 m: large head, short legs, narrow build"),
+    "hair": Body(SUBJECT_SHAPE, None, False, "the default body with long hair gathered at the back and on top",
+                 hair_mm=45.0),
 }
 
 # Outfits: every one dresses both legs alike (the default's seam stripe runs down the outer
@@ -363,7 +393,32 @@ def make_subject(seed: int = 0, *, subdivide: bool = True, body: str = "default"
     if preset.loose:
         body_t.vertices = loosen(body_t)
         body_t.meta = dict(body_t.meta, loose_mm=LOOSE_MM)
+    if preset.hair_mm > 0:
+        body_t.vertices, body_t.colors = add_hair(body_t, preset.hair_mm)
+        body_t.meta = dict(body_t.meta, hair_mm=preset.hair_mm)
     return body_t
+
+
+def add_hair(template: Template, mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """(rest vertices, colours) with a volume of hair: the back and the top of the head pushed out
+    along their normals by up to ``mm`` (none on the face), and the hair falling down the back of the
+    neck to the shoulder blades; the hair's vertices take the hair colour."""
+    v = template.vertices
+    J = template.skeleton.rest_joints
+    n = vertex_normals(v, template.faces)
+    seg = np.argmax(template.weights, axis=1)
+    head = seg == [s.name for s in SEGMENTS].index("head")
+    neck_z = J[JOINT_INDEX["thorax"], 2]  # the head segment's origin
+    amount = np.zeros(len(v))
+    # on the head: the back (normal towards -y) and the top, fading towards the face
+    amount[head] = mm * np.clip(0.45 - 0.8 * n[head, 1] + 0.35 * n[head, 2], 0.0, 1.0)
+    # down the back of the neck and the upper back: fading out 180 mm below the neck joint
+    back = (~head) & (v[:, 2] > neck_z - 180.0) & (n[:, 1] < -0.3) & (np.abs(v[:, 0] - J[JOINT_INDEX["thorax"], 0]) < 90)
+    fall = np.clip((v[back, 2] - (neck_z - 180.0)) / 180.0, 0.0, 1.0)
+    amount[back] = 0.7 * mm * fall * np.clip(-n[back, 1], 0.0, 1.0)
+    colours = template.colors.copy()
+    colours[amount > 0.25 * mm] = (55, 38, 22)
+    return v + amount[:, None] * n, colours
 
 
 def height_mm(template: Template) -> float:
@@ -943,6 +998,8 @@ def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *,
 
     write_easymocap(cams, out)
     posefile.write_poses(out / "gt" / "poses.csv", range(cfg.frames), poses)
+    if cfg.capture_pose != "t":  # the T-pose capture is the rest pose (gt/subject.npz)
+        posefile.write_poses(out / "gt" / "capture_pose.csv", [0], capture_pose(subject.skeleton, cfg.capture_pose)[None])
     posefile.write_joints(out / "gt" / "joints.csv", range(cfg.frames), inputs.joints)
     save(subject, out / "gt" / "subject.npz")
     export_ply(subject, out / "gt" / "subject_tpose.ply")
@@ -971,7 +1028,8 @@ def render_sequence(cfg: SynthConfig, inputs: Inputs, out: Path, digest: str, *,
             r.set_props(inputs.props)
             room_depth = [r.render(cam)[1] for cam in cams]
         # T-pose capture (for recon build), in the live room at the start of the take
-        r.set_subject(subject.vertices, subject)
+        r.set_subject(subject.vertices if cfg.capture_pose == "t" else
+                      subject.posed_vertices(capture_pose(subject.skeleton, cfg.capture_pose))[0], subject)
         for c, cam in enumerate(cams):
             p = out / "tpose" / f"{cam.name}.png"
             if p.is_file():

@@ -1,0 +1,133 @@
+"""Stage one on bodies unlike the generic one: proportions and free shape from the silhouettes."""
+import json
+
+import numpy as np
+import pytest
+
+from recon.camera import ring
+from recon.lsq import fit_subset
+from recon.quality import silhouette_ious, surface_distance
+from recon.raster import rasterize
+from recon.shape import SHAPE_PARTS, reshape, reshape_points, shape_from_vector
+from recon.silhouette_fit import fit_pose_and_shape, self_intersections, silhouette_nonrigid
+
+
+def test_fit_subset_moves_only_the_chosen_columns_and_keeps_bounds():
+    def residuals(X):  # minimum at (2, 5, 7); x0 bounded below by 2.5
+        return np.stack([X[:, 0] ** 2 - 4, 3 * (X[:, 1] - 5) ** 3 + (X[:, 1] - 5), X[:, 2] - 7], axis=1)
+
+    x = fit_subset(residuals, np.array([4.0, 0.0, 1.0]), [0, 1], np.array([2.5, -10, -10]), np.array([10, 10, 10]))
+    assert x[0] == pytest.approx(2.5, abs=1e-6)    # on its bound, not at the free minimum 2
+    assert x[1] == pytest.approx(5.0, abs=1e-3)
+    assert x[2] == 1.0                              # held
+
+
+def test_shape_vector_and_subset_reshape_agree_with_reshape(template):
+    q = np.linspace(-0.2, 0.25, 2 * len(SHAPE_PARTS))
+    shape = shape_from_vector(q)
+    assert shape["l_thigh"] == shape["r_thigh"] and shape["torso"][1] == pytest.approx(np.exp(q[1]))
+    full = reshape(template, shape)
+    idx = np.arange(0, template.n_vertices, 7)
+    v, joints = reshape_points(template, shape, template.vertices[idx], template.weights[idx])
+    floor = full.vertices[:, 2].min() - v[:, 2].min() + (v[:, 2].min() - full.vertices[idx, 2].min())
+    shift = full.vertices[idx] - v
+    assert np.allclose(shift, shift[0], atol=1e-9)                      # the same up to the floor shift
+    assert np.allclose(full.skeleton.rest_joints - joints, shift[0], atol=1e-9)
+    assert np.isfinite(floor)
+
+
+def _masks(cams, V, faces):
+    return [rasterize(c, V, faces).mask[0] for c in cams]
+
+
+TRUE_SHAPE = {"torso": (1.0, 1.25), "head": (1.15, 1.15), "upperarm": (0.9, 1.1), "forearm": (1.0, 1.0),
+              "thigh": (1.1, 1.2), "shin": (1.05, 1.0)}
+
+
+def test_pose_and_proportions_are_recovered_from_four_silhouettes(template):
+    q_true = np.log(np.array([TRUE_SHAPE[p] for p in SHAPE_PARTS]).ravel())
+    truth = reshape(template, shape_from_vector(q_true))
+    cams = ring(4)
+    p_true = truth.skeleton.rest_pose()
+    p_true[2] += 0.0
+    masks = _masks(cams, truth.posed_vertices(p_true)[0], truth.faces)
+    start = template.skeleton.rest_pose()
+    start[:2] += (40.0, -30.0)
+    start[3] += np.radians(8)
+    pose, q = fit_pose_and_shape(template, start, cams, masks, shape=True)
+    err = np.abs(np.exp(q) / np.exp(q_true) - 1)
+    assert np.median(err) < 0.03 and err.max() < 0.10, dict(zip([f"{p}_{k}" for p in SHAPE_PARTS for k in "LG"], err.round(3)))
+    fitted = reshape(template, shape_from_vector(q))
+    V = fitted.posed_vertices(pose)[0]
+    ious = silhouette_ious(V, fitted.faces, cams, masks)
+    assert min(ious.values()) > 0.93
+    # the pose alone (generic proportions) cannot fit this body
+    pose0, _ = fit_pose_and_shape(template, start, cams, masks, shape=False)
+    ious0 = silhouette_ious(template.posed_vertices(pose0)[0], template.faces, cams, masks)
+    assert min(ious0.values()) < min(ious.values()) - 0.05
+
+
+def test_silhouette_nonrigid_grows_what_the_template_lacks(template):
+    from track.synth import add_hair
+
+    hair_v, _ = add_hair(template, 45.0)
+    from recon.template import Template
+
+    truth = Template(hair_v, template.faces, template.colors, template.weights, template.skeleton)
+    cams = ring(4)
+    pose = template.skeleton.rest_pose()
+    V_true = truth.posed_vertices(pose)[0]
+    masks = _masks(cams, V_true, truth.faces)
+    before_iou = min(silhouette_ious(template.posed_vertices(pose)[0], template.faces, cams, masks).values())
+    before_mm = surface_distance(template.vertices, template.faces, V_true, truth.faces)["surface_mean_mm"]
+    fitted, info = silhouette_nonrigid(template, pose, cams, masks)
+    V = fitted.posed_vertices(pose)[0]
+    after_iou = min(silhouette_ious(V, fitted.faces, cams, masks).values())
+    after_mm = surface_distance(V, fitted.faces, V_true, truth.faces)["surface_mean_mm"]
+    assert after_iou > before_iou + 0.02 and after_iou > 0.96
+    assert after_mm < 0.7 * before_mm
+    assert np.allclose(fitted.weights, template.weights, atol=1e-6)     # the skin weights are carried along
+    assert info["self_intersecting_faces"] <= info["self_intersecting_faces_before"] + 5
+    assert self_intersections(V, fitted.faces) == info["self_intersecting_faces"]
+
+
+@pytest.fixture(scope="module")
+def child_in_a_pose(tmp_path_factory):
+    """A 1.2 m child (large head, short legs) captured in an A-pose by 4 cameras."""
+    from track.synth import SynthConfig, synthesize
+
+    out = tmp_path_factory.mktemp("child") / "seq"
+    synthesize(SynthConfig(frames=1, cameras=4, seed=3, body="child", capture_pose="a"), out, progress=False)
+    return out
+
+
+def test_build_fits_a_child_in_an_a_pose(child_in_a_pose, tmp_path, capsys):
+    from recon.build import build
+    from recon.capture import load_capture
+    from recon.cli import main as recon_main
+    from recon.fileio import read_image
+    from recon.template import load
+    from track import posefile
+
+    seq = child_in_a_pose
+    out = tmp_path / "child.npz"
+    report = build(seq, out, quiet=True)
+    t, truth = load(out), load(seq / "gt" / "subject.npz")
+    V = t.posed_vertices(np.array(t.meta["capture_pose"]))[0]
+    TV = truth.posed_vertices(posefile.read_poses(seq / "gt" / "capture_pose.csv")[1][0])[0]
+    assert surface_distance(V, t.faces, TV, truth.faces)["surface_mean_mm"] <= 15.0   # 99 mm before the shape fit
+    assert abs(np.ptp(V[:, 2]) - np.ptp(TV[:, 2])) < 40.0                              # 460 mm too short before
+    cap = load_capture(seq)
+    true_masks = [read_image(seq / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
+    assert min(silhouette_ious(V, t.faces, cap.cameras, true_masks).values()) > 0.88
+    assert min(report["template_silhouette_iou"].values()) > 0.92 and report["warnings"] == []
+    assert report["proportions"]["arms_start_deg"] > 0                                 # found the arms lowered
+    assert report["template_hull_distance"]["template_to_hull_mean_mm"] < 15.0
+    # recon check reports the same without ground truth, and warns for a template that does not fit
+    m = tmp_path / "m.json"
+    assert recon_main(["check", str(out), "--images", str(seq), "-o", str(m)]) == 0
+    metrics = json.loads(m.read_text())["metrics"]
+    assert metrics["silhouette_iou_min"] > 0.92 and metrics["template_to_hull_mean_mm"] < 15.0
+    capsys.readouterr()
+    assert recon_main(["check", "default", "--images", str(seq)]) == 0
+    assert "warning:" in capsys.readouterr().err
