@@ -1,15 +1,20 @@
 """Stage-one benchmark: `recon build` on synthetic captures (4 and 8 cameras) and the
 Middlebury dino, against the issue's targets.
 
-    .venv/bin/python benchmarks/recon_build.py [--cameras 4 8] [--seed 0] [--no-middlebury]
+    .venv/bin/python benchmarks/recon_build.py [--cameras 4 8] [--subjects default child heavy tall loose hair]
+        [--poses t a] [--seed 0] [--repeat] [--no-middlebury]
 
-For each synthetic capture (a `track synth` T-pose, 656x490) it prints:
+For each synthetic capture (a `track synth` body preset in a T- or A-pose, 656x490) it prints:
   * the silhouette-only hull and the photo-consistent hull against the true mesh
     (pymeshlab two-sided distance, and the hull volume outside / inside the true body);
-  * the built template against the true mesh: two-sided mean/RMS/max surface distance,
+  * the built template against the true mesh posed as captured: two-sided mean/RMS/max surface
+    distance, height error, silhouette IoU per view against the capture's masks (what the build
+    sees) and against the true masks,
     colour error (CIELab Delta E after one global gain), and as a floor the colour error of
     baking the same images onto the *true* mesh in the same run;
-  * the build time and the build's peak memory (measured in a child process).
+  * the build time and the build's peak memory (measured in a child process); with --repeat,
+    whether a second build of the same capture writes the same template bytes.
+Then one markdown table of every capture.
 For the dino: the silhouette IoU of the hull's projection in every good view.
 """
 from __future__ import annotations
@@ -36,7 +41,10 @@ def _build_child(args, queue):
                "registration": report["registration"], "proportions": report["proportions"].get("shape")})
 
 
-def synthetic(n_cams: int, seed: int, tmp: Path) -> dict:
+SUBJECTS = ("default", "child", "heavy", "tall", "loose", "hair")
+
+
+def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: str = "t", repeat: bool = False) -> dict:
     import numpy as np
     import open3d as o3d
     import trimesh
@@ -44,32 +52,43 @@ def synthetic(n_cams: int, seed: int, tmp: Path) -> dict:
     from recon.bake import bake_colours
     from recon.build import reconstruct_hull
     from recon.capture import load_capture
-    from recon.quality import colour_error, surface_distance
+    from recon.fileio import read_image
+    from recon.quality import colour_error, silhouette_ious, surface_distance
     from recon.template import load
     from recon.voxels import to_mesh, voxel_colouring
+    from track import posefile
     from track.synth import SynthConfig, synthesize
 
-    seq = tmp / f"synth{n_cams}"
-    synthesize(SynthConfig(frames=1, cameras=n_cams, seed=seed), seq, progress=False)
-    truth = trimesh.load(seq / "gt" / "subject_tpose.ply", process=False)
+    name = f"{body}-{pose}-{n_cams}"
+    seq = tmp / f"synth-{name}"
+    synthesize(SynthConfig(frames=1, cameras=n_cams, seed=seed, body=body, capture_pose=pose), seq, progress=False)
+    true_t = load(seq / "gt" / "subject.npz")
+    cp = seq / "gt" / "capture_pose.csv"
+    true_pose = posefile.read_poses(cp)[1][0] if cp.is_file() else true_t.skeleton.rest_pose()
+    truth = trimesh.Trimesh(true_t.posed_vertices(true_pose)[0], true_t.faces, vertex_colors=true_t.colors, process=False)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(truth.vertices.astype(np.float32)), o3d.core.Tensor(truth.faces.astype(np.uint32)))
     cap = load_capture(seq)
-    out = {"cameras": n_cams, "true_volume_l": round(truth.volume / 1e6, 2)}
-    for name, photo in (("silhouette_hull", False), ("photo_hull", True)):
+    out = {"subject": body, "capture_pose": pose, "cameras": n_cams, "true_volume_l": round(truth.volume / 1e6, 2),
+           "true_height_mm": round(float(np.ptp(truth.vertices[:, 2])), 1)}
+    for hname, photo in (("silhouette_hull", False), ("photo_hull", True)):
         h = voxel_colouring(cap.cameras, cap.images, cap.masks, photo=photo)
         m = to_mesh(h)
         inside = scene.compute_occupancy(o3d.core.Tensor(h.centres().astype(np.float32))).numpy() > 0
         d = surface_distance(m.vertices, m.faces, truth.vertices, truth.faces)
-        out[name] = {"volume_l": round(h.volume_mm3 / 1e6, 2), "outside_body_l": round((~inside).sum() * h.voxel_mm ** 3 / 1e6, 2),
-                     "inside_body_l": round(inside.sum() * h.voxel_mm ** 3 / 1e6, 2),
-                     "surface_mean_mm": round(d["surface_mean_mm"], 2), "hull_to_true_mean_mm": round(d["template_to_reference_mean_mm"], 2)}
-    q = mp.get_context("spawn").Queue()
-    p = mp.get_context("spawn").Process(target=_build_child, args=((seq, tmp / f"t{n_cams}" / "subject.npz"), q))
-    p.start()
-    child = q.get()
-    p.join()
-    t = load(tmp / f"t{n_cams}" / "subject.npz")
+        out[hname] = {"volume_l": round(h.volume_mm3 / 1e6, 2), "outside_body_l": round((~inside).sum() * h.voxel_mm ** 3 / 1e6, 2),
+                      "inside_body_l": round(inside.sum() * h.voxel_mm ** 3 / 1e6, 2),
+                      "surface_mean_mm": round(d["surface_mean_mm"], 2), "hull_to_true_mean_mm": round(d["template_to_reference_mean_mm"], 2)}
+    builds = []
+    for k in range(2 if repeat else 1):
+        q = mp.get_context("spawn").Queue()
+        path = tmp / f"t-{name}-{k}" / "subject.npz"
+        p = mp.get_context("spawn").Process(target=_build_child, args=((seq, path), q))
+        p.start()
+        builds.append((q.get(), path))
+        p.join()
+    child, path = builds[0]
+    t = load(path)
     V = t.posed_vertices(np.array(t.meta["capture_pose"]))[0]
     d = surface_distance(V, t.faces, truth.vertices, truth.faces)
     seen = np.zeros(t.n_vertices, bool)
@@ -79,16 +98,30 @@ def synthetic(n_cams: int, seed: int, tmp: Path) -> dict:
     gains = np.array(hull.stats["camera_gains"])
     fc, fseen = bake_colours(truth.vertices, truth.faces, cap.cameras, cap.images, cap.masks, gains=gains)
     floor = colour_error(truth.vertices, fc, truth, fseen)
+    true_masks = [read_image(seq / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
     out["template"] = {k: round(v, 2) for k, v in d.items()}
     out["template"].update({"colour_delta_e": round(ce["colour_delta_e"], 2), "colour_delta_e_raw": round(ce["colour_delta_e_raw"], 2),
-                            "colour_delta_e_floor_true_mesh": round(floor["colour_delta_e"], 2)})
+                            "colour_delta_e_floor_true_mesh": round(floor["colour_delta_e"], 2),
+                            "height_error_mm": round(float(np.ptp(V[:, 2]) - np.ptp(truth.vertices[:, 2])), 1),
+                            "silhouette_iou_capture": {k: round(v, 4) for k, v in silhouette_ious(V, t.faces, cap.cameras, cap.masks).items()},
+                            "silhouette_iou_true": {k: round(v, 4) for k, v in silhouette_ious(V, t.faces, cap.cameras, true_masks).items()}})
     out["build_seconds"] = round(child["seconds"], 1)
     out["build_peak_rss_mb"] = round(child["peak_rss_mb"])
     out["registration_steps"] = [(r["step"], round(r["template_to_hull_mean_mm"], 1)) for r in child["registration"]]
+    if repeat:
+        out["same_template_bytes"] = builds[0][1].read_bytes() == builds[1][1].read_bytes()
     targets = {4: 15.0, 8: 10.0}
-    out["targets"] = {"surface_mean_mm<=": targets.get(n_cams), "colour_delta_e<=": 10.0,
+    out["targets"] = {"surface_mean_mm<=": targets.get(n_cams), "silhouette_iou>=": 0.92, "colour_delta_e_above_floor<=": 1.0,
                       "seconds<=": 60.0 if n_cams <= 4 else 120.0, "peak_rss_mb<": 4096}
     return out
+
+
+def summary_row(r: dict) -> str:
+    t = r["template"]
+    iou_c, iou_t = min(t["silhouette_iou_capture"].values()), min(t["silhouette_iou_true"].values())
+    return (f"| {r['subject']} | {r['capture_pose'].upper()} | {r['cameras']} | {t['surface_mean_mm']:.1f} | {iou_c:.3f} | "
+            f"{iou_t:.3f} | {t['height_error_mm']:+.0f} | {t['colour_delta_e']:.1f} / {t['colour_delta_e_floor_true_mesh']:.1f} | "
+            f"{r['build_seconds']:.0f} | {r['build_peak_rss_mb']} | {r.get('same_template_bytes', '')} |")
 
 
 def middlebury() -> dict:
@@ -108,17 +141,26 @@ def middlebury() -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cameras", type=int, nargs="+", default=[4, 8])
+    ap.add_argument("--subjects", nargs="+", default=list(SUBJECTS), help=f"track synth --body presets ({', '.join(SUBJECTS)})")
+    ap.add_argument("--poses", nargs="+", default=["t", "a"], help="capture poses: t (T-pose), a (A-pose)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", action="store_true", help="build every capture twice and compare the template bytes")
     ap.add_argument("--no-middlebury", action="store_true")
     a = ap.parse_args()
-    res = {}
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in a.cameras:
-            res[f"synthetic_{n}_cameras"] = synthetic(n, a.seed, Path(tmp))
-            print(json.dumps({f"synthetic_{n}_cameras": res[f"synthetic_{n}_cameras"]}, indent=1), flush=True)
+            for body in a.subjects:
+                for pose in a.poses:
+                    r = synthetic(n, a.seed, Path(tmp), body, pose, repeat=a.repeat)
+                    print(json.dumps({f"{body}-{pose}-{n}": r}), flush=True)
+                    rows.append(summary_row(r))
+    print("| subject | pose | views | two-sided mm | IoU min (capture) | IoU min (true) | height err mm | "
+          "Delta E / floor | build s | peak MB | same bytes |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
     if not a.no_middlebury:
-        res["middlebury_dino"] = middlebury()
-        print(json.dumps({"middlebury_dino": res["middlebury_dino"]}, indent=1))
+        print(json.dumps({"middlebury_dino": middlebury()}, indent=1))
     return 0
 
 

@@ -16,7 +16,63 @@ from scipy.spatial import cKDTree
 
 from .camera import Camera
 from .mesh import vertex_normals
-from .raster import vertex_visibility
+from .raster import points_visible, rasterize
+
+
+def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
+                masks: Sequence[np.ndarray] | None, rasters: Sequence, *, gains: np.ndarray | None = None,
+                min_cos: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+    """Colours (N, 3) float and which points some view saw (N,) bool, for points on a mesh
+    surface with their unit normals; ``rasters`` are the mesh's rasterisations in ``cameras``
+    (for the z-buffer test). The rules of the module docstring; unseen points stay 0."""
+    P = np.asarray(points, dtype=np.float64)
+    acc = np.zeros((len(P), 3))
+    wsum = np.zeros(len(P))
+    for k, (cam, img, r) in enumerate(zip(cameras, images, rasters)):
+        vis = points_visible(cam, P, r)
+        to_cam = cam.centre - P
+        cos = np.einsum("ij,ij->i", normals, to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True))
+        uv = cam.project(P)
+        ok = vis & (cos > min_cos) & np.all(np.isfinite(uv), axis=1)
+        if masks is not None:
+            px = np.rint(uv[ok]).astype(int)
+            inside = masks[k][np.clip(px[:, 1], 0, cam.height - 1), np.clip(px[:, 0], 0, cam.width - 1)]
+            idx = np.flatnonzero(ok)
+            ok[idx[~inside]] = False
+        if not ok.any():
+            continue
+        sample = _bilinear(np.asarray(img, np.float32), uv[ok])
+        if gains is not None:
+            sample = sample / np.asarray(gains)[k]
+        w = cos[ok] ** 2
+        acc[ok] += w[:, None] * sample
+        wsum[ok] += w
+    seen = wsum > 0
+    colours = np.zeros((len(P), 3))
+    colours[seen] = acc[seen] / wsum[seen, None]
+    return colours, seen
+
+
+def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(N, 3) bilinear samples at pixel positions ``uv`` (N, 2); OpenCV's remap takes maps of
+    fewer than 32767 rows, so the points go in as rows of 4096."""
+    n = len(uv)
+    cols = min(n, 4096)
+    rows = -(-n // cols)
+    m = np.zeros((rows * cols, 2), np.float32)
+    m[:n] = uv
+    m = m.reshape(rows, cols, 2)
+    out = cv2.remap(img, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(rows * cols, -1)[:n]
+
+
+def fill_unseen(points: np.ndarray, colours: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Colours with every unseen point given the colour of the nearest seen point (the paper's rule)."""
+    out = np.array(colours, dtype=np.float64)
+    if seen.any() and not seen.all():
+        _, nn = cKDTree(points[seen]).query(points[~seen])
+        out[~seen] = out[seen][nn]
+    return out
 
 
 def bake_colours(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
@@ -27,35 +83,7 @@ def bake_colours(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Came
     ``vertices`` (V, 3) mm are the posed template in the capture; ``gains`` (C, 3) divide each
     camera's colours (e.g. those estimated by voxel colouring)."""
     V = np.asarray(vertices, dtype=np.float64)
-    normals = vertex_normals(V, faces)
-    acc = np.zeros((len(V), 3))
-    wsum = np.zeros(len(V))
-    for k, (cam, img) in enumerate(zip(cameras, images)):
-        vis = vertex_visibility(cam, V, faces)
-        to_cam = cam.centre - V
-        cos = np.einsum("ij,ij->i", normals, to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True))
-        uv = cam.project(V)
-        ok = vis & (cos > min_cos) & np.all(np.isfinite(uv), axis=1)
-        if masks is not None:
-            px = np.rint(uv[ok]).astype(int)
-            inside = masks[k][np.clip(px[:, 1], 0, cam.height - 1), np.clip(px[:, 0], 0, cam.width - 1)]
-            idx = np.flatnonzero(ok)
-            ok[idx[~inside]] = False
-        if not ok.any():
-            continue
-        m = uv[ok].astype(np.float32)
-        sample = cv2.remap(np.asarray(img, np.float32), m[:, 0:1], m[:, 1:2], cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)[:, 0]
-        if gains is not None:
-            sample = sample / np.asarray(gains)[k]
-        w = cos[ok] ** 2
-        acc[ok] += w[:, None] * sample
-        wsum[ok] += w
-    seen = wsum > 0
-    colours = np.zeros((len(V), 3))
-    colours[seen] = acc[seen] / wsum[seen, None]
-    if seen.any() and not seen.all():
-        _, nn = cKDTree(V[seen]).query(V[~seen])
-        colours[~seen] = colours[seen][nn]
-    return np.clip(np.rint(colours), 0, 255).astype(np.uint8), seen
-
+    rasters = [rasterize(cam, V, faces) for cam in cameras]
+    colours, seen = bake_points(V, vertex_normals(V, faces), cameras, images, masks, rasters, gains=gains,
+                                min_cos=min_cos)
+    return np.clip(np.rint(fill_unseen(V, colours, seen)), 0, 255).astype(np.uint8), seen

@@ -1,7 +1,8 @@
 """`recon build`: from a calibrated T-pose capture to a baked subject template, automatically.
 
-    voxel colouring -> hull mesh -> proportions, rigid ICP, articulated ICP, non-rigid
-    -> colour baking -> template (.npz), PLY, GLB, hull PLYs, contact sheet, build report
+    voxel colouring -> hull mesh -> proportions, rigid ICP, articulated ICP, pose and proportions
+    to the silhouettes, non-rigid -> colour baking (vertex colours, UV atlas and texture)
+    -> template (.npz), PLY, GLB, OBJ (+ MTL and texture PNG), hull PLYs, contact sheet, build report
 
 Every output is written atomically and the template last, so a build that fails part-way
 leaves no template behind.
@@ -21,9 +22,10 @@ from .capture import Capture, load_capture
 from .errors import InputError
 from .fileio import atomic_path, write_image, write_text
 from .raster import rasterize
-from .quality import silhouette_ious
+from .quality import hull_distance, low_iou_warnings, silhouette_ious
 from .register import register
-from .template import Template, export_glb, export_ply, save
+from .template import Template, export_glb, export_obj, export_ply, save
+from .texture import bake_texture, make_atlas
 from .voxels import Hull, export_voxels_ply, to_mesh, voxel_colouring
 
 PERSON_HEIGHT_MM = (1000.0, 2400.0)
@@ -85,14 +87,17 @@ def contact_sheet(cap: Capture, vertices: np.ndarray, template: Template, *, sca
 
 def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo: bool = True,
           photo_threshold: float = 8.0, generic: Template | None = None, nonrigid: bool = True,
-          quiet: bool = False) -> dict:
-    """Run the whole of stage one; returns the build report (also written as <stem>_build.json)."""
+          texture_size: int = 1024, quiet: bool = False) -> dict:
+    """Run the whole of stage one; returns the build report (also written as <stem>_build.json).
+    ``texture_size`` > 0 also makes a UV atlas and bakes a texture of that size (``recon.texture``)."""
     from .generic import default_template
 
     t_start = time.perf_counter()
     out = Path(out)
     if out.suffix != ".npz":
         raise InputError(out, "the template must be written to a .npz file")
+    if texture_size and not 16 <= texture_size <= 8192:
+        raise InputError(out, f"texture size must be 0 (none) or 16 to 8192 texels, got {texture_size}")
     stem = out.with_suffix("")
     _say(f"[1/5] reading the capture {capture}", quiet)
     cap = load_capture(capture)
@@ -114,12 +119,20 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
                    progress=lambda d: _say(f"  {d['step']}: template-to-hull {d['template_to_hull_mean_mm']:.1f} mm, "
                                            f"hull-to-template {d['hull_to_template_mean_mm']:.1f} mm", quiet))
     t_reg = time.perf_counter() - t0
-    _say("[4/5] baking vertex colours", quiet)
+    _say("[4/5] baking vertex colours" + (f" and a {texture_size}x{texture_size} texture" if texture_size else ""), quiet)
+    t0 = time.perf_counter()
     posed = reg.posed_vertices()
     gains = np.array(hull.stats["camera_gains"]) if "camera_gains" in hull.stats else None
     colours, seen = bake_colours(posed, reg.template.faces, cap.cameras, cap.images, cap.masks, gains=gains)
     t = reg.template
     t.colors = colours
+    tex_figures = None
+    if texture_size:
+        uvs, uv_faces = make_atlas(t.vertices, t.faces, size=texture_size)
+        t.texture, tex_figures = bake_texture(posed, t.faces, uvs, uv_faces, cap.cameras, cap.images, cap.masks,
+                                              size=texture_size, gains=gains)
+        tex_figures.update(size=texture_size, uvs=int(len(uvs)))
+    t_bake = time.perf_counter() - t0
     t.meta = {**t.meta, "built_from": str(Path(capture).resolve()), "capture_pose": reg.pose.tolist(),
               "seen": np.flatnonzero(seen).tolist(), "voxel_mm": voxel_mm, "photo_consistency": photo}
     _say("[5/5] writing", quiet)
@@ -129,18 +142,26 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
         "hull": {k: v for k, v in hull.stats.items() if k != "photo_iterations"},
         "hull_volume_l": round(hull.volume_mm3 / 1e6, 2),
         "registration": reg.distances, "proportions": reg.proportions,
-        "template_silhouette_iou": sil, "seen_vertices": int(seen.sum()), "vertices": t.n_vertices,
-        "seconds": {"hull": hull.stats["seconds"], "registration": round(t_reg, 2)},
+        "template_silhouette_iou": sil,
+        "template_hull_distance": {k: round(v, 2) for k, v in hull_distance(posed, t.faces, mesh.vertices, mesh.faces).items()},
+        "warnings": low_iou_warnings(sil), "seen_vertices": int(seen.sum()), "vertices": t.n_vertices,
+        "seconds": {"hull": hull.stats["seconds"], "registration": round(t_reg, 2), "baking": round(t_bake, 2)},
     }
+    if tex_figures is not None:
+        report["texture"] = tex_figures
+    for w in report["warnings"]:
+        print(f"warning: {out}: {w}", file=sys.stderr, flush=True)
     export_voxels_ply(hull, f"{stem}_voxels.ply")
     with atomic_path(f"{stem}_hull.ply") as tmp:
         mesh.export(tmp, file_type="ply")
     export_ply(t, f"{stem}.ply", vertices=None)
     export_glb(t, f"{stem}.glb")
+    export_obj(t, f"{stem}.obj")
     write_image(f"{stem}_contact.png", contact_sheet(cap, posed, t))
     report["seconds"]["total"] = round(time.perf_counter() - t_start, 2)
     write_text(f"{stem}_build.json", json.dumps(report, indent=1, default=float))
     save(t, out)  # last: its presence means the build finished
-    _say(f"wrote {out} (+ .ply, .glb, _voxels.ply, _hull.ply, _contact.png, _build.json) "
+    _say(f"wrote {out} (+ .ply, .glb, .obj{' + .mtl, _texture.png' if texture_size else ''}, _voxels.ply, "
+         f"_hull.ply, _contact.png, _build.json) "
          f"in {report['seconds']['total']:.1f} s", quiet)
     return report

@@ -67,7 +67,7 @@ def _cmd_build(a) -> int:
     from .build import build
 
     report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
-                   nonrigid=not a.no_nonrigid, quiet=a.quiet)
+                   nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet)
     print(json.dumps({"template": report["template"], "seconds": report["seconds"]["total"],
                       "registration": report["registration"][-1],
                       "template_silhouette_iou": report["template_silhouette_iou"]}, indent=1))
@@ -95,6 +95,17 @@ def _cmd_hull(a) -> int:
     return 0
 
 
+def _load_mesh(path: Path, what: str):
+    import trimesh
+
+    if not path.is_file():
+        raise InputError(path, f"{what} mesh is missing")
+    mesh = trimesh.load(path, process=False)
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InputError(path, f"{what} is not a triangle mesh")
+    return mesh
+
+
 def _cmd_check(a) -> int:
     import numpy as np
 
@@ -108,19 +119,19 @@ def _cmd_check(a) -> int:
     V = t.posed_vertices(pose)[0]
     metrics = quality.topology(V, t.faces)
     if a.reference:
-        import trimesh
-
-        ref_path = Path(a.reference)
-        if not ref_path.is_file():
-            raise InputError(ref_path, "reference mesh is missing")
-        ref = trimesh.load(ref_path, process=False)
-        if not isinstance(ref, trimesh.Trimesh) or len(ref.faces) == 0:
-            raise InputError(ref_path, "reference is not a triangle mesh")
+        ref = _load_mesh(Path(a.reference), "reference")
         metrics.update(quality.surface_distance(V, t.faces, ref.vertices, ref.faces))
         if ref.visual.kind == "vertex":
             seen = np.zeros(t.n_vertices, bool)
             seen[t.meta.get("seen", list(range(t.n_vertices)))] = True
             metrics.update(quality.colour_error(V, t.colors, ref, seen))
+            if t.texture is not None:
+                from .texture import surface_samples
+
+                pts, col = surface_samples(V, t.faces, t.texture)
+                tex = quality.colour_error(pts, col, ref)
+                metrics.update({"texture_colour_delta_e": tex["colour_delta_e"],
+                                "texture_colour_delta_e_raw": tex["colour_delta_e_raw"]})
     if a.images:
         from .capture import load_capture
 
@@ -128,6 +139,12 @@ def _cmd_check(a) -> int:
         ious = quality.silhouette_ious(V, t.faces, cap.cameras, cap.masks)
         metrics["silhouette_iou"] = ious
         metrics["silhouette_iou_min"] = min(ious.values())
+        for w in quality.low_iou_warnings(ious):
+            print(f"warning: {a.template}: {w}", file=sys.stderr)
+    hull_path = Path(a.hull) if a.hull else Path(str(Path(a.template).with_suffix("")) + "_hull.ply")
+    if a.hull or (a.template != "default" and hull_path.is_file()):
+        hull = _load_mesh(hull_path, "hull")
+        metrics.update(quality.hull_distance(V, t.faces, hull.vertices, hull.faces))
     print(json.dumps(metrics, indent=1))
     if a.out:
         from .fileio import write_text
@@ -183,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="RMS deviation of a voxel's chromaticity across views (0-255 scale) that carves it")
     s.add_argument("--no-photo", action="store_true", help="silhouettes only (no photo-consistency)")
     s.add_argument("--no-nonrigid", action="store_true", help="skip the non-rigid refinement")
+    s.add_argument("--texture-size", type=int, default=1024,
+                   help="texture image size in texels (a square; 0: vertex colours only). Default 1024")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_build)
 
@@ -202,6 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("template", help="template .npz, or 'default'")
     s.add_argument("--reference", help="true mesh (PLY with vertex colours) for surface distance and colour error")
     s.add_argument("--images", help="capture folder: silhouette IoU of the template in each view")
+    s.add_argument("--hull", help="visual hull mesh (default: <template>_hull.ply beside the template, if there): "
+                                  "template-to-hull and hull-to-template distances")
     s.add_argument("--baseline", help="metrics JSON to compare against (exit 1 on a regression)")
     s.add_argument("-o", "--out", help="also write the metrics to this JSON file")
     s.set_defaults(func=_cmd_check)

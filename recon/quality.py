@@ -5,8 +5,11 @@
 * against a reference mesh: the two-sided surface distance by pymeshlab's Hausdorff filter
   (mean, RMS, max, each direction and both), and the colour error: mean CIELab Delta E (1976)
   between each seen template vertex and the reference colour at its closest point — raw, and
-  after one global per-channel gain (an exposure difference between capture and reference);
-* against images: the silhouette IoU of the template's projection in each view.
+  after one global per-channel gain (an exposure difference between capture and reference); for
+  a textured template also the texture's, at 20,000 area-uniform points of its surface;
+* against images: the silhouette IoU of the template's projection in each view;
+* against the visual hull (no ground truth needed): the mean distance from the template's
+  surface to the hull's and back.
 """
 from __future__ import annotations
 
@@ -101,6 +104,27 @@ DEFAULT_TOLERANCES = {
     "face_quality_mean": ("higher", 0.03), "silhouette_iou_min": ("higher", 0.02),
     "watertight": ("higher", 0),
 }
+
+
+def hull_distance(vertices, faces, hull_vertices, hull_faces, *, samples: int = 50_000) -> dict:
+    """Mean distances (mm) between a template's surface and the visual hull's: template to hull
+    (large where the template sticks out of the hull, which holds the body) and hull to template
+    (large where the template misses part of the hull), from area-uniform samples of each."""
+    from scipy.spatial import cKDTree
+
+    a = trimesh.Trimesh(vertices, faces, process=False).sample(samples, seed=0)
+    b = trimesh.Trimesh(hull_vertices, hull_faces, process=False).sample(samples, seed=1)
+    return {"template_to_hull_mean_mm": float(cKDTree(b).query(a)[0].mean()),
+            "hull_to_template_mean_mm": float(cKDTree(a).query(b)[0].mean())}
+
+
+LOW_IOU = 0.85  # recon build warns when a view's template silhouette IoU is below this
+
+
+def low_iou_warnings(ious: dict) -> list[str]:
+    """One line per view whose template silhouette IoU is below LOW_IOU."""
+    return [f"view {k}: the template's silhouette overlaps the capture's with IoU {v:.2f} (< {LOW_IOU}); "
+            "the template may not fit this subject (see the contact sheet)" for k, v in ious.items() if v < LOW_IOU]
 
 
 def compare(metrics: dict, baseline: dict) -> list[str]:

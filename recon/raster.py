@@ -305,14 +305,21 @@ def vertex_visibility(camera: Camera, vertices: np.ndarray, faces: np.ndarray, *
                       raster: Raster | None = None) -> np.ndarray:
     """(V,) bool: vertices not hidden by the mesh itself from ``camera`` (z-buffer test)."""
     V = np.asarray(vertices, dtype=np.float64)
-    r = rasterize(camera, V, faces) if raster is None else raster
-    uv, z = camera.project(V, return_depth=True)
+    return points_visible(camera, V, rasterize(camera, V, faces) if raster is None else raster, tol_mm=tol_mm)
+
+
+def points_visible(camera: Camera, points: np.ndarray, raster: Raster, *, tol_mm: float = 8.0) -> np.ndarray:
+    """(N,) bool: points on a mesh surface that the mesh (``raster``, its rasterisation in
+    ``camera``) does not hide from ``camera``."""
+    P = np.asarray(points, dtype=np.float64)
+    r = raster
+    uv, z = camera.project(P, return_depth=True)
     ok = camera.in_image(uv) & (z > 0)
-    vis = np.zeros(len(V), bool)
+    vis = np.zeros(len(P), bool)
     px = np.rint(uv[ok]).astype(int)
     px[:, 0] = np.clip(px[:, 0], 0, camera.width - 1)
     px[:, 1] = np.clip(px[:, 1], 0, camera.height - 1)
-    # the farthest surface in the 3x3 neighbourhood: a vertex rounds to a pixel of a steep
+    # the farthest surface in the 3x3 neighbourhood: a point rounds to a pixel of a steep
     # neighbouring triangle, while a real occluder covers the whole neighbourhood; an empty
     # pixel (inf, at a silhouette edge) counts as visible
     d = r.depth[0]

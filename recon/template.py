@@ -16,7 +16,13 @@ key                shape/dtype  meaning
 ``joint_names``    (15,) str    must equal ``recon.skeleton.JOINTS``
 ``segment_names``  (10,) str    must equal ``recon.skeleton.SEGMENT_NAMES``
 ``name``           str          free text (subject or asset name)
+``uvs``            (U, 2) f4    optional: texture coordinates in [0, 1], origin at the image's top-left
+``uv_faces``       (F, 3) i4    optional: per face, its corners' indices into ``uvs``
+``texture``        (H, W, 3) u1 optional: RGB texture image (row 0 at v = 0)
 =================  ===========  =======================================================
+
+The three texture keys come together or not at all; a file without them (version 1 as before)
+loads with ``texture=None``.
 """
 from __future__ import annotations
 
@@ -38,6 +44,32 @@ VERSION = 1
 
 
 @dataclass
+class Texture:
+    """A texture on a template's faces: UVs per face corner and an RGB image.
+
+    ``uvs`` (U, 2) in [0, 1], u across and v down the image (glTF's convention: texel row
+    ``v * H``, column ``u * W``); ``uv_faces`` (F, 3) indexes ``uvs``, face for face with the
+    template's ``faces`` (a vertex on a seam has one UV per chart)."""
+    uvs: np.ndarray
+    uv_faces: np.ndarray
+    image: np.ndarray
+
+    def __post_init__(self):
+        self.uvs = np.asarray(self.uvs, dtype=np.float32)
+        self.uv_faces = np.asarray(self.uv_faces, dtype=np.int64)
+        self.image = np.asarray(self.image)
+        if self.uvs.ndim != 2 or self.uvs.shape[1] != 2 or not np.all(np.isfinite(self.uvs)):
+            raise ValueError(f"uvs must be finite (U, 2), got {self.uvs.shape}")
+        if self.uvs.size and (self.uvs.min() < -1e-6 or self.uvs.max() > 1 + 1e-6):
+            raise ValueError("uvs must lie in [0, 1]")
+        if (self.uv_faces.ndim != 2 or self.uv_faces.shape[1] != 3 or self.uv_faces.min(initial=0) < 0
+                or self.uv_faces.max(initial=0) >= len(self.uvs)):
+            raise ValueError(f"uv_faces must be (F, 3) indices into {len(self.uvs)} uvs")
+        if self.image.dtype != np.uint8 or self.image.ndim != 3 or self.image.shape[2] != 3 or min(self.image.shape[:2]) < 1:
+            raise ValueError(f"texture image must be (H, W, 3) uint8, got {self.image.shape} {self.image.dtype}")
+
+
+@dataclass
 class Template:
     vertices: np.ndarray   # (V, 3) mm, rest pose
     faces: np.ndarray      # (F, 3) int
@@ -46,6 +78,7 @@ class Template:
     skeleton: Skeleton
     name: str = "template"
     meta: dict = field(default_factory=dict)
+    texture: Texture | None = None   # optional UV atlas and image (recon build makes one)
 
     def __post_init__(self):
         self.vertices = np.asarray(self.vertices, dtype=np.float64)
@@ -59,6 +92,8 @@ class Template:
         if self.colors.shape != (v, 3):
             raise ValueError(f"colors must be ({v}, 3) uint8, got {self.colors.shape}")
         self.weights = check_weights(self.weights, v)
+        if self.texture is not None and self.texture.uv_faces.shape != self.faces.shape:
+            raise ValueError(f"texture uv_faces {self.texture.uv_faces.shape} must match faces {self.faces.shape}")
 
     @property
     def n_vertices(self) -> int:
@@ -97,6 +132,9 @@ def save(template: Template, path: str | Path) -> None:
         segment_names=np.array(SEGMENT_NAMES),
         name=np.array(template.name),
         meta=np.array(json.dumps(template.meta)),
+        **({} if template.texture is None else {"uvs": template.texture.uvs.astype(np.float32),
+                                                "uv_faces": template.texture.uv_faces.astype(np.int32),
+                                                "texture": template.texture.image}),
     )
     write_bytes(path, buf.getvalue())
 
@@ -121,12 +159,16 @@ def load(path: str | Path) -> Template:
             raise InputError(path, f"template version {int(z['version'])} is newer than this toolkit ({VERSION})")
         if tuple(z["joint_names"].tolist()) != JOINTS or tuple(z["segment_names"].tolist()) != SEGMENT_NAMES:
             raise InputError(path, "the template's skeleton does not match this toolkit's 10-segment, 15-joint skeleton")
+        tex_keys = {"uvs", "uv_faces", "texture"} & keys
+        if tex_keys and tex_keys != {"uvs", "uv_faces", "texture"}:
+            raise InputError(path, f"texture is incomplete: has {sorted(tex_keys)}, needs uvs, uv_faces and texture")
         try:
             skel = Skeleton(z["rest_joints"])
             t = Template(
                 vertices=z["vertices"], faces=z["faces"], colors=z["colors"], weights=z["weights"],
                 skeleton=skel, name=str(z["name"]) if "name" in keys else path.stem,
                 meta=json.loads(str(z["meta"])) if "meta" in keys else {},
+                texture=Texture(z["uvs"], z["uv_faces"], z["texture"]) if tex_keys else None,
             )
         except ValueError as e:
             raise InputError(path, str(e)) from None
@@ -150,16 +192,41 @@ def export_ply(template: Template, path: str | Path, *, vertices=None) -> None:
 _TO_GLTF = np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]]) * 1e-3
 
 
+def split_corners(template: Template) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertex index (K,), uv index (K,), faces (F, 3) into K): one vertex per distinct
+    (vertex, UV) corner pair, as glTF and most viewers need (a vertex on a seam is copied)."""
+    tex = template.texture
+    pairs = np.stack([template.faces.ravel(), tex.uv_faces.ravel()], axis=1)
+    uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
+    return uniq[:, 0], uniq[:, 1], inv.reshape(-1, 3)
+
+
+def _png(image: np.ndarray) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
 def export_glb(template: Template, path: str | Path) -> None:
-    """Binary glTF 2.0 with the skin: 10 joints, weights, inverse bind matrices (opens in Blender)."""
-    V = (template.vertices @ _TO_GLTF.T).astype(np.float32)
-    colors = (template.colors.astype(np.float32) / 255.0)
+    """Binary glTF 2.0 with the skin: 10 joints, weights, inverse bind matrices (opens in Blender);
+    with the texture as its base colour when the template has one, else vertex colours."""
+    tex = template.texture
+    if tex is not None:
+        vi, ui, tri = split_corners(template)
+    else:
+        vi, ui, tri = np.arange(template.n_vertices), None, template.faces
+    V = (template.vertices[vi] @ _TO_GLTF.T).astype(np.float32)
+    colors = (template.colors[vi].astype(np.float32) / 255.0)
     # glTF allows at most 4 influences per vertex in JOINTS_0/WEIGHTS_0: keep the 4 largest.
-    order = np.argsort(-template.weights, axis=1)[:, :4]
-    wts = np.take_along_axis(template.weights, order, axis=1).astype(np.float32)
+    W = template.weights[vi]
+    order = np.argsort(-W, axis=1)[:, :4]
+    wts = np.take_along_axis(W, order, axis=1).astype(np.float32)
     wts /= wts.sum(1, keepdims=True)
     joints = order.astype(np.uint8)
-    faces = template.faces.astype(np.uint32).ravel()
+    faces = np.asarray(tri).astype(np.uint32).ravel()
 
     origins = template.skeleton.rest_origins @ _TO_GLTF.T
     ibm = np.zeros((len(SEGMENTS), 4, 4), np.float32)
@@ -188,11 +255,29 @@ def export_glb(template: Template, path: str | Path) -> None:
 
     FLOAT, UBYTE, UINT = 5126, 5121, 5125
     a_pos = add(V, FLOAT, "VEC3", 34962, minmax=True)
-    a_col = add(colors, FLOAT, "VEC3", 34962)
+    attributes = {"POSITION": a_pos}
+    if tex is None:
+        attributes["COLOR_0"] = add(colors, FLOAT, "VEC3", 34962)
+    else:   # glTF multiplies COLOR_0 into the texture: the texture alone
+        attributes["TEXCOORD_0"] = add(tex.uvs[ui].astype(np.float32), FLOAT, "VEC2", 34962)
     a_jnt = add(joints, UBYTE, "VEC4", 34962)
     a_wts = add(wts, FLOAT, "VEC4", 34962)
     a_idx = add(faces, UINT, "SCALAR", 34963)
     a_ibm = add(ibm.reshape(len(SEGMENTS), 16), FLOAT, "MAT4", None)
+    attributes.update({"JOINTS_0": a_jnt, "WEIGHTS_0": a_wts})
+    material = {"name": "vertex_colour", "pbrMetallicRoughness": {
+        "baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0, "roughnessFactor": 1.0}}
+    extra = {}
+    if tex is not None:
+        png = _png(tex.image)
+        offset = sum(len(b) for b in blobs)
+        blobs.append(png + b"\0" * ((-len(png)) % 4))
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(png)})
+        extra = {"images": [{"bufferView": len(views) - 1, "mimeType": "image/png"}],
+                 "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}],
+                 "textures": [{"sampler": 0, "source": 0}]}
+        material = {"name": "texture", "pbrMetallicRoughness": {
+            "baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0}}
 
     nodes = []
     for s, seg in enumerate(SEGMENTS):
@@ -210,10 +295,9 @@ def export_glb(template: Template, path: str | Path) -> None:
         "scenes": [{"nodes": [0, body]}],
         "nodes": nodes,
         "meshes": [{"name": template.name, "primitives": [{
-            "attributes": {"POSITION": a_pos, "COLOR_0": a_col, "JOINTS_0": a_jnt, "WEIGHTS_0": a_wts},
-            "indices": a_idx, "material": 0}]}],
-        "materials": [{"name": "vertex_colour", "pbrMetallicRoughness": {
-            "baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0, "roughnessFactor": 1.0}}],
+            "attributes": attributes, "indices": a_idx, "material": 0}]}],
+        "materials": [material],
+        **extra,
         "skins": [{"name": "skeleton", "joints": list(range(len(SEGMENTS))), "skeleton": 0,
                    "inverseBindMatrices": a_ibm}],
         "accessors": accessors,
@@ -228,3 +312,32 @@ def export_glb(template: Template, path: str | Path) -> None:
     out += struct.pack("<II", len(js), 0x4E4F534A) + js
     out += struct.pack("<II", len(binary), 0x004E4942) + binary
     write_bytes(path, out)
+
+
+def export_obj(template: Template, path: str | Path, *, vertices=None) -> list[Path]:
+    """Wavefront OBJ of the rest mesh (or ``vertices``): with the texture, an MTL beside it
+    (``<stem>.mtl``) and the image (``<stem>_texture.png``); without, vertex colours as the
+    common ``v x y z r g b`` extension. Returns the files written."""
+    from .fileio import write_text
+
+    path = Path(path)
+    V = template.vertices if vertices is None else np.asarray(vertices)
+    lines = [f"# {template.name}: gsmocap template, mm, z up"]
+    written = [path]
+    if template.texture is not None:
+        mtl, png = path.with_suffix(".mtl"), path.with_name(path.stem + "_texture.png")
+        lines += [f"mtllib {mtl.name}", "usemtl skin"]
+        lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in V]
+        # OBJ's v runs up the image, ours down
+        lines += [f"vt {u:.6f} {1.0 - v:.6f}" for u, v in template.texture.uvs]
+        lines += [f"f {a + 1}/{p + 1} {b + 1}/{q + 1} {c + 1}/{r + 1}"
+                  for (a, b, c), (p, q, r) in zip(template.faces, template.texture.uv_faces)]
+        write_bytes(png, _png(template.texture.image))
+        write_text(mtl, f"newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {png.name}\n")
+        written += [mtl, png]
+    else:
+        c = template.colors / 255.0
+        lines += [f"v {x:.4f} {y:.4f} {z:.4f} {r:.4f} {g:.4f} {b:.4f}" for (x, y, z), (r, g, b) in zip(V, c)]
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in template.faces]
+    write_text(path, "\n".join(lines) + "\n")
+    return written

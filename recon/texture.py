@@ -1,0 +1,179 @@
+"""A texture for the template: a UV atlas by xatlas and an image baked from the views.
+
+* ``make_atlas``: xatlas cuts the mesh into charts along natural seams and packs them into a
+  square image with ``padding`` texels between charts (against bleeding when the texture is
+  filtered or mip-mapped).
+* ``uv_raster``: which face covers each texel centre, and where in it (barycentric
+  coordinates); a numba kernel beside the slow reference ``uv_raster_reference``.
+* ``bake_texture``: each texel is a point on the surface (its face's vertices blended by its
+  barycentric coordinates, normal likewise), coloured by the same rules as the vertex bake
+  (``recon.bake.bake_points``: z-buffer visibility, cos^2 weights, foreground only, gains
+  divided out); a texel that no view sees takes the colour of the nearest seen texel on the
+  surface (straight-line distance between surface points, the paper's nearest-visible rule in
+  texture space); texels outside every chart take the colour of the nearest chart texel in the
+  image, so filtering across a chart's edge reads the chart's own colour.
+* ``sample_texture``: bilinear texture lookup at UVs.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numba as nb
+import numpy as np
+
+from .template import Texture
+
+
+def make_atlas(vertices: np.ndarray, faces: np.ndarray, *, size: int = 1024, padding: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """(uvs (U, 2) float32 in [0, 1], uv_faces (F, 3) int64): a UV atlas of the mesh for a
+    ``size`` x ``size`` texture (xatlas; charts ``padding`` texels apart)."""
+    import xatlas
+
+    if size < 16:
+        raise ValueError(f"texture size must be at least 16 texels, got {size}")
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.uint32))
+    pack = xatlas.PackOptions()
+    pack.resolution = int(size)
+    pack.padding = int(padding)
+    pack.bilinear = True
+    atlas.generate(pack_options=pack)
+    vmap, idx, uvs = atlas[0]
+    if idx.shape != np.shape(faces) or not np.array_equal(vmap[idx], faces):
+        raise RuntimeError("xatlas changed the faces' order or corners")  # its output is face for face
+    uv = np.asarray(uvs, np.float32).copy()
+    uv[:, 1] = 1.0 - uv[:, 1]   # xatlas puts v = 0 at the bottom; ours (glTF) at the top row
+    return np.clip(uv, 0.0, 1.0), np.asarray(idx, np.int64)
+
+
+@nb.njit(cache=True)
+def _uv_raster(tri, H, W, face, bary):
+    eps = 1e-7
+    for f in range(tri.shape[0]):
+        x0, y0 = tri[f, 0, 0], tri[f, 0, 1]
+        x1, y1 = tri[f, 1, 0], tri[f, 1, 1]
+        x2, y2 = tri[f, 2, 0], tri[f, 2, 1]
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if abs(area) < 1e-12:
+            continue
+        xmin = max(int(np.floor(min(x0, x1, x2) - 0.5)), 0)
+        xmax = min(int(np.ceil(max(x0, x1, x2) - 0.5)), W - 1)
+        ymin = max(int(np.floor(min(y0, y1, y2) - 0.5)), 0)
+        ymax = min(int(np.ceil(max(y0, y1, y2) - 0.5)), H - 1)
+        for y in range(ymin, ymax + 1):
+            py = y + 0.5
+            for x in range(xmin, xmax + 1):
+                px = x + 0.5
+                w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) / area
+                w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) / area
+                w2 = 1.0 - w0 - w1
+                if w0 >= -eps and w1 >= -eps and w2 >= -eps:
+                    face[y, x] = f
+                    bary[y, x, 0] = w0
+                    bary[y, x, 1] = w1
+                    bary[y, x, 2] = w2
+
+
+def _texel_triangles(uvs, uv_faces, H, W):
+    uv = np.asarray(uvs, np.float64)[np.asarray(uv_faces)]          # (F, 3, 2)
+    return np.ascontiguousarray(uv * np.array([W, H], np.float64))
+
+
+def uv_raster(uvs: np.ndarray, uv_faces: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(face (H, W) int64, -1 where no chart; barycentric (H, W, 3) float64): the face whose UV
+    triangle covers each texel centre, and where (on a chart edge, the later face wins)."""
+    face = np.full((height, width), -1, np.int64)
+    bary = np.zeros((height, width, 3))
+    _uv_raster(_texel_triangles(uvs, uv_faces, height, width), height, width, face, bary)
+    return face, bary
+
+
+def uv_raster_reference(uvs, uv_faces, height, width):
+    """Slow reference of ``uv_raster``: every face tested against every texel of its box, in NumPy."""
+    tri = _texel_triangles(uvs, uv_faces, height, width)
+    face = np.full((height, width), -1, np.int64)
+    bary = np.zeros((height, width, 3))
+    for f, t in enumerate(tri):
+        (x0, y0), (x1, y1), (x2, y2) = t
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if abs(area) < 1e-12:
+            continue
+        xs = np.arange(max(int(np.floor(t[:, 0].min() - 0.5)), 0), min(int(np.ceil(t[:, 0].max() - 0.5)), width - 1) + 1)
+        ys = np.arange(max(int(np.floor(t[:, 1].min() - 0.5)), 0), min(int(np.ceil(t[:, 1].max() - 0.5)), height - 1) + 1)
+        X, Y = np.meshgrid(xs + 0.5, ys + 0.5)
+        w0 = ((x1 - X) * (y2 - Y) - (x2 - X) * (y1 - Y)) / area
+        w1 = ((x2 - X) * (y0 - Y) - (x0 - X) * (y2 - Y)) / area
+        w2 = 1.0 - w0 - w1
+        inside = (w0 >= -1e-7) & (w1 >= -1e-7) & (w2 >= -1e-7)
+        yy, xx = np.nonzero(inside)
+        face[ys[yy], xs[xx]] = f
+        bary[ys[yy], xs[xx]] = np.stack([w0[inside], w1[inside], w2[inside]], axis=1)
+    return face, bary
+
+
+def texel_points(vertices, faces, face, bary, normals=None):
+    """(points (T, 3), unit normals (T, 3) or None, texel indices (T,) into the flat image) of the
+    texels that a chart covers."""
+    idx = np.flatnonzero(face.ravel() >= 0)
+    f = face.ravel()[idx]
+    b = bary.reshape(-1, 3)[idx]
+    corners = np.asarray(faces)[f]
+    P = np.einsum("tk,tkc->tc", b, np.asarray(vertices)[corners])
+    N = None
+    if normals is not None:
+        N = np.einsum("tk,tkc->tc", b, np.asarray(normals)[corners])
+        N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
+    return P, N, idx
+
+
+def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_faces: np.ndarray,
+                 cameras: Sequence, images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | None = None, *,
+                 size: int = 1024, gains: np.ndarray | None = None, min_cos: float = 0.15) -> tuple[Texture, dict]:
+    """(Texture, figures): the views baked into a ``size`` x ``size`` image over the atlas
+    (``vertices`` posed as captured; see the module docstring). Figures: texels on charts, and
+    the fraction of them that some view saw."""
+    from scipy.ndimage import distance_transform_edt
+
+    from .bake import bake_points, fill_unseen
+    from .mesh import vertex_normals
+    from .raster import rasterize
+
+    V = np.asarray(vertices, np.float64)
+    face, bary = uv_raster(uvs, uv_faces, size, size)
+    P, N, idx = texel_points(V, faces, face, bary, vertex_normals(V, faces))
+    rasters = [rasterize(cam, V, faces) for cam in cameras]
+    colours, seen = bake_points(P, N, cameras, images, masks, rasters, gains=gains, min_cos=min_cos)
+    colours = fill_unseen(P, colours, seen)
+    img = np.zeros((size * size, 3))
+    img[idx] = colours
+    img = img.reshape(size, size, 3)
+    off = face < 0
+    if off.any() and (~off).any():
+        _, (iy, ix) = distance_transform_edt(off, return_indices=True)
+        img[off] = img[iy[off], ix[off]]
+    image = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    return Texture(uvs, uv_faces, image), {"texels": int(len(idx)), "seen_fraction": float(seen.mean()) if len(seen) else 0.0}
+
+
+def sample_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(..., 3) float: bilinear samples of ``image`` at ``uv`` (..., 2) (see Texture's convention)."""
+    import cv2
+
+    H, W = image.shape[:2]
+    uv = np.asarray(uv, np.float64)
+    x = (uv[..., 0] * W - 0.5).astype(np.float32).reshape(-1, 1)
+    y = (uv[..., 1] * H - 0.5).astype(np.float32).reshape(-1, 1)
+    out = cv2.remap(np.asarray(image, np.float32), x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(uv.shape[:-1] + (3,))
+
+
+def surface_samples(template_vertices, faces, texture: Texture, n: int = 20_000, seed: int = 0):
+    """(points (n, 3), colours (n, 3) float): area-uniform points on the surface and the
+    texture's colour at each."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(template_vertices, faces, process=False)
+    pts, fi = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    b = trimesh.triangles.points_to_barycentric(mesh.triangles[fi], pts)
+    uv = np.einsum("nk,nkc->nc", np.clip(b, 0, 1), texture.uvs[texture.uv_faces[fi]].astype(np.float64))
+    return pts, sample_texture(texture.image, uv)
