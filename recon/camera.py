@@ -242,3 +242,15 @@ def ring(n: int = 4, *, radius: float = 4000.0, height: float = 2000.0, target=(
         cams.append(look_at(f"cam{i + 1}", (radius * np.cos(a), radius * np.sin(a), height), target,
                             width=width, height=height_px, fov_deg=fov_deg))
     return cams
+
+
+def view_centre(cameras: Sequence[Camera]) -> np.ndarray:
+    """The point nearest (least squares) to all the cameras' optical axes."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for c in cameras:
+        d = c.R[2]  # optical axis in world
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ c.centre
+    return np.linalg.lstsq(A, b, rcond=None)[0]

@@ -37,17 +37,20 @@ def _cmd_info(a) -> int:
 
 def _cmd_export(a) -> int:
     from .generic import default_template
-    from .template import export_glb, export_ply, load
+    from .template import export_glb, export_obj, export_ply, load
 
     t = default_template() if a.template == "default" else load(a.template)
-    if not (a.ply or a.glb):
-        raise SystemExit("recon export: give --ply and/or --glb")
+    if not (a.ply or a.glb or a.obj):
+        raise SystemExit("recon export: give --ply, --glb and/or --obj")
     if a.ply:
         export_ply(t, a.ply)
         print(f"wrote {a.ply}")
     if a.glb:
         export_glb(t, a.glb)
         print(f"wrote {a.glb}")
+    if a.obj:
+        for p in export_obj(t, a.obj):
+            print(f"wrote {p}")
     return 0
 
 
@@ -180,10 +183,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("template")
     s.set_defaults(func=_cmd_info)
 
-    s = sub.add_parser("export", help="export a template to PLY (vertex colours) and/or GLB (with the skin)")
+    s = sub.add_parser("export", help="export a template to PLY (vertex colours), GLB (with the skin and the "
+                                      "texture) and/or OBJ (+ MTL and texture PNG)")
     s.add_argument("template", help="template .npz, or 'default'")
     s.add_argument("--ply")
     s.add_argument("--glb")
+    s.add_argument("--obj")
     s.set_defaults(func=_cmd_export)
 
     s = sub.add_parser("calib", help="convert a calibration (intri/extri folder, .toml, *_par.txt) to intri.yml/extri.yml")

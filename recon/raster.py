@@ -64,13 +64,59 @@ def _weights(px, py, x0, y0, x1, y1, x2, y2, inv):
     return w0, w1, 1.0 - w0 - w1
 
 
+@nb.njit(cache=True, inline="always")
+def _bilinear(tex, u, v):
+    """Bilinear sample of ``tex`` (Ht, Wt, 3) at texture coordinates (u, v) in [0, 1] (v down)."""
+    Ht, Wt = tex.shape[0], tex.shape[1]
+    x = min(max(u * Wt - 0.5, 0.0), Wt - 1.0)
+    y = min(max(v * Ht - 0.5, 0.0), Ht - 1.0)
+    xa, ya = int(x), int(y)
+    xb, yb = min(xa + 1, Wt - 1), min(ya + 1, Ht - 1)
+    fx, fy = x - xa, y - ya
+    out = np.empty(3, np.float32)
+    for ch in range(3):
+        top = tex[ya, xa, ch] * (1.0 - fx) + tex[ya, xb, ch] * fx
+        bottom = tex[yb, xa, ch] * (1.0 - fx) + tex[yb, xb, ch] * fx
+        out[ch] = top * (1.0 - fy) + bottom * fy
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _shade(a0, a1, a2, f, i0, i1, i2, colors, corner_uv, tex, textured):
+    """The colour at perspective-correct weights (a0, a1, a2) of face ``f``: its vertex colours
+    blended, or its texture sampled at its corners' UVs blended."""
+    if textured:
+        u = a0 * corner_uv[f, 0, 0] + a1 * corner_uv[f, 1, 0] + a2 * corner_uv[f, 2, 0]
+        v = a0 * corner_uv[f, 0, 1] + a1 * corner_uv[f, 1, 1] + a2 * corner_uv[f, 2, 1]
+        return _bilinear(tex, u, v)
+    out = np.empty(3, np.float32)
+    for ch in range(3):
+        out[ch] = a0 * colors[i0, ch] + a1 * colors[i1, ch] + a2 * colors[i2, ch]
+    return out
+
+
+def _texture_args(texture, n_faces: int):
+    """(corner_uv (F, 3, 2) f4, image (Ht, Wt, 3) f4, textured) for the kernels; ``texture`` is
+    None or (corner_uv, image)."""
+    if texture is None:
+        return np.zeros((1, 3, 2), np.float32), np.zeros((1, 1, 3), np.float32), False
+    corner_uv, image = texture
+    corner_uv = np.ascontiguousarray(corner_uv, dtype=np.float32)
+    image = np.ascontiguousarray(image, dtype=np.float32)
+    if corner_uv.shape != (n_faces, 3, 2):
+        raise ValueError(f"corner UVs must be ({n_faces}, 3, 2), got {corner_uv.shape}")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"texture image must be (H, W, 3), got {image.shape}")
+    return corner_uv, image, True
+
+
 def _kernel():
     """Compile the numba kernel on first use (importing recon compiles nothing)."""
     global _raster_batch
     if _raster_batch is not None:
         return _raster_batch
     @nb.njit(parallel=True, cache=True, fastmath=False)
-    def raster_batch(uv, z, faces, colors, depth, face_id, image, offset, cull):
+    def raster_batch(uv, z, faces, colors, corner_uv, tex, textured, depth, face_id, image, offset, cull):
         B = uv.shape[0]
         H, W = depth.shape[1], depth.shape[2]
         F = faces.shape[0]
@@ -91,9 +137,10 @@ def _kernel():
                         if d < depth[b, py, px]:
                             depth[b, py, px] = d
                             face_id[b, py, px] = f
-                            a0, a1, a2 = w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d
+                            rgb = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors, corner_uv, tex,
+                                         textured)
                             for c in range(3):
-                                image[b, py, px, c] = a0 * colors[i0, c] + a1 * colors[i1, c] + a2 * colors[i2, c] + offset
+                                image[b, py, px, c] = rgb[c] + offset
 
     _raster_batch = raster_batch
     return raster_batch
@@ -104,13 +151,16 @@ _raster_batch = None
 
 def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray | None,
                         height: int, width: int, *, background: np.ndarray | None = None,
-                        cull_back_faces: bool = False) -> Raster:
+                        cull_back_faces: bool = False, texture=None) -> Raster:
     """Rasterise already-projected vertices: uv (B, V, 2) pixels, z (B, V) mm depth.
 
     ``background`` (B, H, W, 3), float32 or uint8, initialises the image (then of that dtype, the
     mesh drawn over it, uint8 rounded); without it the image is float32 zeros where empty.
     ``cull_back_faces`` skips triangles facing away from the camera: the same picture for a
-    closed, consistently oriented (outward, counter-clockwise) mesh, in about half the time."""
+    closed, consistently oriented (outward, counter-clockwise) mesh, in about half the time.
+    ``texture`` = (corner UVs (F, 3, 2), image (Ht, Wt, 3)) samples the image (bilinear, at the
+    perspective-correct blend of the corners' UVs; see ``recon.template.Texture``) instead of
+    blending vertex colours."""
     uv = np.ascontiguousarray(uv, dtype=np.float64)
     z = np.ascontiguousarray(z, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
@@ -132,7 +182,8 @@ def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors
             raise ValueError(f"background must be ({B}, {height}, {width}, 3) uint8 or float32")
         image = np.ascontiguousarray(background).copy()
     # with y down, an outward counter-clockwise triangle facing the camera has negative area
-    _kernel()(uv, z, faces, col, depth, face, image, 0.5 if image.dtype == np.uint8 else 0.0,
+    cuv, tex, textured = _texture_args(texture, len(faces))
+    _kernel()(uv, z, faces, col, cuv, tex, textured, depth, face, image, 0.5 if image.dtype == np.uint8 else 0.0,
               1.0 if cull_back_faces else 0.0)
     return Raster(depth, face, image)
 
@@ -151,7 +202,8 @@ def _points_kernel():
     if _raster_points is not None:
         return _raster_points
     @nb.njit(parallel=True, cache=True, fastmath=False)
-    def raster_points(uv, z, faces, colors, view, lookup, starts, background, cull, colour, depth, mask):
+    def raster_points(uv, z, faces, colors, corner_uv, tex, textured, view, lookup, starts, background, cull, colour,
+                      depth, mask):
         B = uv.shape[0]
         H, W = lookup.shape[1], lookup.shape[2]
         F = faces.shape[0]
@@ -177,9 +229,10 @@ def _points_kernel():
                         d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
                         if d < depth[b, k]:
                             depth[b, k] = d
-                            a0, a1, a2 = w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d
+                            rgb = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors, corner_uv, tex,
+                                         textured)
                             for ch in range(3):
-                                colour[b, k, ch] = a0 * colors[i0, ch] + a1 * colors[i1, ch] + a2 * colors[i2, ch]
+                                colour[b, k, ch] = rgb[ch]
             for k in range(K):
                 hit = depth[b, k] < np.inf
                 mask[b, k] = hit
@@ -196,12 +249,14 @@ _raster_points = None
 
 def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray, pixels: Sequence[np.ndarray],
                      height: int, width: int, *, view: np.ndarray | None = None,
-                     background: Sequence[np.ndarray] | None = None, cull_back_faces: bool = False) -> PointRaster:
+                     background: Sequence[np.ndarray] | None = None, cull_back_faces: bool = False,
+                     texture=None) -> PointRaster:
     """Rasterise already-projected vertices (``uv (B, V, 2)``, ``z (B, V)``, as ``rasterize_projected``)
     at chosen pixels only, with no whole-image buffers: ``pixels[c]`` flat indices ``y * width + x``
     of view ``c`` (distinct), ``view (B,)`` the view of each batch item (default all 0).
     ``background[c] (K_c, 3)`` fills the pixels no triangle covers (default 0). Pixel ``k`` of item
-    ``b`` is ``pixels[view[b]][k]``; the same triangles, depths and colours as ``rasterize_projected``."""
+    ``b`` is ``pixels[view[b]][k]``; the same triangles, depths and colours (``texture`` too) as
+    ``rasterize_projected``."""
     uv = np.ascontiguousarray(uv, dtype=np.float64)
     z = np.ascontiguousarray(z, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
@@ -238,15 +293,17 @@ def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: n
     mask = np.zeros((B, K), bool)
     uv = np.where(np.isfinite(uv), uv, -1e9)
     if B and K:
-        _points_kernel()(uv, z, faces, col, view, lookup, starts, np.ascontiguousarray(bg), 1.0 if cull_back_faces else 0.0,
-                         colour, depth, mask)
+        cuv, tex, textured = _texture_args(texture, len(faces))
+        _points_kernel()(uv, z, faces, col, cuv, tex, textured, view, lookup, starts, np.ascontiguousarray(bg),
+                         1.0 if cull_back_faces else 0.0, colour, depth, mask)
     return PointRaster(colour, mask, depth)
 
 
 def rasterize(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, faces: np.ndarray,
-              colors: np.ndarray | None = None) -> Raster:
+              colors: np.ndarray | None = None, *, texture=None) -> Raster:
     """Rasterise meshes: vertices (B, V, 3) or (V, 3) world mm, one camera per batch item
-    (or one camera for all). All cameras must share an image size."""
+    (or one camera for all). All cameras must share an image size. ``texture``: see
+    ``rasterize_projected``."""
     V = np.asarray(vertices, dtype=np.float64)
     if V.ndim == 2:
         V = V[None]
@@ -262,11 +319,11 @@ def rasterize(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, faces: n
     z = np.empty(V.shape[:2])
     for b, c in enumerate(cams):
         uv[b], z[b] = c.project(V[b], return_depth=True)
-    return rasterize_projected(uv, z, faces, colors, H, W)
+    return rasterize_projected(uv, z, faces, colors, H, W, texture=texture)
 
 
 def rasterize_reference(camera: Camera, vertices: np.ndarray, faces: np.ndarray,
-                        colors: np.ndarray | None = None) -> Raster:
+                        colors: np.ndarray | None = None, *, texture=None) -> Raster:
     """The same as :func:`rasterize` for one mesh, in plain NumPy (slow; for tests)."""
     uv, z = camera.project(np.asarray(vertices, dtype=np.float64), return_depth=True)
     H, W = camera.height, camera.width
@@ -297,8 +354,21 @@ def rasterize_reference(camera: Camera, vertices: np.ndarray, faces: np.ndarray,
                 depth[y, x] = d[k]
                 face[y, x] = f
                 a = w[:, k] / np.array([z[i0], z[i1], z[i2]]) * d[k]
-                image[y, x] = a @ col[[i0, i1, i2]]
+                if texture is None:
+                    image[y, x] = a @ col[[i0, i1, i2]]
+                else:
+                    u, v = a @ np.asarray(texture[0], np.float64)[f]
+                    image[y, x] = _bilinear_reference(np.asarray(texture[1], np.float64), u, v)
     return Raster(depth[None], face[None], image[None])
+
+
+def _bilinear_reference(tex: np.ndarray, u: float, v: float) -> np.ndarray:
+    Ht, Wt = tex.shape[:2]
+    x, y = np.clip(u * Wt - 0.5, 0, Wt - 1), np.clip(v * Ht - 0.5, 0, Ht - 1)
+    xa, ya = int(x), int(y)
+    xb, yb = min(xa + 1, Wt - 1), min(ya + 1, Ht - 1)
+    fx, fy = x - xa, y - ya
+    return ((tex[ya, xa] * (1 - fx) + tex[ya, xb] * fx) * (1 - fy) + (tex[yb, xa] * (1 - fx) + tex[yb, xb] * fx) * fy)
 
 
 def vertex_visibility(camera: Camera, vertices: np.ndarray, faces: np.ndarray, *, tol_mm: float = 8.0,

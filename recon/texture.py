@@ -177,3 +177,32 @@ def surface_samples(template_vertices, faces, texture: Texture, n: int = 20_000,
     b = trimesh.triangles.points_to_barycentric(mesh.triangles[fi], pts)
     uv = np.einsum("nk,nkc->nc", np.clip(b, 0, 1), texture.uvs[texture.uv_faces[fi]].astype(np.float64))
     return pts, sample_texture(texture.image, uv)
+
+
+def texel_mm(vertices: np.ndarray, faces: np.ndarray, texture: Texture) -> float:
+    """The side of one texel on the surface, mm: sqrt(surface area / texels the charts cover)."""
+    import trimesh
+
+    face, _ = uv_raster(texture.uvs, texture.uv_faces, *texture.image.shape[:2])
+    covered = max(int((face >= 0).sum()), 1)
+    return float(np.sqrt(trimesh.Trimesh(vertices, faces, process=False).area / covered))
+
+
+def mip_level(texel: float, pixel: float, levels: int) -> int:
+    """The mip level (0: full size, each next one half as wide) whose texels are closest to
+    ``pixel`` mm on the surface, for texels of ``texel`` mm at level 0; in [0, levels - 1]."""
+    if not (texel > 0 and pixel > 0):
+        return 0
+    return int(np.clip(np.round(np.log2(pixel / texel)), 0, levels - 1))
+
+
+def mip_image(image: np.ndarray, level: int) -> np.ndarray:
+    """``image`` box-filtered to 1 / 2**level of its size (each texel the mean of the 2x2 below)."""
+    import cv2
+
+    out = np.asarray(image, np.float32)
+    for _ in range(int(level)):
+        if min(out.shape[:2]) < 2:
+            break
+        out = cv2.resize(out, (out.shape[1] // 2, out.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    return out

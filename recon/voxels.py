@@ -25,7 +25,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, view_centre
 from .errors import InputError
 
 
@@ -62,16 +62,6 @@ def surface_mask(occ: np.ndarray) -> np.ndarray:
 
 
 # --- stage 1: silhouettes -------------------------------------------------------------
-def _view_centre(cameras: Sequence[Camera]) -> np.ndarray:
-    """The point nearest (least squares) to all the cameras' optical axes."""
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for c in cameras:
-        d = c.R[2]  # optical axis in world
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ c.centre
-    return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
 def _classify(centres: np.ndarray, half: float, cameras, dt_out, dt_in, *, final: bool, min_views: int):
@@ -128,7 +118,7 @@ def carve_silhouettes(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
         blo, bhi = (np.asarray(b, dtype=np.float64) for b in bounds)
         centre, reach = (blo + bhi) / 2, float(np.max(bhi - blo)) / 2
     else:
-        centre = _view_centre(cameras)
+        centre = view_centre(cameras)
         reach = np.mean([np.linalg.norm(c.centre - centre) for c in cameras])
     levels = int(np.ceil(np.log2(2 * reach / (voxel_mm * 32))))
     size = voxel_mm * 2 ** max(levels, 0)

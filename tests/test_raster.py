@@ -100,3 +100,31 @@ def test_chosen_pixel_raster_matches_the_whole_image_raster(template, rng):
         rasterize_points(uv, z, template.faces, cols, [np.array([5, 5])] * 3, 120, 160, view=view)
     with pytest.raises(ValueError, match="outside"):
         rasterize_points(uv, z, template.faces, cols, [np.array([120 * 160])] * 3, 120, 160, view=view)
+
+
+def test_textured_raster_matches_its_reference_and_the_chosen_pixel_kernel(template, rng):
+    """A texture is sampled at the perspective-correct blend of each face's corner UVs, the
+    same in the numba kernels (whole image and chosen pixels) and in the NumPy reference."""
+    from recon.raster import rasterize_points, rasterize_projected, rasterize_reference
+    from recon.texture import make_atlas
+
+    uvs, uv_faces = make_atlas(template.vertices, template.faces, size=64)
+    image = rng.uniform(0, 255, (64, 64, 3)).astype(np.float32)          # every texel different
+    tex = (uvs[uv_faces], image)
+    cam = look_at("c", (600, -2600, 1200), (0, 0, 900), width=80, height=60, fov_deg=50)
+    V = template.vertices
+    ref = rasterize_reference(cam, V, template.faces, texture=tex)
+    fast = rasterize(cam, V, template.faces, texture=tex)
+    assert np.array_equal(fast.face, ref.face) and fast.mask.sum() > 300
+    assert np.abs(fast.image[fast.mask] - ref.image[ref.mask]).max() < 1e-2
+    plain = rasterize(cam, V, template.faces, template.colors.astype(np.float32))
+    assert np.abs(fast.image[fast.mask] - plain.image[plain.mask]).mean() > 20   # the texture, not the vertex colours
+    uv, z = cam.project(V, return_depth=True)
+    pix = [np.sort(rng.choice(80 * 60, 900, replace=False))]
+    pts = rasterize_points(uv[None], z[None], template.faces, template.colors, pix, 60, 80, texture=tex)
+    full = rasterize_projected(uv[None], z[None], template.faces, template.colors, 60, 80, texture=tex)
+    m = full.mask[0].ravel()[pix[0]]
+    assert np.array_equal(pts.mask[0], m)
+    assert np.abs(pts.colour[0][m] - full.image[0].reshape(-1, 3)[pix[0]][m]).max() < 1e-3
+    with pytest.raises(ValueError, match="corner UVs"):
+        rasterize(cam, V, template.faces, texture=(uvs[uv_faces][:10], image))

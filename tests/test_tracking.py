@@ -173,11 +173,12 @@ def test_numba_and_pyrender_backends_agree(synth_seq, built):
         assert np.abs(a.images[0, c][both] - b.images[0, c][both]).mean() < 12.0   # grey levels
 
 
-@pytest.mark.parametrize("name", ["mi", "silhouette"])
+@pytest.mark.parametrize("name,appearance", [("mi", "texture"), ("mi", "vertex"), ("silhouette", "texture")])
 @pytest.mark.parametrize("factor", [1.0, 1.5, 2.0])
-def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, name, factor):
+def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, name, appearance, factor):
     """The fast path (only the sampled pixels rasterised) gives the reference's energies and
-    per-pixel errors on the same pixels, at the working level and at coarser pyramid levels."""
+    per-pixel errors on the same pixels, at the working level and at coarser pyramid levels,
+    with the texture or the vertex colours."""
     from track.energy import ParticleEnergy
 
     root, _ = synth_seq
@@ -188,8 +189,9 @@ def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, 
     rng = np.random.default_rng(3)
     poses = pose[None] + rng.normal(0, 0.05, (6, 25)) * (np.arange(25) >= 3)
     like = make_likelihood(name)
-    fast = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="sampled")
-    ref = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="images")
+    fast = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="sampled", appearance=appearance)
+    ref = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="images", appearance=appearance)
+    assert (fast.texture is None) == (appearance == "vertex") and template.texture is not None
     C, H, W = fast.shape
     pixels = [np.sort(rng.choice(H * W, 5000, replace=False)) for _ in range(C)]
     frame = seq.frame(0)
@@ -201,6 +203,45 @@ def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, 
         assert ea.shape == px.shape and np.allclose(ea, eb, atol=1e-3)
     with pytest.raises(ValueError, match="images path"):
         fast.level(frame, blur=1.0)
+
+
+def test_the_tracker_paints_the_texture_at_a_mip_level_near_one_pixel(synth_seq, built):
+    """The synthesised views show the texture (at the level whose texels are about a working
+    pixel), and they match the observed frame at the true pose at least as well as the vertex
+    colours do."""
+    from recon.texture import texel_mm
+    from track.energy import ParticleEnergy
+
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    template, _ = built
+    bgs = np.stack([seq.background(i) for i in range(4)])
+    like = make_likelihood("mi")
+    tex = ParticleEnergy(template, seq.cameras, bgs, like, path="sampled", appearance="texture")
+    vert = ParticleEnergy(template, seq.cameras, bgs, like, path="sampled", appearance="vertex")
+    pixel = np.median([np.linalg.norm(c.centre) / c.K[0, 0] for c in tex.cameras])
+    texel = texel_mm(template.vertices, template.faces, template.texture) * 2 ** tex.mip
+    assert 0.5 < texel / pixel < 2.0
+    pose = _true_pose(seq, template)
+    frame = seq.frame(0)
+    pixels = tex.all_pixels()
+    r_tex = tex._sampled(pose[None], 0.0, pixels)
+    r_vert = vert._sampled(pose[None], 0.0, pixels)
+    obs = tex.working_images(frame)
+    err = {}
+    for name, r in (("texture", r_tex), ("vertex", r_vert)):
+        e = []
+        for c, (rgb, m) in enumerate(r):
+            lab_s, lab_o = to_lab(rgb[0][m[0]]), to_lab(obs[c].reshape(-1, 3)[pixels[c]][m[0]])
+            e.append(np.linalg.norm(lab_s - lab_o, axis=1).mean())
+        err[name] = float(np.mean(e))
+    body = np.concatenate([m[0] for _, m in r_tex])
+    diff = np.abs(np.concatenate([r[0] for r, _ in r_tex]) - np.concatenate([r[0] for r, _ in r_vert]))[body]
+    assert diff.mean() > 2.0                                       # grey levels: the texture is what is drawn
+    assert err["texture"] <= err["vertex"] + 0.2, err
+    with pytest.raises(ValueError, match="needs a template with a texture"):
+        ParticleEnergy(load(built[1]).__class__(template.vertices, template.faces, template.colors, template.weights,
+                                                template.skeleton), seq.cameras, bgs, like, appearance="texture")
 
 
 def test_a_level_map_covers_the_working_pixels_once_and_averages_over_areas():

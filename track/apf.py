@@ -65,6 +65,7 @@ class APFConfig:
     scale: float = 0.5                 # working image level (0.5: 328x245 for HumanEva's 656x490)
     chunk: int = 25                    # particles rendered at once (bounds memory)
     render_faces: int = 0              # decimate the template to this many faces for rendering (0: as is)
+    appearance: str = "auto"           # "auto" (the texture if the template has one), "texture" or "vertex" colours
     covariance: str = "spread"         # "spread" (surviving particles' spread) or "schedule" (P_m = P_{m-1} alpha)
     spread_factor: float = 0.7         # spread covariance: noise std = factor x particles' std
     spread_floor: float = 0.05         # ... but at least this fraction of sigma0
@@ -87,6 +88,8 @@ class APFConfig:
             raise ValueError("alpha (survival rate) must be in (0, 1)")
         if not 0 < self.scale <= 1:
             raise ValueError("scale must be in (0, 1]")
+        if self.appearance not in ("auto", "texture", "vertex"):
+            raise ValueError(f"appearance must be 'auto', 'texture' or 'vertex', got {self.appearance!r}")
         if self.resolution not in ("pyramid", "blur"):
             raise ValueError(f"resolution must be 'pyramid' or 'blur', got {self.resolution!r}")
         if self.covariance not in ("spread", "schedule"):
@@ -162,7 +165,7 @@ class Tracker:
             template = decimate(template, self.config.render_faces)
         self.template = template
         self.energy = ParticleEnergy(template, cameras, backgrounds, likelihood, scale=self.config.scale,
-                                     chunk=self.config.chunk, backend=backend,
+                                     chunk=self.config.chunk, backend=backend, appearance=self.config.appearance,
                                      path="sampled" if self.config.resolution == "pyramid" else "images")
         C, H, W = self.energy.shape
         self.sampler = GradualSampler(self.config.sampling(), H, W, C)

@@ -168,12 +168,40 @@ def blur_images(images: np.ndarray, blur: float) -> np.ndarray:
     return np.stack([cv2.GaussianBlur(im, (0, 0), blur) for im in images])
 
 
+APPEARANCES = ("auto", "texture", "vertex")
+
+
+def surface_texture(template: Template, cameras: Sequence[Camera], appearance: str = "auto"):
+    """(texture for the rasteriser or None, mip level): what the synthesised views paint.
+    ``"vertex"``: vertex colours; ``"texture"``: the template's texture (an error without one);
+    ``"auto"``: the texture when there is one. The texture is taken at the mip level whose texels
+    are closest to one pixel of ``cameras`` (the working level) on a body at the capture volume's
+    centre (the median camera distance to the point nearest all optical axes), since the levels
+    above average working pixels."""
+    from recon.camera import view_centre
+    from recon.texture import mip_image, mip_level, texel_mm
+
+    if appearance not in APPEARANCES:
+        raise ValueError(f"appearance must be one of {APPEARANCES}, got {appearance!r}")
+    tex = template.texture
+    if appearance == "vertex" or (appearance == "auto" and tex is None):
+        return None, None
+    if tex is None:
+        raise ValueError("appearance 'texture' needs a template with a texture (recon build --texture-size)")
+    centre = view_centre(cameras)
+    pixel = float(np.median([np.linalg.norm(c.centre - centre) / c.K[0, 0] for c in cameras]))
+    n_levels = int(np.log2(min(tex.image.shape[:2]))) + 1
+    level = mip_level(texel_mm(template.vertices, template.faces, tex), pixel, n_levels)
+    return (tex.uvs[tex.uv_faces], mip_image(tex.image, level)), level
+
+
 class ParticleEnergy:
     """The energy of poses of ``template`` seen by ``cameras`` (full resolution) over
     ``backgrounds`` (full resolution), at the working level ``scale``."""
 
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, likelihood, *,
-                 scale: float = 0.5, chunk: int = 25, backend: str = "numba", path: str = "sampled"):
+                 scale: float = 0.5, chunk: int = 25, backend: str = "numba", path: str = "sampled",
+                 appearance: str = "auto"):
         if not 0 < scale <= 1:
             raise ValueError(f"scale must be in (0, 1], got {scale}")
         if chunk < 1:
@@ -187,11 +215,13 @@ class ParticleEnergy:
         self.template = template
         self.colors = template.colors.astype(np.float32)
         self.cull = can_cull(template)
-        self.likelihood = likelihood.with_template(rgb_to_lab(self.colors))
         self.cameras = [c.scaled(scale) for c in cameras]
+        self.texture, self.mip = surface_texture(template, self.cameras, appearance)
+        palette = self.colors if self.texture is None else self.texture[1].reshape(-1, 3)[::7]
+        self.likelihood = likelihood.with_template(rgb_to_lab(palette))
         self.backgrounds = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
-        self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds, backend=backend) \
-            if path == "images" else None
+        self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds, backend=backend,
+                                         texture=self.texture) if path == "images" else None
         self._maps: dict[float, LevelMap] = {}
         self.clock = StageClock()
 
@@ -286,7 +316,8 @@ class ParticleEnergy:
         bg = [self.backgrounds[c].reshape(-1, 3)[px] for c, px in enumerate(pixels)]
         with self.clock("rasterising"):
             r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.colors,
-                                 pixels, H, W, view=np.tile(np.arange(C), n), background=bg, cull_back_faces=self.cull)
+                                 pixels, H, W, view=np.tile(np.arange(C), n), background=bg, cull_back_faces=self.cull,
+                                 texture=self.texture)
         col, mask = r.colour.reshape(n, C, -1, 3), r.mask.reshape(n, C, -1)
         return [(col[:, c, :len(px)], mask[:, c, :len(px)]) for c, px in enumerate(pixels)]
 

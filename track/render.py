@@ -45,9 +45,14 @@ class ParticleRenderer:
     """Render poses (P, 25) of ``template`` in ``cameras`` over ``backgrounds`` (C, H, W, 3)."""
 
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, *,
-                 backend: str = "numba"):
+                 backend: str = "numba", texture=None):
+        """``texture`` (corner UVs (F, 3, 2), image): paint it instead of the vertex colours
+        (numba backend only)."""
         if backend not in ("numba", "pyrender"):
             raise ValueError(f"unknown renderer backend {backend!r} (use 'numba' or 'pyrender')")
+        if texture is not None and backend != "numba":
+            raise ValueError("the pyrender backend draws vertex colours only (use appearance 'vertex')")
+        self.texture = texture
         self.template = template
         self.cameras = list(cameras)
         self.backgrounds = np.asarray(backgrounds, np.float32)
@@ -83,7 +88,7 @@ class ParticleRenderer:
             src = self._bg8 if uint8 else self.backgrounds
             bg = np.broadcast_to(src[None], (P,) + src.shape).reshape(P * C, H, W, 3)
         r = rasterize_projected(uv.reshape(P * C, -1, 2), z.reshape(P * C, -1), self.template.faces,
-                                self.colors, H, W, background=bg, cull_back_faces=self.cull)
+                                self.colors, H, W, background=bg, cull_back_faces=self.cull, texture=self.texture)
         return Rendered(r.image.reshape(P, C, H, W, 3), r.mask.reshape(P, C, H, W))
 
     def _render_gl(self, V: np.ndarray) -> Rendered:
