@@ -41,7 +41,7 @@ def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camer
             ok[idx[~inside]] = False
         if not ok.any():
             continue
-        sample = _bilinear(np.asarray(img, np.float32), uv[ok])
+        sample = bilinear_samples(np.asarray(img, np.float32), uv[ok])
         if gains is not None:
             sample = sample / np.asarray(gains)[k]
         w = cos[ok] ** 2
@@ -53,10 +53,12 @@ def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camer
     return colours, seen
 
 
-def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def bilinear_samples(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(N, 3) bilinear samples at pixel positions ``uv`` (N, 2); OpenCV's remap takes maps of
     fewer than 32767 rows, so the points go in as rows of 4096."""
     n = len(uv)
+    if n == 0:
+        return np.zeros((0, img.shape[2] if img.ndim == 3 else 1), np.float32)
     cols = min(n, 4096)
     rows = -(-n // cols)
     m = np.zeros((rows * cols, 2), np.float32)

@@ -96,8 +96,8 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
     out = Path(out)
     if out.suffix != ".npz":
         raise InputError(out, "the template must be written to a .npz file")
-    if texture_size and not 16 <= texture_size <= 8192:
-        raise InputError(out, f"texture size must be 0 (none) or 16 to 8192 texels, got {texture_size}")
+    if texture_size and not 256 <= texture_size <= 4096:
+        raise InputError(out, f"texture size must be 0 (none) or 256 to 4096 texels, got {texture_size}")
     stem = out.with_suffix("")
     _say(f"[1/5] reading the capture {capture}", quiet)
     cap = load_capture(capture)

@@ -103,7 +103,10 @@ def _load_mesh(path: Path, what: str):
 
     if not path.is_file():
         raise InputError(path, f"{what} mesh is missing")
-    mesh = trimesh.load(path, process=False)
+    try:
+        mesh = trimesh.load(path, process=False)
+    except Exception as e:  # trimesh raises many kinds on a damaged file
+        raise InputError(path, f"{what} is not a readable mesh ({e.__class__.__name__}: {e})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(path, f"{what} is not a triangle mesh")
     return mesh
@@ -206,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-photo", action="store_true", help="silhouettes only (no photo-consistency)")
     s.add_argument("--no-nonrigid", action="store_true", help="skip the non-rigid refinement")
     s.add_argument("--texture-size", type=int, default=1024,
-                   help="texture image size in texels (a square; 0: vertex colours only). Default 1024")
+                   help="texture image size in texels, 256 to 4096 (a square; 0: vertex colours only). Default 1024")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_build)
 

@@ -66,19 +66,17 @@ def _weights(px, py, x0, y0, x1, y1, x2, y2, inv):
 
 @nb.njit(cache=True, inline="always")
 def _bilinear(tex, u, v):
-    """Bilinear sample of ``tex`` (Ht, Wt, 3) at texture coordinates (u, v) in [0, 1] (v down)."""
+    """Bilinear sample (r, g, b) of ``tex`` (Ht, Wt, 3) at texture coordinates (u, v) in [0, 1] (v down)."""
     Ht, Wt = tex.shape[0], tex.shape[1]
     x = min(max(u * Wt - 0.5, 0.0), Wt - 1.0)
     y = min(max(v * Ht - 0.5, 0.0), Ht - 1.0)
     xa, ya = int(x), int(y)
     xb, yb = min(xa + 1, Wt - 1), min(ya + 1, Ht - 1)
     fx, fy = x - xa, y - ya
-    out = np.empty(3, np.float32)
-    for ch in range(3):
-        top = tex[ya, xa, ch] * (1.0 - fx) + tex[ya, xb, ch] * fx
-        bottom = tex[yb, xa, ch] * (1.0 - fx) + tex[yb, xb, ch] * fx
-        out[ch] = top * (1.0 - fy) + bottom * fy
-    return out
+    w00, w01, w10, w11 = (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy
+    return (w00 * tex[ya, xa, 0] + w01 * tex[ya, xb, 0] + w10 * tex[yb, xa, 0] + w11 * tex[yb, xb, 0],
+            w00 * tex[ya, xa, 1] + w01 * tex[ya, xb, 1] + w10 * tex[yb, xa, 1] + w11 * tex[yb, xb, 1],
+            w00 * tex[ya, xa, 2] + w01 * tex[ya, xb, 2] + w10 * tex[yb, xa, 2] + w11 * tex[yb, xb, 2])
 
 
 @nb.njit(cache=True, inline="always")
@@ -89,10 +87,9 @@ def _shade(a0, a1, a2, f, i0, i1, i2, colors, corner_uv, tex, textured):
         u = a0 * corner_uv[f, 0, 0] + a1 * corner_uv[f, 1, 0] + a2 * corner_uv[f, 2, 0]
         v = a0 * corner_uv[f, 0, 1] + a1 * corner_uv[f, 1, 1] + a2 * corner_uv[f, 2, 1]
         return _bilinear(tex, u, v)
-    out = np.empty(3, np.float32)
-    for ch in range(3):
-        out[ch] = a0 * colors[i0, ch] + a1 * colors[i1, ch] + a2 * colors[i2, ch]
-    return out
+    return (a0 * colors[i0, 0] + a1 * colors[i1, 0] + a2 * colors[i2, 0],
+            a0 * colors[i0, 1] + a1 * colors[i1, 1] + a2 * colors[i2, 1],
+            a0 * colors[i0, 2] + a1 * colors[i1, 2] + a2 * colors[i2, 2])
 
 
 def _texture_args(texture, n_faces: int):
@@ -137,10 +134,11 @@ def _kernel():
                         if d < depth[b, py, px]:
                             depth[b, py, px] = d
                             face_id[b, py, px] = f
-                            rgb = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors, corner_uv, tex,
-                                         textured)
-                            for c in range(3):
-                                image[b, py, px, c] = rgb[c] + offset
+                            r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors, corner_uv,
+                                              tex, textured)
+                            image[b, py, px, 0] = r + offset
+                            image[b, py, px, 1] = g + offset
+                            image[b, py, px, 2] = bl + offset
 
     _raster_batch = raster_batch
     return raster_batch
@@ -229,10 +227,11 @@ def _points_kernel():
                         d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
                         if d < depth[b, k]:
                             depth[b, k] = d
-                            rgb = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors, corner_uv, tex,
-                                         textured)
-                            for ch in range(3):
-                                colour[b, k, ch] = rgb[ch]
+                            r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors, corner_uv,
+                                              tex, textured)
+                            colour[b, k, 0] = r
+                            colour[b, k, 1] = g
+                            colour[b, k, 2] = bl
             for k in range(K):
                 hit = depth[b, k] < np.inf
                 mask[b, k] = hit

@@ -241,9 +241,10 @@ def silhouette_nonrigid(template: Template, pose: np.ndarray, cameras, masks, in
                         hull_weight: float = 0.5) -> tuple[Template, dict]:
     """The template's rest mesh deformed so that, posed by ``pose``, its outline lies on every
     view's silhouette outline (see the module docstring); ``inside_fn``/``hull_pts`` (the hull)
-    keep it inside the visual hull. Guard against self-intersection: after every step, the
-    vertices of faces that the step made intersect (and their neighbours) are pinned where they
-    were and the step is solved again; what still intersects is put back. Returns (template,
+    keep it inside the visual hull. Guard against self-intersection: the vertices of faces that
+    already intersect are held where they are; after every step, the vertices of faces that the
+    step made intersect (and two rings of neighbours) are held too and the step is solved again,
+    up to three times; what still intersects then is put back. Returns (template,
     figures: self-intersecting faces before and after, mean step)."""
     before = self_intersections(template.posed_vertices(pose)[0], template.faces)
     t, figures = _deform(template, pose, cameras, masks, inside_fn, hull_pts, iterations=iterations,
@@ -291,10 +292,11 @@ def _deform(template, pose, cameras, masks, inside_fn, hull_pts, *, iterations, 
                 _, ci = tree.query(V[out])
                 target[out] = np.clip(hull_pts[ci] - V[out], -max_step_mm, max_step_mm)
                 w[out] = hull_weight
-        pinned = np.zeros(n, bool)
         was = intersecting_faces(V, template.faces)
+        pinned = np.zeros(n, bool)
+        pinned[template.faces[was].ravel()] = True      # what already intersects may not get worse
         for _attempt in range(3):
-            wp = np.where(pinned, 10.0, w)
+            wp = np.where(pinned, 1e6, w)                # held where they are (a hard constraint in effect)
             tp = np.where(pinned[:, None], 0.0, target)
             M = (sp.diags(wp) + smooth * LtL).tocsc()
             solve = spla.factorized(M)
@@ -308,8 +310,12 @@ def _deform(template, pose, cameras, masks, inside_fn, hull_pts, *, iterations, 
             for _ in range(2):  # and two rings of neighbours
                 grow[template.faces[grow[template.faces].any(1)].ravel()] = True
             pinned |= grow
-        else:
-            d[pinned] = 0.0
+        else:   # still intersecting after three solves: those vertices, and their neighbours, are put back
+            grow = np.zeros(n, bool)
+            grow[template.faces[new].ravel()] = True
+            for _ in range(2):
+                grow[template.faces[grow[template.faces].any(1)].ravel()] = True
+            d[grow | pinned] = 0.0
         steps.append(float(np.linalg.norm(d, axis=1).mean()))
         n_pinned.append(int(pinned.sum()))
         rest = rest + np.einsum("vab,vb->va", Rinv, d)

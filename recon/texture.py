@@ -11,7 +11,8 @@
   divided out); a texel that no view sees takes the colour of the nearest seen texel on the
   surface (straight-line distance between surface points, the paper's nearest-visible rule in
   texture space); texels outside every chart take the colour of the nearest chart texel in the
-  image, so filtering across a chart's edge reads the chart's own colour.
+  image, so filtering across a chart's edge reads the chart's own colour;
+* ``mip_image``: coarser levels for the tracker, each averaging chart texels only.
 * ``sample_texture``: bilinear texture lookup at UVs.
 """
 from __future__ import annotations
@@ -26,24 +27,51 @@ from .template import Texture
 
 def make_atlas(vertices: np.ndarray, faces: np.ndarray, *, size: int = 1024, padding: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """(uvs (U, 2) float32 in [0, 1], uv_faces (F, 3) int64): a UV atlas of the mesh for a
-    ``size`` x ``size`` texture (xatlas; charts ``padding`` texels apart)."""
+    ``size`` x ``size`` texture (xatlas; charts ``padding`` texels apart).
+
+    The charts' scale (texels per unit length) is set so that they pack into one atlas of
+    exactly ``size`` x ``size``; xatlas's UVs are in units of that atlas."""
     import xatlas
 
     if size < 16:
         raise ValueError(f"texture size must be at least 16 texels, got {size}")
-    atlas = xatlas.Atlas()
-    atlas.add_mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.uint32))
-    pack = xatlas.PackOptions()
-    pack.resolution = int(size)
-    pack.padding = int(padding)
-    pack.bilinear = True
-    atlas.generate(pack_options=pack)
+    V, F = np.asarray(vertices, np.float32), np.asarray(faces, np.uint32)
+
+    def pack(texels_per_unit: float, padding: int):
+        atlas = xatlas.Atlas()
+        atlas.add_mesh(V, F)
+        opts = xatlas.PackOptions()
+        opts.resolution = int(size)
+        opts.padding = int(padding)
+        opts.bilinear = True
+        opts.texels_per_unit = float(texels_per_unit)
+        atlas.generate(pack_options=opts)
+        return atlas
+
+    # xatlas's own estimate of the scale misses the size (1455 x 1233 for 1024); rescaled, it
+    # packs into exactly size x size, in one atlas once the scale is small enough; the padding
+    # takes room of its own, so a small texture halves it until the charts fit
+    first = pack(0.0, padding)
+    tpu = first.texels_per_unit * 0.97 * size / max(first.width, first.height)
+    pad = int(padding)
+    while True:
+        for _ in range(8):
+            atlas = pack(tpu, pad)
+            if atlas.atlas_count == 1 and (atlas.width, atlas.height) == (size, size):
+                break
+            tpu *= 0.9
+        else:
+            if pad <= 1:
+                raise ValueError(f"the mesh's {first.chart_count} charts do not fit a {size}x{size} texture")
+            pad //= 2
+            continue
+        break
     vmap, idx, uvs = atlas[0]
     if idx.shape != np.shape(faces) or not np.array_equal(vmap[idx], faces):
         raise RuntimeError("xatlas changed the faces' order or corners")  # its output is face for face
-    uv = np.asarray(uvs, np.float32).copy()
-    uv[:, 1] = 1.0 - uv[:, 1]   # xatlas puts v = 0 at the bottom; ours (glTF) at the top row
-    return np.clip(uv, 0.0, 1.0), np.asarray(idx, np.int64)
+    uv = np.asarray(uvs, np.float64)
+    uv[:, 1] = 1.0 - uv[:, 1]   # xatlas's v runs up the atlas; ours (glTF's) down the image
+    return np.clip(uv, 0.0, 1.0).astype(np.float32), np.asarray(idx, np.int64)
 
 
 @nb.njit(cache=True)
@@ -157,14 +185,12 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_fa
 
 def sample_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(..., 3) float: bilinear samples of ``image`` at ``uv`` (..., 2) (see Texture's convention)."""
-    import cv2
+    from .bake import bilinear_samples
 
     H, W = image.shape[:2]
     uv = np.asarray(uv, np.float64)
-    x = (uv[..., 0] * W - 0.5).astype(np.float32).reshape(-1, 1)
-    y = (uv[..., 1] * H - 0.5).astype(np.float32).reshape(-1, 1)
-    out = cv2.remap(np.asarray(image, np.float32), x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(uv.shape[:-1] + (3,))
+    px = np.stack([uv[..., 0] * W - 0.5, uv[..., 1] * H - 0.5], axis=-1).reshape(-1, 2)
+    return bilinear_samples(np.asarray(image, np.float32), px).reshape(uv.shape[:-1] + (3,))
 
 
 def surface_samples(template_vertices, faces, texture: Texture, n: int = 20_000, seed: int = 0):
@@ -196,13 +222,32 @@ def mip_level(texel: float, pixel: float, levels: int) -> int:
     return int(np.clip(np.round(np.log2(pixel / texel)), 0, levels - 1))
 
 
-def mip_image(image: np.ndarray, level: int) -> np.ndarray:
-    """``image`` box-filtered to 1 / 2**level of its size (each texel the mean of the 2x2 below)."""
+def chart_mask(texture: Texture) -> np.ndarray:
+    """(H, W) bool: the texels a chart covers."""
+    face, _ = uv_raster(texture.uvs, texture.uv_faces, *texture.image.shape[:2])
+    return face >= 0
+
+
+def mip_image(image: np.ndarray, level: int, mask: np.ndarray | None = None) -> np.ndarray:
+    """``image`` box-filtered to 1 / 2**level of its size (each texel the mean of the 2x2 below).
+    With ``mask`` (the chart texels), a texel is the mean of the chart texels below it only, and
+    texels with none take the nearest chart texel's colour, so that no colour bleeds from one
+    chart into another however coarse the level."""
     import cv2
+    from scipy.ndimage import distance_transform_edt
 
     out = np.asarray(image, np.float32)
+    w = np.ones(out.shape[:2], np.float32) if mask is None else np.asarray(mask, np.float32)
     for _ in range(int(level)):
         if min(out.shape[:2]) < 2:
             break
-        out = cv2.resize(out, (out.shape[1] // 2, out.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        size = (out.shape[1] // 2, out.shape[0] // 2)
+        num = cv2.resize(out * w[..., None], size, interpolation=cv2.INTER_AREA)
+        w = cv2.resize(w, size, interpolation=cv2.INTER_AREA)
+        out = np.where(w[..., None] > 0, num / np.maximum(w[..., None], 1e-12), 0.0).astype(np.float32)
+    if mask is not None:
+        empty = w <= 0
+        if empty.any() and (~empty).any():
+            _, (iy, ix) = distance_transform_edt(empty, return_indices=True)
+            out[empty] = out[iy[empty], ix[empty]]
     return out

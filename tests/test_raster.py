@@ -108,8 +108,8 @@ def test_textured_raster_matches_its_reference_and_the_chosen_pixel_kernel(templ
     from recon.raster import rasterize_points, rasterize_projected, rasterize_reference
     from recon.texture import make_atlas
 
-    uvs, uv_faces = make_atlas(template.vertices, template.faces, size=64)
-    image = rng.uniform(0, 255, (64, 64, 3)).astype(np.float32)          # every texel different
+    uvs, uv_faces = make_atlas(template.vertices, template.faces, size=512)
+    image = rng.uniform(0, 255, (512, 512, 3)).astype(np.float32)        # every texel different
     tex = (uvs[uv_faces], image)
     cam = look_at("c", (600, -2600, 1200), (0, 0, 900), width=80, height=60, fov_deg=50)
     V = template.vertices

@@ -12,7 +12,7 @@ from recon.texture import bake_texture, make_atlas, sample_texture, surface_samp
 
 @pytest.fixture(scope="module")
 def atlas(template):
-    return make_atlas(template.vertices, template.faces, size=256)
+    return make_atlas(template.vertices, template.faces, size=512)
 
 
 def _uv_area(uvs, uv_faces):
@@ -69,7 +69,7 @@ def _delta_e(a, b):
 def test_baked_texture_reproduces_the_rendered_colours_and_divides_gains_out(template, atlas):
     uvs, uv_faces = atlas
     colours, cams, images, masks = _painted(template)
-    tex, fig = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams, images, masks, size=256)
+    tex, fig = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams, images, masks, size=512)
     assert fig["seen_fraction"] > 0.9
     pts, col = surface_samples(template.vertices, template.faces, tex, 5000)
     err = _delta_e(col, _true_colour(template, colours, pts))
@@ -78,7 +78,7 @@ def test_baked_texture_reproduces_the_rendered_colours_and_divides_gains_out(tem
     gains = np.ones((4, 3))
     gains[1] = 1.6
     bright = [im if k != 1 else np.clip(im * 1.6, 0, 255).astype(np.uint8) for k, im in enumerate(images)]
-    tex2, _ = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams, bright, masks, size=256, gains=gains)
+    tex2, _ = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams, bright, masks, size=512, gains=gains)
     pts2, col2 = surface_samples(template.vertices, template.faces, tex2, 5000)
     assert np.median(_delta_e(col2, _true_colour(template, colours, pts2))) < 2.5
 
@@ -86,7 +86,7 @@ def test_baked_texture_reproduces_the_rendered_colours_and_divides_gains_out(tem
 def test_texels_no_view_sees_take_the_nearest_seen_colour(template, atlas):
     uvs, uv_faces = atlas
     colours, cams, images, masks = _painted(template)
-    tex, fig = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams[:1], images[:1], masks[:1], size=256)
+    tex, fig = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams[:1], images[:1], masks[:1], size=512)
     assert 0.2 < fig["seen_fraction"] < 0.7                 # one view sees the front only
     pts, col = surface_samples(template.vertices, template.faces, tex, 5000)
     assert col.sum(1).min() > 100                            # nothing left black (the colours are >= 60 each)
@@ -98,7 +98,7 @@ def test_texels_no_view_sees_take_the_nearest_seen_colour(template, atlas):
 def test_texture_is_stored_validated_and_exported(template, atlas, tmp_path):
     uvs, uv_faces = atlas
     colours, cams, images, masks = _painted(template)
-    tex, _ = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams, images, masks, size=128)
+    tex, _ = bake_texture(template.vertices, template.faces, uvs, uv_faces, cams, images, masks, size=512)
     from recon.template import Template
 
     t = Template(template.vertices, template.faces, colours.astype(np.uint8), template.weights, template.skeleton,

@@ -162,6 +162,9 @@ class Tracker:
         self.config = config or APFConfig()
         self.config.check()
         if self.config.render_faces and len(template.faces) > self.config.render_faces:
+            if template.texture is not None and self.config.appearance != "vertex":
+                raise ValueError("render_faces decimates the template, and its texture's UVs with it: "
+                                 "give render_faces 0 or appearance 'vertex'")
             template = decimate(template, self.config.render_faces)
         self.template = template
         self.energy = ParticleEnergy(template, cameras, backgrounds, likelihood, scale=self.config.scale,

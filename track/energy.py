@@ -179,7 +179,7 @@ def surface_texture(template: Template, cameras: Sequence[Camera], appearance: s
     centre (the median camera distance to the point nearest all optical axes), since the levels
     above average working pixels."""
     from recon.camera import view_centre
-    from recon.texture import mip_image, mip_level, texel_mm
+    from recon.texture import chart_mask, mip_image, mip_level, texel_mm
 
     if appearance not in APPEARANCES:
         raise ValueError(f"appearance must be one of {APPEARANCES}, got {appearance!r}")
@@ -192,7 +192,7 @@ def surface_texture(template: Template, cameras: Sequence[Camera], appearance: s
     pixel = float(np.median([np.linalg.norm(c.centre - centre) / c.K[0, 0] for c in cameras]))
     n_levels = int(np.log2(min(tex.image.shape[:2]))) + 1
     level = mip_level(texel_mm(template.vertices, template.faces, tex), pixel, n_levels)
-    return (tex.uvs[tex.uv_faces], mip_image(tex.image, level)), level
+    return (tex.uvs[tex.uv_faces], mip_image(tex.image, level, chart_mask(tex))), level
 
 
 class ParticleEnergy:
@@ -216,8 +216,10 @@ class ParticleEnergy:
         self.colors = template.colors.astype(np.float32)
         self.cull = can_cull(template)
         self.cameras = [c.scaled(scale) for c in cameras]
+        if appearance == "auto" and path == "images" and backend == "pyrender":
+            appearance = "vertex"   # the OpenGL backend draws vertex colours only
         self.texture, self.mip = surface_texture(template, self.cameras, appearance)
-        palette = self.colors if self.texture is None else self.texture[1].reshape(-1, 3)[::7]
+        palette = self.colors if self.texture is None else self.texture[1].reshape(-1, 3)
         self.likelihood = likelihood.with_template(rgb_to_lab(palette))
         self.backgrounds = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
         self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds, backend=backend,
