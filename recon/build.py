@@ -10,6 +10,8 @@ leaves no template behind.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -89,18 +91,73 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
           photo_threshold: float = 8.0, generic: Template | None = None, nonrigid: bool = True,
           texture_size: int = 1024, quiet: bool = False) -> dict:
     """Run the whole of stage one; returns the build report (also written as <stem>_build.json).
-    ``texture_size`` > 0 also makes a UV atlas and bakes a texture of that size (``recon.texture``)."""
-    from .generic import default_template
+    ``texture_size`` > 0 also makes a UV atlas and bakes a texture of that size (``recon.texture``).
 
+    Every setting and the capture are checked before anything is written; the outputs are
+    written into a hidden staging folder beside ``out`` and moved into place at the end, the
+    template last, so a build that fails or is killed leaves the previous outputs as they were."""
     t_start = time.perf_counter()
     out = Path(out)
     if out.suffix != ".npz":
         raise InputError(out, "the template must be written to a .npz file")
     if texture_size and not 256 <= texture_size <= 4096:
         raise InputError(out, f"texture size must be 0 (none) or 256 to 4096 texels, got {texture_size}")
-    stem = out.with_suffix("")
+    if not (np.isfinite(voxel_mm) and 1.0 <= voxel_mm <= 100.0):
+        raise InputError(out, f"voxel size must be 1 to 100 mm, got {voxel_mm}")
     _say(f"[1/5] reading the capture {capture}", quiet)
     cap = load_capture(capture)
+    stage = _staging(out)   # the outputs are written here and moved into place at the very end
+    try:
+        report = _build(cap, capture, out, stage, voxel_mm=voxel_mm, photo=photo, photo_threshold=photo_threshold,
+                        generic=generic, nonrigid=nonrigid, texture_size=texture_size, quiet=quiet, t_start=t_start)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return report
+
+
+STAGING_MARK = ".recon-build-staging"
+SIDECARS = ("_voxels.ply", "_hull.ply", ".ply", ".glb", ".obj", ".mtl", "_texture.png", "_contact.png", "_build.json")
+
+
+def _staging(out: Path) -> Path:
+    """A new, empty hidden folder beside ``out`` for the build's outputs (one left by a killed
+    build is ours, and is removed first); InputError when the place cannot be written."""
+    if out.is_dir():
+        raise InputError(out, "is a folder; give the template's file name (.npz)")
+    stage = out.parent / f".{out.stem}.build-tmp"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if stage.exists():
+            if not (stage / STAGING_MARK).is_file():
+                raise InputError(stage, "is in the way and was not made by recon build; move it away")
+            shutil.rmtree(stage)
+        stage.mkdir()
+        (stage / STAGING_MARK).write_text("outputs of a recon build in progress\n")
+    except OSError as e:
+        raise InputError(out.parent, f"cannot write the template here ({e.strerror or e})") from None
+    return stage
+
+
+def _publish(stage: Path, out: Path) -> None:
+    """Move the staged outputs beside ``out``, the template last, and remove the staging folder."""
+    stem = out.stem
+    for suffix in SIDECARS:
+        src = stage / f"{stem}{suffix}"
+        dst = out.parent / f"{stem}{suffix}"
+        if src.is_file():
+            os.replace(src, dst)
+        elif dst.is_file() and suffix in (".mtl", "_texture.png"):
+            dst.unlink()   # an earlier, textured build's: it would not belong to this template
+    os.replace(stage / out.name, out)
+    shutil.rmtree(stage, ignore_errors=True)
+
+
+def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_threshold, generic, nonrigid, texture_size,
+           quiet, t_start) -> dict:
+    from .generic import default_template
+
+    stem = stage / out.stem
     _say(f"[2/5] voxel colouring: {len(cap.cameras)} views, {voxel_mm:g} mm voxels", quiet)
     hull, mesh = reconstruct_hull(cap, voxel_mm=voxel_mm, photo=photo, photo_threshold=photo_threshold, quiet=quiet)
     lo, hi = hull.bounds()
@@ -160,7 +217,8 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
     write_image(f"{stem}_contact.png", contact_sheet(cap, posed, t))
     report["seconds"]["total"] = round(time.perf_counter() - t_start, 2)
     write_text(f"{stem}_build.json", json.dumps(report, indent=1, default=float))
-    save(t, out)  # last: its presence means the build finished
+    save(t, stage / out.name)
+    _publish(stage, out)  # the template last: its presence means the build finished
     _say(f"wrote {out} (+ .ply, .glb, .obj{' + .mtl, _texture.png' if texture_size else ''}, _voxels.ply, "
          f"_hull.ply, _contact.png, _build.json) "
          f"in {report['seconds']['total']:.1f} s", quiet)

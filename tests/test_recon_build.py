@@ -150,3 +150,41 @@ def test_a_baseline_gate_cannot_pass_on_nothing(tmp_path, capsys):
     assert any("not measured" in p for p in compare({"watertight": True}, base))
     assert recon_main(["check", "default", "--baseline", str(BASELINE)]) == 1
     assert "surface_mean_mm: in the baseline but not measured" in capsys.readouterr().err
+
+
+def test_a_failed_or_killed_build_leaves_the_previous_outputs_alone(synth_seq, tmp_path, monkeypatch):
+    import recon.build as rb
+
+    root, _ = synth_seq
+    folder = tmp_path / "subj"
+    folder.mkdir()
+    before = {}
+    for name in ("subject.npz", "subject.ply", "subject.glb", "subject_build.json", "notes.txt"):
+        (folder / name).write_bytes(name.encode() * 3)
+        before[name] = (folder / name).read_bytes()
+    # a killed build's staging folder is ours: it is cleared; one we did not make is refused
+    stale = folder / ".subject.build-tmp"
+    stale.mkdir()
+    (stale / rb.STAGING_MARK).write_text("x")
+    (stale / "subject.ply").write_text("half written")
+
+    def boom(*a, **k):
+        raise RuntimeError("simulated failure in the middle of the build")
+
+    monkeypatch.setattr(rb, "register", boom)
+    with pytest.raises(RuntimeError, match="simulated"):
+        build(root, folder / "subject.npz", quiet=True)
+    assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == before
+    assert not stale.exists()                              # no staging folder left behind either
+    stale.mkdir()
+    (stale / "mine.txt").write_text("a user's")
+    with pytest.raises(InputError, match="build-tmp: is in the way"):
+        build(root, folder / "subject.npz", quiet=True)
+    assert (stale / "mine.txt").read_text() == "a user's"
+    # an output that is a folder, or under a file, or a voxel size of 0: refused before any work
+    assert recon_main(["build", str(root), "-o", str(folder)]) == 2
+    assert recon_main(["build", str(root), "-o", str(folder / "notes.txt" / "t.npz")]) == 2
+    assert recon_main(["build", str(root), "-o", str(tmp_path / "x" / "t.npz"), "--voxel-mm", "0"]) == 2
+    assert recon_main(["build", str(root), "-o", str(tmp_path / "x" / "t.npz"), "--texture-size", "100"]) == 2
+    assert not (tmp_path / "x").exists()
+    assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == before

@@ -182,3 +182,16 @@ def test_bake_rules_visibility_cos2_weights_gains_and_masks():
     no_b = [np.ones((200, 200), bool), np.zeros((200, 200), bool)]
     col_m, _ = bake_points(pts, nrm, [a, b], [red, blue], no_b, rasters)
     assert np.allclose(col_m[0], [200, 0, 0], atol=1.0)
+
+
+def test_vertices_no_view_sees_take_the_nearest_seen_vertex_colour(template):
+    from scipy.spatial import cKDTree
+
+    from recon.bake import bake_colours
+
+    colours, cams, images, masks = _painted(template)
+    out, seen = bake_colours(template.vertices, template.faces, cams[:1], images[:1], masks[:1])
+    assert 0.2 < seen.mean() < 0.7
+    _, nn = cKDTree(template.vertices[seen]).query(template.vertices[~seen])
+    assert np.array_equal(out[~seen], out[seen][nn])             # exactly the nearest seen vertex's
+    assert np.median(_delta_e(out[seen], colours[seen])) < 2.0
