@@ -155,15 +155,19 @@ def test_silhouette_energy_terms_apart():
     assert SilhouetteOverlap().with_template(None).threshold == 14.0
 
 
-def test_numba_and_pyrender_backends_agree(synth_seq, built):
+@pytest.mark.parametrize("appearance", ["vertex", "texture"])
+def test_numba_and_pyrender_backends_agree(synth_seq, built, appearance):
+    from track.energy import surface_texture
+
     root, _ = synth_seq
     seq = open_sequence(root)
     template, _ = built
     pose = _true_pose(seq, template)
     cams = [c.scaled(0.5) for c in seq.cameras[:2]]
+    tex, _ = surface_texture(template, cams, appearance)
     bgs = np.zeros((2, cams[0].height, cams[0].width, 3), np.float32)
-    a = ParticleRenderer(template, cams, bgs, backend="numba").render(pose[None])
-    gl = ParticleRenderer(template, cams, bgs, backend="pyrender")
+    a = ParticleRenderer(template, cams, bgs, backend="numba", texture=tex).render(pose[None])
+    gl = ParticleRenderer(template, cams, bgs, backend="pyrender", texture=tex)
     b = gl.render(pose[None])
     gl.close()
     for c in range(2):
@@ -171,6 +175,7 @@ def test_numba_and_pyrender_backends_agree(synth_seq, built):
         assert (ma & mb).sum() / (ma | mb).sum() >= 0.98
         both = ma & mb
         assert np.abs(a.images[0, c][both] - b.images[0, c][both]).mean() < 12.0   # grey levels
+        assert np.abs(a.images[0, c][both] - 128).mean() > 20                       # a picture, not grey
 
 
 @pytest.mark.parametrize("name,appearance", [("mi", "texture"), ("mi", "vertex"), ("silhouette", "texture")])

@@ -216,8 +216,6 @@ class ParticleEnergy:
         self.colors = template.colors.astype(np.float32)
         self.cull = can_cull(template)
         self.cameras = [c.scaled(scale) for c in cameras]
-        if appearance == "auto" and path == "images" and backend == "pyrender":
-            appearance = "vertex"   # the OpenGL backend draws vertex colours only
         self.texture, self.mip = surface_texture(template, self.cameras, appearance)
         palette = self.colors if self.texture is None else self.texture[1].reshape(-1, 3)
         self.likelihood = likelihood.with_template(rgb_to_lab(palette))

@@ -7,7 +7,7 @@ camera's mean background, and its silhouette. Two backends behind one interface:
 
 * ``"numba"`` — ``recon.raster`` on the CPU (the tracker's default: ~1 ms a view at 328x245);
 * ``"pyrender"`` — OpenGL (EGL on a GPU machine, OSMesa otherwise), unlit so it shows the same
-  vertex colours; slow on a CPU, kept for GPU machines and to check the numba rasteriser.
+  vertex colours or texture; slow on a CPU, kept for GPU machines and to check the numba rasteriser.
 
 Cameras and backgrounds are those of one image level (``Camera.scaled``).
 """
@@ -46,12 +46,9 @@ class ParticleRenderer:
 
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, *,
                  backend: str = "numba", texture=None):
-        """``texture`` (corner UVs (F, 3, 2), image): paint it instead of the vertex colours
-        (numba backend only)."""
+        """``texture`` (corner UVs (F, 3, 2), image): paint it instead of the vertex colours."""
         if backend not in ("numba", "pyrender"):
             raise ValueError(f"unknown renderer backend {backend!r} (use 'numba' or 'pyrender')")
-        if texture is not None and backend != "numba":
-            raise ValueError("the pyrender backend draws vertex colours only (use appearance 'vertex')")
         self.texture = texture
         self.template = template
         self.cameras = list(cameras)
@@ -103,10 +100,27 @@ class ParticleRenderer:
         out = np.zeros((len(V), C, H, W, 3), np.float32)
         masks = np.zeros((len(V), C, H, W), bool)
         scale = vertex_colour_scale(pyrender)
+        faces = self.template.faces
+        if self.texture is not None:
+            # one vertex per face corner, each with its UV; OpenGL's v runs up the image
+            corner_uv, image = self.texture
+            tex_uv = corner_uv.reshape(-1, 2).astype(np.float32) * np.array([1.0, -1.0], np.float32) + [0.0, 1.0]
+            tex = pyrender.Texture(source=np.clip(np.rint(image), 0, 255).astype(np.uint8), source_channels="RGB",
+                                   sampler=pyrender.Sampler(magFilter=9729, minFilter=9729, wrapS=33071, wrapT=33071))
         for p in range(len(V)):
-            mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0)
-            prim = pyrender.Primitive(positions=V[p].astype(np.float32), indices=self.template.faces.astype(np.uint32),
-                                      color_0=(self.colors / 255.0) * scale, material=mat)
+            if self.texture is None:
+                mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0)
+                prim = pyrender.Primitive(positions=V[p].astype(np.float32), indices=faces.astype(np.uint32),
+                                          color_0=(self.colors / 255.0) * scale, material=mat)
+            else:
+                mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0,
+                                                         baseColorTexture=tex)
+                # a white COLOR_0 (with pyrender's scale, see vertex_colour_scale): without one the
+                # texture comes out divided by 255
+                prim = pyrender.Primitive(positions=V[p][faces.ravel()].astype(np.float32),
+                                          indices=np.arange(faces.size, dtype=np.uint32).reshape(-1, 3),
+                                          texcoord_0=tex_uv, color_0=np.full((faces.size, 3), scale, np.float32),
+                                          material=mat)
             scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
             scene.add(pyrender.Mesh([prim]))
             for c, cam in enumerate(self.cameras):
