@@ -2,14 +2,16 @@
 Middlebury dino, against the issue's targets.
 
     .venv/bin/python benchmarks/recon_build.py [--cameras 4 8] [--subjects default child heavy tall loose hair]
-        [--poses t a] [--seed 0] [--repeat] [--no-middlebury]
+        [--poses t a] [--seed 0] [--repeat] [--keep DIR] [--no-middlebury]
 
 For each synthetic capture (a `track synth` body preset in a T- or A-pose, 656x490) it prints:
   * the silhouette-only hull and the photo-consistent hull against the true mesh
     (pymeshlab two-sided distance, and the hull volume outside / inside the true body);
   * the built template against the true mesh posed as captured: two-sided mean/RMS/max surface
     distance, height error, silhouette IoU per view against the capture's masks (what the build
-    sees) and against the true masks,
+    sees) and against the true masks, colour error at the seen vertices and, at 20,000 area-uniform
+    surface points, of the texture, of the vertex colours and of the floor (the same images baked
+    onto the true mesh's vertices),
     colour error (CIELab Delta E after one global gain), and as a floor the colour error of
     baking the same images onto the *true* mesh in the same run;
   * the build time and the build's peak memory (measured in a child process); with --repeat,
@@ -98,10 +100,25 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     gains = np.array(hull.stats["camera_gains"])
     fc, fseen = bake_colours(truth.vertices, truth.faces, cap.cameras, cap.images, cap.masks, gains=gains)
     floor = colour_error(truth.vertices, fc, truth, fseen)
+    # at area-uniform surface points, all three alike: the texture, the vertex colours
+    # (interpolated) and the floor (the same images baked onto the true mesh's vertices)
+    from recon.texture import surface_samples
+
+    def interpolated(verts, faces, colours, n=20_000):
+        m = trimesh.Trimesh(verts, faces, process=False)
+        pts, fi = trimesh.sample.sample_surface(m, n, seed=0)
+        b = trimesh.triangles.points_to_barycentric(m.triangles[fi], pts)
+        return pts, np.einsum("nk,nkc->nc", np.clip(b, 0, 1), np.asarray(colours, float)[faces[fi]])
+
+    area = {"vertex_colours": colour_error(*interpolated(V, t.faces, t.colors), truth)["colour_delta_e"],
+            "floor_true_mesh": colour_error(*interpolated(truth.vertices, truth.faces, fc), truth)["colour_delta_e"]}
+    if t.texture is not None:
+        area["texture"] = colour_error(*surface_samples(V, t.faces, t.texture), truth)["colour_delta_e"]
     true_masks = [read_image(seq / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
     out["template"] = {k: round(v, 2) for k, v in d.items()}
     out["template"].update({"colour_delta_e": round(ce["colour_delta_e"], 2), "colour_delta_e_raw": round(ce["colour_delta_e_raw"], 2),
                             "colour_delta_e_floor_true_mesh": round(floor["colour_delta_e"], 2),
+                            "colour_delta_e_surface": {k: round(v, 2) for k, v in area.items()},
                             "height_error_mm": round(float(np.ptp(V[:, 2]) - np.ptp(truth.vertices[:, 2])), 1),
                             "silhouette_iou_capture": {k: round(v, 4) for k, v in silhouette_ious(V, t.faces, cap.cameras, cap.masks).items()},
                             "silhouette_iou_true": {k: round(v, 4) for k, v in silhouette_ious(V, t.faces, cap.cameras, true_masks).items()}})
@@ -119,8 +136,10 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
 def summary_row(r: dict) -> str:
     t = r["template"]
     iou_c, iou_t = min(t["silhouette_iou_capture"].values()), min(t["silhouette_iou_true"].values())
+    a = t["colour_delta_e_surface"]
     return (f"| {r['subject']} | {r['capture_pose'].upper()} | {r['cameras']} | {t['surface_mean_mm']:.1f} | {iou_c:.3f} | "
             f"{iou_t:.3f} | {t['height_error_mm']:+.0f} | {t['colour_delta_e']:.1f} / {t['colour_delta_e_floor_true_mesh']:.1f} | "
+            f"{a.get('texture', float('nan')):.1f} / {a['vertex_colours']:.1f} / {a['floor_true_mesh']:.1f} | "
             f"{r['build_seconds']:.0f} | {r['build_peak_rss_mb']} | {r.get('same_template_bytes', '')} |")
 
 
@@ -146,9 +165,12 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", action="store_true", help="build every capture twice and compare the template bytes")
     ap.add_argument("--no-middlebury", action="store_true")
+    ap.add_argument("--keep", help="folder to keep every capture and build in (templates, GLB, OBJ + texture, "
+                                   "contact sheets); default a temporary folder")
     a = ap.parse_args()
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = a.keep or scratch
         for n in a.cameras:
             for body in a.subjects:
                 for pose in a.poses:
@@ -156,8 +178,8 @@ def main() -> int:
                     print(json.dumps({f"{body}-{pose}-{n}": r}), flush=True)
                     rows.append(summary_row(r))
     print("| subject | pose | views | two-sided mm | IoU min (capture) | IoU min (true) | height err mm | "
-          "Delta E / floor | build s | peak MB | same bytes |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "Delta E / floor (seen vertices) | Delta E texture / vertex colours / floor (surface) | build s | peak MB | same bytes |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     if not a.no_middlebury:
         print(json.dumps({"middlebury_dino": middlebury()}, indent=1))

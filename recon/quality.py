@@ -100,7 +100,7 @@ def silhouette_ious(vertices, faces, cameras, masks) -> dict:
 # metric -> ("lower" | "higher" is better, absolute tolerance)
 DEFAULT_TOLERANCES = {
     "surface_mean_mm": ("lower", 1.5), "surface_rms_mm": ("lower", 2.0),
-    "colour_delta_e": ("lower", 1.5), "self_intersecting_faces": ("lower", 20),
+    "colour_delta_e": ("lower", 1.5), "texture_colour_delta_e": ("lower", 1.5), "self_intersecting_faces": ("lower", 20),
     "face_quality_mean": ("higher", 0.03), "silhouette_iou_min": ("higher", 0.02),
     "watertight": ("higher", 0),
 }

@@ -90,6 +90,15 @@ def test_baseline_catches_a_worse_template(capture, tmp_path):
     save(t, tmp_path / "worse.npz")
     assert recon_main(["check", str(tmp_path / "worse.npz"), "--reference", str(root / "gt" / "subject_tpose.ply"),
                        "--images", str(root), "--baseline", str(BASELINE)]) == 1
+    # as smooth as before but 12 mm off: the surface distance alone must catch it
+    shifted = load(out)
+    shifted.vertices = shifted.vertices + np.array([12.0, 0.0, 0.0])
+    save(shifted, tmp_path / "shifted.npz")
+    m = tmp_path / "shifted.json"
+    assert recon_main(["check", str(tmp_path / "shifted.npz"), "--reference", str(root / "gt" / "subject_tpose.ply"),
+                       "-o", str(m)]) == 0
+    problems = compare(json.loads(m.read_text())["metrics"], json.loads(BASELINE.read_text()))
+    assert any(p.startswith("surface_mean_mm") for p in problems), problems
 
 
 def test_middlebury_hull_matches_the_silhouettes():
