@@ -1,4 +1,4 @@
-"""Automatic registration of the generic template to a visual hull (T-pose capture).
+"""Automatic registration of the generic template to a visual hull and the silhouettes of a capture.
 
 Steps, each reporting the template-to-hull distance (``distances``):
 
@@ -6,19 +6,20 @@ Steps, each reporting the template-to-hull distance (``distances``):
    definitions cancel): height (floor to crown), crotch height (the top of the gap between the
    legs in the frontal projection), and arm span (extent along the lateral axis). They give
    length factors for the legs, the torso and head, and the arms (``recon.shape.reshape``).
-2. **Global rigid alignment**: the hull's lateral axis (principal horizontal axis of a T-pose)
-   fixes the heading up to front/back; both are tried with Open3D's point-to-plane ICP and the
-   better fit kept.
+2. **Starting pose and rigid alignment**: the hull's lateral axis (principal horizontal axis)
+   fixes the heading up to front/back; with silhouettes, six candidates (arms lowered 0, 45 or
+   70 degrees, facing either way) are aligned by Open3D's point-to-plane ICP and the one whose
+   projection overlaps the silhouettes best kept; without, the better T-pose ICP fit.
 3. **Articulated ICP**: the 25 DOF are fitted by least squares to two-sided closest-point
    residuals (template vertices to the hull surface, point-to-plane; hull points to the template),
    segment group by segment group: root, then shoulders, hips and neck, then elbows and knees.
-   Then the pose is refined against the silhouette cones (the surfaces the hull is cut from), which
-   a few-view hull's excess volume does not bias.
-4. **Non-rigid refinement**: per-vertex displacements towards the hull surface with a Laplacian
-   smoothness term (a sparse linear solve), pulled back into the rest pose through each vertex's
-   blended SSD transform, so the skin weights still apply. Vertices outside the hull are pulled in
-   fully, vertices inside pulled out by ``outward_weight``. Only done when the hull is close to the
-   body (eight views, not four: see ``register``).
+4. With silhouettes (``recon.silhouette_fit``): **pose and proportions** fitted to the silhouette
+   cones (which a few-view hull's excess volume does not bias), then the **non-rigid step** that
+   moves the outline onto every silhouette, inside the hull, guarded against self-intersection.
+   Without: a **hull-driven non-rigid refinement**, per-vertex displacements towards the hull
+   surface with a Laplacian smoothness term, pulled back into the rest pose through each vertex's
+   blended SSD transform; vertices outside the hull pulled in fully, inside out by
+   ``outward_weight``; only when the hull is close to the body (eight views, not four).
 """
 from __future__ import annotations
 
@@ -30,10 +31,10 @@ from scipy.spatial import cKDTree
 from .lsq import fit_subset
 from .mesh import vertex_normals
 from .shape import reshape
-from .silhouette_fit import (POSE_COLS, PRIOR_SCALE, PROXIMAL_COLS, ROOT_COLS, apply_shape, fit_pose_and_shape,
-                             laplacian, silhouette_nonrigid)
+from .silhouette_fit import (POSE_COLS, PRIOR_SCALE, PROXIMAL_COLS, ROOT_COLS, apply_shape, blended_transforms,
+                             fit_pose_and_shape, laplacian, silhouette_nonrigid, smooth_step)
 from .skeleton import DOF_INDEX, LOWER, NDOF, SEGMENTS, UPPER
-from .skinning import skin, skinning_matrices
+from .skinning import skin
 from .template import Template
 
 
@@ -214,16 +215,11 @@ def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
                     inside_fn, *, smooth: float = 30.0, outward_weight: float = 0.3, max_step_mm: float = 8.0,
                     iterations: int = 3) -> Template:
     """Move vertices towards the hull surface (Laplacian-smoothed), keeping the skin weights."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
     tree = cKDTree(hull_pts)
     L = laplacian(template.n_vertices, template.faces)
     LtL = (L.T @ L).tocsc()
     rest = template.vertices.copy()
-    A = skinning_matrices(template.skeleton, pose[None])[0]                        # (10, 3, 4)
-    Bv = np.einsum("vs,sab->vab", template.weights, A)                               # (V, 3, 4)
-    Rinv = np.linalg.inv(Bv[:, :, :3])
+    Bv, Rinv = blended_transforms(template, pose)
     for _ in range(iterations):
         V = np.einsum("vab,vb->va", Bv[:, :, :3], rest) + Bv[:, :, 3]
         n = vertex_normals(V, template.faces)
@@ -234,15 +230,18 @@ def nonrigid_refine(template: Template, pose: np.ndarray, hull_pts: np.ndarray, 
         off = np.clip(off, -max_step_mm, max_step_mm)
         outside = ~inside_fn(V)
         w = np.where(outside, 1.0, outward_weight) * (dist < max_step_mm * 2)
-        # solve (W + smooth * LtL) d = W * off * n, per coordinate
-        Wm = sp.diags(w)
-        M = (Wm + smooth * LtL).tocsc()
-        solve = spla.factorized(M)
-        rhs = (w * off)[:, None] * n
-        d = np.stack([solve(rhs[:, k]) for k in range(3)], axis=1)
+        d = smooth_step(w, off[:, None] * n, smooth, LtL)
         rest = rest + np.einsum("vab,vb->va", Rinv, d)
     return Template(rest, template.faces, template.colors, template.weights, template.skeleton,
                     name=template.name, meta=dict(template.meta))
+
+
+def _volume_ratio(hull_mesh, template: Template, pose: np.ndarray) -> float:
+    """The hull's volume over the posed template's."""
+    import trimesh
+
+    posed = trimesh.Trimesh(template.posed_vertices(pose)[0], template.faces, process=False)
+    return float(abs(hull_mesh.volume) / abs(posed.volume))
 
 
 # Arm abductions (degrees below the horizontal) tried as the capture's starting pose: a T-pose,
@@ -286,7 +285,7 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     tried = []
     for deg in ARM_CANDIDATES_DEG if silhouettes else (0.0,):
         start = arms_down(t, deg)
-        for k, (p, _) in enumerate(_rigid_init(t, hull_pts, hull_normals, start)[: 2 if silhouettes else 1]):
+        for p, _ in _rigid_init(t, hull_pts, hull_normals, start)[: 2 if silhouettes else 1]:
             score = (float(np.mean(list(silhouette_ious(t.posed_vertices(p)[0], t.faces, cameras, masks).values())))
                      if silhouettes else 0.0)
             tried.append((score, deg, p, start))
@@ -301,8 +300,6 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     pose = articulated_icp(t, pose, hull_pts, hull_normals, seed=seed, prior_pose=prior)
     dists.append({"step": "articulated ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
     say(dists[-1])
-    import trimesh
-
     if silhouettes:
         prior[:6] = pose[:6]
         pose, q = fit_pose_and_shape(t, pose, cameras, masks, shape=shape, prior_pose=prior, seed=seed)
@@ -318,10 +315,9 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
             props["nonrigid_figures"] = info
             dists.append({"step": "non-rigid to the silhouettes", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
             say(dists[-1])
-        ratio = float(abs(hull_mesh.volume) / abs(trimesh.Trimesh(t.posed_vertices(pose)[0], t.faces, process=False).volume))
-        props["hull_to_template_volume"] = ratio
+        props["hull_to_template_volume"] = _volume_ratio(hull_mesh, t, pose)
         return Registration(t, pose, dists, props)
-    ratio = float(abs(hull_mesh.volume) / abs(trimesh.Trimesh(t.posed_vertices(pose)[0], t.faces, process=False).volume))
+    ratio = _volume_ratio(hull_mesh, t, pose)
     props["hull_to_template_volume"] = ratio
     if outward_weight is None:
         outward_weight = 0.3

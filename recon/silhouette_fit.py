@@ -27,22 +27,21 @@ from scipy.spatial import cKDTree
 from .lsq import fit_subset
 from .mesh import vertex_normals
 from .shape import N_SHAPE, reshape_points, shape_from_vector
-from .skeleton import LOWER, NDOF, UPPER, Skeleton
+from .skeleton import DOF_INDEX, DOF_NAMES, LOWER, NDOF, UPPER, Skeleton
 from .skinning import skin, skinning_matrices
 from .template import Template
 
 # How firmly each joint angle is held at its starting value, relative to the prior's base
 # weight: twists (about a bone's own axis) are barely visible in silhouettes, so hold them hard.
-from .skeleton import DOF_INDEX
-
 PRIOR_SCALE = np.ones(NDOF)
 for _name in ("neck_rz", "l_shoulder_rx", "r_shoulder_rx", "l_hip_rz", "r_hip_rz"):
     PRIOR_SCALE[DOF_INDEX[_name]] = 5.0
 for _name in ("l_knee", "r_knee", "l_elbow", "r_elbow"):
     PRIOR_SCALE[DOF_INDEX[_name]] = 2.0
 
+# The DOF groups fitted in turn: the root, then all but the elbows and knees, then all
 ROOT_COLS = np.arange(6)
-PROXIMAL_COLS = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14, 15, 17, 18, 19, 21, 22, 23])
+PROXIMAL_COLS = np.flatnonzero(~np.isin(DOF_NAMES, ("l_elbow", "r_elbow", "l_knee", "r_knee")))
 POSE_COLS = np.arange(NDOF)
 
 
@@ -221,6 +220,35 @@ def laplacian(n: int, faces: np.ndarray):
     return sp.diags(np.ones(n)) - sp.diags(1.0 / np.maximum(deg, 1)) @ A
 
 
+def blended_transforms(template: Template, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B (V, 3, 4), inverse of B's linear part (V, 3, 3)): each vertex's blended SSD transform
+    at ``pose`` (a rest point ``p`` goes to ``B[:, :3] p + B[:, 3]``), and the inverse that takes
+    a posed displacement back into the rest pose."""
+    A = skinning_matrices(template.skeleton, np.asarray(pose)[None])[0]              # (10, 3, 4)
+    B = np.einsum("vs,sab->vab", template.weights, A)                                 # (V, 3, 4)
+    return B, np.linalg.inv(B[:, :, :3])
+
+
+def smooth_step(weights: np.ndarray, target: np.ndarray, smooth: float, LtL) -> np.ndarray:
+    """(V, 3) displacements ``d`` minimising ``sum w |d - target|^2 + smooth |L d|^2`` (``LtL`` =
+    L^T L, sparse): one factorisation, a solve per coordinate."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    solve = spla.factorized((sp.diags(weights) + smooth * LtL).tocsc())
+    rhs = weights[:, None] * target
+    return np.stack([solve(rhs[:, k]) for k in range(3)], axis=1)
+
+
+def _with_rings(faces: np.ndarray, face_mask: np.ndarray, n: int, rings: int = 2) -> np.ndarray:
+    """(n,) bool: the vertices of the faces in ``face_mask`` and ``rings`` rings of neighbours."""
+    out = np.zeros(n, bool)
+    out[faces[face_mask].ravel()] = True
+    for _ in range(rings):
+        out[faces[out[faces].any(1)].ravel()] = True
+    return out
+
+
 def intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) bool: the faces that intersect another face of the same mesh (pymeshlab)."""
     import pymeshlab as ml
@@ -254,16 +282,11 @@ def silhouette_nonrigid(template: Template, pose: np.ndarray, cameras, masks, in
 
 
 def _deform(template, pose, cameras, masks, inside_fn, hull_pts, *, iterations, smooth, max_step_mm, hull_weight):
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
     sdf = signed_distance_maps(masks)
     n = template.n_vertices
     L = laplacian(n, template.faces)
     LtL = (L.T @ L).tocsc()
-    A = skinning_matrices(template.skeleton, np.asarray(pose)[None])[0]            # (10, 3, 4)
-    Bv = np.einsum("vs,sab->vab", template.weights, A)                               # (V, 3, 4)
-    Rinv = np.linalg.inv(Bv[:, :, :3])
+    Bv, Rinv = blended_transforms(template, pose)
     tree = cKDTree(hull_pts) if hull_pts is not None else None
     rest = template.vertices.copy()
     steps, n_pinned = [], []
@@ -293,29 +316,16 @@ def _deform(template, pose, cameras, masks, inside_fn, hull_pts, *, iterations, 
                 target[out] = np.clip(hull_pts[ci] - V[out], -max_step_mm, max_step_mm)
                 w[out] = hull_weight
         was = intersecting_faces(V, template.faces)
-        pinned = np.zeros(n, bool)
-        pinned[template.faces[was].ravel()] = True      # what already intersects may not get worse
+        pinned = _with_rings(template.faces, was, n, rings=0)   # what already intersects may not get worse
         for _attempt in range(3):
-            wp = np.where(pinned, 1e6, w)                # held where they are (a hard constraint in effect)
-            tp = np.where(pinned[:, None], 0.0, target)
-            M = (sp.diags(wp) + smooth * LtL).tocsc()
-            solve = spla.factorized(M)
-            rhs = wp[:, None] * tp
-            d = np.stack([solve(rhs[:, k]) for k in range(3)], axis=1)
+            # pinned vertices held where they are (a hard constraint in effect)
+            d = smooth_step(np.where(pinned, 1e6, w), np.where(pinned[:, None], 0.0, target), smooth, LtL)
             new = intersecting_faces(V + d, template.faces) & ~was
             if not new.any():
                 break
-            grow = np.zeros(n, bool)
-            grow[template.faces[new].ravel()] = True
-            for _ in range(2):  # and two rings of neighbours
-                grow[template.faces[grow[template.faces].any(1)].ravel()] = True
-            pinned |= grow
+            pinned |= _with_rings(template.faces, new, n)
         else:   # still intersecting after three solves: those vertices, and their neighbours, are put back
-            grow = np.zeros(n, bool)
-            grow[template.faces[new].ravel()] = True
-            for _ in range(2):
-                grow[template.faces[grow[template.faces].any(1)].ravel()] = True
-            d[grow | pinned] = 0.0
+            d[_with_rings(template.faces, new, n) | pinned] = 0.0
         steps.append(float(np.linalg.norm(d, axis=1).mean()))
         n_pinned.append(int(pinned.sum()))
         rest = rest + np.einsum("vab,vb->va", Rinv, d)

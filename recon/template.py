@@ -219,7 +219,6 @@ def export_glb(template: Template, path: str | Path) -> None:
     else:
         vi, ui, tri = np.arange(template.n_vertices), None, template.faces
     V = (template.vertices[vi] @ _TO_GLTF.T).astype(np.float32)
-    colors = (template.colors[vi].astype(np.float32) / 255.0)
     # glTF allows at most 4 influences per vertex in JOINTS_0/WEIGHTS_0: keep the 4 largest.
     W = template.weights[vi]
     order = np.argsort(-W, axis=1)[:, :4]
@@ -257,7 +256,7 @@ def export_glb(template: Template, path: str | Path) -> None:
     a_pos = add(V, FLOAT, "VEC3", 34962, minmax=True)
     attributes = {"POSITION": a_pos}
     if tex is None:
-        attributes["COLOR_0"] = add(colors, FLOAT, "VEC3", 34962)
+        attributes["COLOR_0"] = add(template.colors[vi].astype(np.float32) / 255.0, FLOAT, "VEC3", 34962)
     else:   # glTF multiplies COLOR_0 into the texture: the texture alone
         attributes["TEXCOORD_0"] = add(tex.uvs[ui].astype(np.float32), FLOAT, "VEC2", 34962)
     a_jnt = add(joints, UBYTE, "VEC4", 34962)

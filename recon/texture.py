@@ -160,8 +160,6 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_fa
     """(Texture, figures): the views baked into a ``size`` x ``size`` image over the atlas
     (``vertices`` posed as captured; see the module docstring). Figures: texels on charts, and
     the fraction of them that some view saw."""
-    from scipy.ndimage import distance_transform_edt
-
     from .bake import bake_points, fill_unseen
     from .mesh import vertex_normals
     from .raster import rasterize
@@ -174,13 +172,20 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_fa
     colours = fill_unseen(P, colours, seen)
     img = np.zeros((size * size, 3))
     img[idx] = colours
-    img = img.reshape(size, size, 3)
-    off = face < 0
-    if off.any() and (~off).any():
-        _, (iy, ix) = distance_transform_edt(off, return_indices=True)
-        img[off] = img[iy[off], ix[off]]
+    img = fill_from_nearest(img.reshape(size, size, 3), face < 0)
     image = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     return Texture(uvs, uv_faces, image), {"texels": int(len(idx)), "seen_fraction": float(seen.mean()) if len(seen) else 0.0}
+
+
+def fill_from_nearest(image: np.ndarray, empty: np.ndarray) -> np.ndarray:
+    """``image`` (H, W, C) with each ``empty`` texel given the colour of the nearest texel that is
+    not (in the image plane; in place)."""
+    from scipy.ndimage import distance_transform_edt
+
+    if empty.any() and (~empty).any():
+        _, (iy, ix) = distance_transform_edt(empty, return_indices=True)
+        image[empty] = image[iy[empty], ix[empty]]
+    return image
 
 
 def sample_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -205,12 +210,12 @@ def surface_samples(template_vertices, faces, texture: Texture, n: int = 20_000,
     return pts, sample_texture(texture.image, uv)
 
 
-def texel_mm(vertices: np.ndarray, faces: np.ndarray, texture: Texture) -> float:
-    """The side of one texel on the surface, mm: sqrt(surface area / texels the charts cover)."""
+def texel_mm(vertices: np.ndarray, faces: np.ndarray, charts: np.ndarray) -> float:
+    """The side of one texel on the surface, mm: sqrt(surface area / texels the charts cover),
+    ``charts`` the (H, W) mask of chart texels (``chart_mask``)."""
     import trimesh
 
-    face, _ = uv_raster(texture.uvs, texture.uv_faces, *texture.image.shape[:2])
-    covered = max(int((face >= 0).sum()), 1)
+    covered = max(int(np.count_nonzero(charts)), 1)
     return float(np.sqrt(trimesh.Trimesh(vertices, faces, process=False).area / covered))
 
 
@@ -234,7 +239,6 @@ def mip_image(image: np.ndarray, level: int, mask: np.ndarray | None = None) -> 
     texels with none take the nearest chart texel's colour, so that no colour bleeds from one
     chart into another however coarse the level."""
     import cv2
-    from scipy.ndimage import distance_transform_edt
 
     out = np.asarray(image, np.float32)
     w = np.ones(out.shape[:2], np.float32) if mask is None else np.asarray(mask, np.float32)
@@ -246,8 +250,5 @@ def mip_image(image: np.ndarray, level: int, mask: np.ndarray | None = None) -> 
         w = cv2.resize(w, size, interpolation=cv2.INTER_AREA)
         out = np.where(w[..., None] > 0, num / np.maximum(w[..., None], 1e-12), 0.0).astype(np.float32)
     if mask is not None:
-        empty = w <= 0
-        if empty.any() and (~empty).any():
-            _, (iy, ix) = distance_transform_edt(empty, return_indices=True)
-            out[empty] = out[iy[empty], ix[empty]]
+        out = fill_from_nearest(np.array(out), w <= 0)
     return out

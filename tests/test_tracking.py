@@ -214,7 +214,7 @@ def test_the_tracker_paints_the_texture_at_a_mip_level_near_one_pixel(synth_seq,
     """The synthesised views show the texture (at the level whose texels are about a working
     pixel), and they match the observed frame at the true pose at least as well as the vertex
     colours do."""
-    from recon.texture import texel_mm
+    from recon.texture import chart_mask, texel_mm
     from track.energy import ParticleEnergy
 
     root, _ = synth_seq
@@ -225,7 +225,7 @@ def test_the_tracker_paints_the_texture_at_a_mip_level_near_one_pixel(synth_seq,
     tex = ParticleEnergy(template, seq.cameras, bgs, like, path="sampled", appearance="texture")
     vert = ParticleEnergy(template, seq.cameras, bgs, like, path="sampled", appearance="vertex")
     pixel = np.median([np.linalg.norm(c.centre) / c.K[0, 0] for c in tex.cameras])
-    texel = texel_mm(template.vertices, template.faces, template.texture) * 2 ** tex.mip
+    texel = texel_mm(template.vertices, template.faces, chart_mask(template.texture)) * 2 ** tex.mip
     assert 0.5 < texel / pixel < 2.0
     pose = _true_pose(seq, template)
     frame = seq.frame(0)

@@ -129,6 +129,15 @@ class APFConfig:
         return level_factor(blur), 0.0
 
 
+def appearance_problem(template: Template, config: APFConfig) -> str | None:
+    """Why ``template`` cannot be drawn as ``config`` asks, or None."""
+    if template.texture is None and config.appearance == "texture":
+        return "appearance 'texture' needs a textured template (recon build --texture-size)"
+    if template.texture is not None and config.render_faces and config.appearance != "vertex":
+        return "render_faces decimates the template and its texture's UVs: give render_faces 0 or appearance 'vertex'"
+    return None
+
+
 def level_factor(blur: float) -> float:
     """How much coarser than the working level a layer of schedule ``blur`` px is compared:
     1 + blur / 2, rounded to quarters (so a few levels serve all layers)."""
@@ -161,10 +170,10 @@ class Tracker:
                  config: APFConfig | None = None, *, backend: str = "numba"):
         self.config = config or APFConfig()
         self.config.check()
+        problem = appearance_problem(template, self.config)
+        if problem:
+            raise ValueError(problem)
         if self.config.render_faces and len(template.faces) > self.config.render_faces:
-            if template.texture is not None and self.config.appearance != "vertex":
-                raise ValueError("render_faces decimates the template, and its texture's UVs with it: "
-                                 "give render_faces 0 or appearance 'vertex'")
             template = decimate(template, self.config.render_faces)
         self.template = template
         self.energy = ParticleEnergy(template, cameras, backgrounds, likelihood, scale=self.config.scale,

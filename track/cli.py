@@ -105,7 +105,7 @@ def _cmd_retarget(a) -> int:
 def _cmd_run(a) -> int:
     from recon.template import load
 
-    from .apf import APFConfig
+    from .apf import APFConfig, appearance_problem
     from .run import run
     from .sequence import open_sequence
 
@@ -146,11 +146,9 @@ def _cmd_run(a) -> int:
     if a.frames is not None and a.frames < 1:
         raise InputError(seq.root, f"--frames must be at least 1, got {a.frames}")
     template = load(a.template)
-    if template.texture is None and cfg.appearance == "texture":
-        raise InputError(a.template, "appearance 'texture' needs a textured template (recon build --texture-size)")
-    if template.texture is not None and cfg.render_faces and cfg.appearance != "vertex":
-        raise InputError(a.config or a.template, "render_faces decimates the template and its texture's UVs: give render_faces 0 "
-                                   "or appearance 'vertex'")
+    problem = appearance_problem(template, cfg)
+    if problem:
+        raise InputError(a.template if template.texture is None else (a.config or a.template), problem)
     stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
     res = run(seq, template, a.out, config=cfg, likelihood=a.likelihood, seed=a.seed, frames=range(a.start, stop),
               cameras=a.cameras.split(",") if a.cameras else None, init=a.init, resume=a.resume,

@@ -191,8 +191,9 @@ def surface_texture(template: Template, cameras: Sequence[Camera], appearance: s
     centre = view_centre(cameras)
     pixel = float(np.median([np.linalg.norm(c.centre - centre) / c.K[0, 0] for c in cameras]))
     n_levels = int(np.log2(min(tex.image.shape[:2]))) + 1
-    level = mip_level(texel_mm(template.vertices, template.faces, tex), pixel, n_levels)
-    return (tex.uvs[tex.uv_faces], mip_image(tex.image, level, chart_mask(tex))), level
+    charts = chart_mask(tex)
+    level = mip_level(texel_mm(template.vertices, template.faces, charts), pixel, n_levels)
+    return (tex.uvs[tex.uv_faces], mip_image(tex.image, level, charts)), level
 
 
 class ParticleEnergy:
