@@ -47,10 +47,21 @@ def _fs_open(path: Path):
 
 
 def _names(fs, path: Path) -> list[str]:
+    """The ``names`` sequence; integer names (``- 1``, as some writers leave them unquoted) as text."""
     node = fs.getNode("names")
     if node.empty() or not node.isSeq() or node.size() == 0:
         raise InputError(path, "has no 'names' sequence of camera names")
-    return [node.at(i).string() for i in range(node.size())]
+    out = []
+    for i in range(node.size()):
+        n = node.at(i)
+        if n.isInt() or n.isReal():
+            v = n.real()
+            out.append(str(int(v)) if float(v).is_integer() else str(v))
+        else:
+            out.append(n.string())
+    if any(not n or "/" in n or "\\" in n or n in (".", "..") for n in out):
+        raise InputError(path, f"camera names must be non-empty and hold no path separator, got {out}")
+    return out
 
 
 def _mat(fs, key: str, path: Path, shape: tuple[int, ...] | None = None, required: bool = True):
@@ -72,8 +83,14 @@ def _mat(fs, key: str, path: Path, shape: tuple[int, ...] | None = None, require
 
 
 def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
-                   image_size: tuple[int, int] | None = None) -> list[Camera]:
-    """Cameras from EasyMocap ``intri.yml`` and ``extri.yml`` (``T`` in ``units``)."""
+                   image_size=None) -> list[Camera]:
+    """Cameras from EasyMocap ``intri.yml`` and ``extri.yml`` (``T`` in ``units``).
+
+    Distortion from ``dist_<cam>`` or, as older EasyMocap files have it, ``D_<cam>``. The image
+    size from ``H_``/``W_`` when present, else from ``image_size``: one ``(width, height)`` for
+    every camera, or a function of the camera name giving it (or None: not found), such as
+    ``image_sizes(folder)`` which reads it from the images. Camera distances implausible for
+    ``units`` are refused (``check_units``)."""
     intri, extri = Path(intri), Path(extri)
     scale = _unit(units)
     fi, fe = _fs_open(intri), _fs_open(extri)
@@ -89,15 +106,21 @@ def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
         for n in names:
             K = _mat(fi, f"K_{n}", intri, (3, 3))
             dist = _mat(fi, f"dist_{n}", intri, None, required=False)
+            if dist is None:
+                dist = _mat(fi, f"D_{n}", intri, None, required=False)
             dist = np.zeros(5) if dist is None else dist.ravel()
             H = _mat(fi, f"H_{n}", intri, None, required=False)
             W = _mat(fi, f"W_{n}", intri, None, required=False)
+            size = None
             if H is not None and W is not None:
                 size = (int(np.asarray(W).ravel()[0]), int(np.asarray(H).ravel()[0]))
+            elif callable(image_size):
+                size = image_size(n)
             elif image_size is not None:
-                size = image_size
-            else:
-                raise InputError(intri, f"camera {n!r} has no image size (H_{n}, W_{n}) and none was given")
+                size = tuple(image_size)
+            if size is None:
+                raise InputError(intri, f"camera {n!r} has no image size (H_{n}, W_{n}) and no image of it was "
+                                        f"found to read it from (images/{n}/, videos/{n}.mp4 or {n}.png beside it)")
             Rot = _mat(fe, f"Rot_{n}", extri, (3, 3), required=False)
             if Rot is None:
                 rvec = _mat(fe, f"R_{n}", extri, (3,))
@@ -113,7 +136,51 @@ def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
     finally:
         fi.release()
         fe.release()
+    check_units(cams, extri, units)
     return cams
+
+
+# camera centres further apart than this, or all closer than that, mean the units are wrong
+_SPREAD_MM = (100.0, 200_000.0)
+
+
+def check_units(cameras: Sequence[Camera], path: Path, units: str) -> None:
+    """Refuse a calibration whose cameras are implausibly far apart (> 200 m) or close together
+    (all within 10 cm) once read in ``units``, naming the units that would make them plausible."""
+    if len(cameras) < 2:
+        return
+    C = np.array([c.centre for c in cameras])
+    spread = float(np.max(np.linalg.norm(C[:, None] - C[None], axis=2)))
+    if _SPREAD_MM[0] <= spread <= _SPREAD_MM[1]:
+        return
+    fits = [u for u, s in UNIT_MM.items() if _SPREAD_MM[0] <= spread / UNIT_MM[units] * s <= _SPREAD_MM[1]
+            and 500.0 <= spread / UNIT_MM[units] * s <= 50_000.0]
+    hint = f"; the translations look like {fits[0]}: give --units {fits[0]}" if fits else ""
+    raise InputError(path, f"cameras read in {units} are {spread / 1000:.4g} m apart, not a capture volume{hint}")
+
+
+def image_sizes(folder: str | Path):
+    """A function of a camera name giving ``(width, height)`` read from its first image under
+    ``folder`` (``images/<cam>/``, ``<cam>/``, ``images/<cam>.*``, ``<cam>.*``, ``tpose/<cam>.*``,
+    ``background/<cam>.*``) or its video (``videos/<cam>.*``, ``<cam>.*``), or None when none is there."""
+    from .fileio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, media_size
+
+    folder = Path(folder)
+
+    def size(name: str):
+        for d in (folder / "images" / name, folder / name):
+            if d.is_dir():
+                for p in sorted(d.iterdir()):
+                    if p.suffix.lower() in IMAGE_SUFFIXES:
+                        return media_size(p)
+        for base in (folder / "images", folder, folder / "tpose", folder / "background", folder / "videos"):
+            for suffix in IMAGE_SUFFIXES + VIDEO_SUFFIXES:
+                p = base / f"{name}{suffix}"
+                if p.is_file():
+                    return media_size(p)
+        return None
+
+    return size
 
 
 def _orthonormalise(R: np.ndarray) -> np.ndarray:
@@ -160,8 +227,10 @@ def _write_extri(fs, c: Camera, scale: float) -> None:
 def read_toml(path: str | Path, *, units: str = "m") -> list[Camera]:
     """Anipose / Pose2Sim ``calibration.toml``: one ``[cam_*]`` table per camera.
 
-    Keys: ``name``, ``size = [w, h]``, ``matrix`` (3x3), ``distortions`` (4 or 5),
-    ``rotation`` (Rodrigues 3), ``translation`` (3, in ``units``; Pose2Sim writes metres).
+    Keys: ``name`` (default the table's; Caliscope's ``port`` is used when there is no name),
+    ``size = [w, h]``, ``matrix`` (3x3), ``distortions`` (4 or 5), ``rotation`` (Rodrigues 3, or a
+    3x3 matrix as Caliscope writes), ``translation`` (3, in ``units``; Pose2Sim writes metres).
+    ``fisheye = true`` is refused (the pinhole model would misplace every point off-centre).
     Other tables (``[metadata]``) are ignored.
     """
     path = Path(path)
@@ -176,22 +245,35 @@ def read_toml(path: str | Path, *, units: str = "m") -> list[Camera]:
     for key, tab in doc.items():
         if not isinstance(tab, dict) or key == "metadata" or "matrix" not in tab:
             continue
-        name = str(tab.get("name", key))
+        name = str(tab.get("name", tab.get("port", key)))
+        if tab.get("fisheye") is True:
+            raise InputError(path, f"camera [{key}] is calibrated as a fisheye lens, which is not supported: "
+                                   "undistort its images (cv2.fisheye.undistortImage) and calibrate as a pinhole")
         try:
             K = np.asarray(tab["matrix"], dtype=np.float64).reshape(3, 3)
             dist = np.asarray(tab.get("distortions", [0, 0, 0, 0]), dtype=np.float64).ravel()
-            rvec = np.asarray(tab["rotation"], dtype=np.float64).reshape(3)
+            rot = np.asarray(tab["rotation"], dtype=np.float64)
             tvec = np.asarray(tab["translation"], dtype=np.float64).reshape(3)
             w, h = (int(v) for v in tab["size"])
+            if rot.size not in (3, 9):
+                raise ValueError(f"rotation has {rot.size} values, want 3 (Rodrigues) or 9 (a matrix)")
         except (KeyError, ValueError, TypeError) as e:
             raise InputError(path, f"camera table [{key}] is incomplete or malformed ({e})") from None
-        R = cv2.Rodrigues(rvec)[0]
+        R = cv2.Rodrigues(rot.reshape(3))[0] if rot.size == 3 else rot.reshape(3, 3)
+        if not rotation_is_valid(R, tol=1e-4):
+            raise InputError(path, f"camera [{key}]: rotation is not a rotation matrix")
+        R = _orthonormalise(R)
         try:
             cams.append(Camera(name, K, R, tvec * scale, w, h, dist))
         except ValueError as e:
             raise InputError(path, str(e)) from None
     if not cams:
         raise InputError(path, "contains no camera tables (with 'matrix', 'rotation', 'translation', 'size')")
+    names = [c.name for c in cams]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise InputError(path, f"camera name(s) {dupes} appear in more than one table")
+    check_units(cams, path, units)
     return cams
 
 
@@ -244,14 +326,34 @@ def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = No
 
 
 def read_any(path: str | Path, *, units: str | None = None) -> list[Camera]:
-    """Read a calibration by its kind: a folder with intri/extri.yml, a .toml, or a Middlebury _par.txt."""
+    """Read a calibration by its kind: a folder with intri/extri.yml (image sizes from the images
+    beside them when the files lack them), a .toml, or a Middlebury _par.txt."""
     path = Path(path)
-    if path.is_dir():
-        return read_easymocap(path / "intri.yml", path / "extri.yml", units=units or "m")
-    if path.name in ("intri.yml", "extri.yml"):
-        return read_easymocap(path.parent / "intri.yml", path.parent / "extri.yml", units=units or "m")
+    if path.is_dir() and not (path / "intri.yml").is_file():
+        found = find_calibration(path)
+        if found is None:
+            raise InputError(path, "holds no calibration (intri.yml/extri.yml, *.toml or *_par.txt)")
+        path = found
+    if path.is_dir() or path.name in ("intri.yml", "extri.yml"):
+        root = path if path.is_dir() else path.parent
+        return read_easymocap(root / "intri.yml", root / "extri.yml", units=units or "m", image_size=image_sizes(root))
     if path.suffix == ".toml":
         return read_toml(path, units=units or "m")
     if path.name.endswith("_par.txt"):
         return read_middlebury(path, units=units or "m")
     raise InputError(path, "unknown calibration kind (want a folder with intri.yml/extri.yml, a .toml or a *_par.txt)")
+
+
+def find_calibration(folder: str | Path) -> Path | None:
+    """The calibration in ``folder``: its intri.yml (EasyMocap), else its one .toml (Anipose,
+    Pose2Sim, FreeMoCap, Caliscope), else its *_par.txt (Middlebury); None when there is none."""
+    folder = Path(folder)
+    if (folder / "intri.yml").is_file():
+        return folder / "intri.yml"
+    tomls = sorted(p for p in folder.glob("*.toml") if p.is_file())
+    if len(tomls) > 1:
+        raise InputError(folder, f"holds several calibrations ({', '.join(p.name for p in tomls)}): give one with --calib")
+    if tomls:
+        return tomls[0]
+    pars = sorted(folder.glob("*_par.txt"))
+    return pars[0] if pars else None

@@ -172,3 +172,47 @@ def _end_marker_missing(head: bytes, tail: bytes) -> bool:
 def truncated_image(data: bytes) -> bool:
     """A JPEG without its end-of-image marker near the end, or a PNG without its IEND chunk."""
     return _end_marker_missing(data[:8], data[-1024:])
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
+
+
+def media_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) of an image or video file, read from the file; InputError when it cannot be."""
+    import cv2
+
+    from .errors import InputError
+
+    path = Path(path)
+    if path.suffix.lower() in VIDEO_SUFFIXES:
+        cap = cv2.VideoCapture(str(path))
+        try:
+            ok, frame = cap.read() if cap.isOpened() else (False, None)
+        finally:
+            cap.release()
+        if not ok:
+            raise InputError(path, "video cannot be opened or holds no frame")
+        return frame.shape[1], frame.shape[0]
+    img = read_image(path)
+    return img.shape[1], img.shape[0]
+
+
+def video_frames(path: str | Path) -> Iterator[np.ndarray]:
+    """The frames of a video file as RGB uint8 (H, W, 3), in order; InputError when it cannot be opened."""
+    import cv2
+
+    from .errors import InputError
+
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        cap.release()
+        raise InputError(path, "video cannot be opened (a container or codec OpenCV cannot read?)")
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                return
+            yield cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+    finally:
+        cap.release()

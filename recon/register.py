@@ -132,11 +132,14 @@ def proportions(template: Template, hull_vertices: np.ndarray, hull_faces: np.nd
 
 # --- 2 and 3. rigid and articulated fitting -------------------------------------------------
 def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarray,
-                start: np.ndarray | None = None) -> list[tuple[np.ndarray, float]]:
+                start: np.ndarray | None = None, *, turn: float = 0.0) -> list[tuple[np.ndarray, float]]:
+    """The template (pose ``start``, default its rest pose) aligned to the hull by a rigid ICP,
+    facing either way along the hull's principal horizontal axis turned by ``turn`` radians:
+    [(pose, inlier RMS mm)], best first."""
     import open3d as o3d
 
     lateral = _lateral_axis(hull_pts)
-    base = np.arctan2(lateral[1], lateral[0])  # template's lateral axis is +x
+    base = np.arctan2(lateral[1], lateral[0]) + turn  # template's lateral axis is +x
     rest = template.skeleton.rest_pose() if start is None else np.asarray(start, np.float64)
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(hull_pts, dtype=np.float64)))
     target.normals = o3d.utility.Vector3dVector(np.array(hull_normals, dtype=np.float64))

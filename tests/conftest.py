@@ -41,6 +41,18 @@ def synth_seq(tmp_path_factory):
     return out, cfg
 
 
+@pytest.fixture(scope="session")
+def built(synth_seq, tmp_path_factory):
+    """The template recon build makes from the synthetic sequence's T-pose capture, and its path."""
+    from recon.build import build
+    from recon.template import load
+
+    root, _ = synth_seq
+    out = tmp_path_factory.mktemp("tmpl") / "subject.npz"
+    build(root, out, quiet=True)
+    return load(out), out
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)

@@ -134,7 +134,10 @@ def test_corrupt_image_and_missing_meta(synth_seq, tmp_path):
     (s / "images" / "cam2" / "000002.jpg").write_bytes(half[:len(half) // 2])
     with pytest.raises(InputError, match=r"000002\.jpg: image file is truncated"):
         seq.image("cam2", 2)
-    (s / "meta.json").unlink()
+    (s / "meta.json").unlink()        # a plain EasyMocap folder: read without it, frames counted
+    plain = open_sequence(s, check_all_frames=False)
+    assert plain.meta["inferred"] and plain.n_frames == seq.n_frames and plain.camera_names == seq.camera_names
+    (s / "intri.yml").unlink()
     with pytest.raises(InputError, match="meta.json"):
         open_sequence(s)
 

@@ -13,17 +13,6 @@ from track.render import ParticleRenderer
 from track.sequence import open_sequence
 
 
-@pytest.fixture(scope="module")
-def built(synth_seq, tmp_path_factory):
-    """The template recon build makes from the synthetic sequence's T-pose capture."""
-    from recon.build import build
-
-    root, _ = synth_seq
-    out = tmp_path_factory.mktemp("tmpl") / "subject.npz"
-    build(root, out, quiet=True)
-    return load(out), out
-
-
 def _true_pose(seq, template):
     from track.motion import fit_poses
 

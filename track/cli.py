@@ -72,6 +72,19 @@ def _cmd_info(a) -> int:
     return 2 if bad else 0
 
 
+def _cmd_import(a) -> int:
+    from .importer import plan_import, write_import
+
+    plan = plan_import(a.source, calib=a.calib, units=a.units, background=a.background, tpose=a.tpose, fps=a.fps,
+                       offsets=a.offsets, cameras=a.cameras.split(",") if a.cameras else None)
+    say = (lambda m: print(f"track import: {m}", file=sys.stderr)) if not a.quiet else None
+    summary = write_import(plan, a.out, progress=say)
+    print(json.dumps({"out": str(a.out), **summary}, indent=1))
+    for n in plan.notes:
+        print(f"track import: note: {n}", file=sys.stderr)
+    return 0
+
+
 def _cmd_retarget(a) -> int:
     import numpy as np
     from tqdm import tqdm
@@ -255,7 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cameras", help="comma-separated cameras to use (default all)")
     s.add_argument("--start", type=int, default=0)
     s.add_argument("--frames", type=int, default=None)
-    s.add_argument("--init", help="poses CSV whose first row is the first frame's pose (default: from ground truth)")
+    s.add_argument("--init", help="the first frame's pose: a poses CSV (its row for that frame, else its first), "
+                                  "'auto' (found from the frame's silhouettes), 'tpose' (the same, the subject "
+                                  "standing in the T-pose); default: from ground truth when the sequence has it, else auto")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--resume", action="store_true", help="continue a stopped run in the same folder")
     s.add_argument("--profile", action="store_true",
@@ -270,6 +285,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frames", help="comma-separated frames for overlay pictures (default first, middle, last)")
     s.add_argument("--dest", help="folder for the results (default <out>/eval)")
     s.set_defaults(func=_cmd_eval)
+
+    s = sub.add_parser("import", help="make a sequence folder from your own capture (images or videos + a calibration)")
+    s.add_argument("source", help="folder with images/<cam>/, <cam>/ or videos/<cam>.<ext> and a calibration")
+    s.add_argument("-o", "--out", required=True, help="the sequence folder to write (must not exist, or be empty)")
+    s.add_argument("--calib", help="calibration file (default: the one in SOURCE; intri.yml, *.toml or *_par.txt)")
+    s.add_argument("--units", choices=["m", "cm", "mm"], help="units of the calibration's translations (default m)")
+    s.add_argument("--background", help="folder of per-camera backgrounds (<cam>.png, <cam>/ or <cam>.mp4; "
+                                        "default SOURCE/background, else the take's temporal median)")
+    s.add_argument("--tpose", help="folder of per-camera T-pose captures for recon build (default SOURCE/tpose)")
+    s.add_argument("--fps", type=float, help="frame rate (default: the videos', else 30)")
+    s.add_argument("--offsets", help="frames to drop at the start of cameras not started together: cam=N,...")
+    s.add_argument("--cameras", help="comma-separated cameras to import (default all the calibration has)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_import)
 
     s = sub.add_parser("retarget", help="retarget a BVH clip onto the 25-DOF skeleton; writes BVH and poses CSV")
     s.add_argument("bvh")

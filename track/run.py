@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 import warnings
 from dataclasses import asdict
@@ -37,11 +38,18 @@ from .records import load_frames, read_particles, read_record, record_path, writ
 from .sequence import Sequence
 
 
-def initial_pose(seq: Sequence, template: Template, init: str | None, start: int = 0) -> np.ndarray:
+AUTO_INITS = ("auto", "tpose")
+
+
+def initial_pose(seq: Sequence, template: Template, init: str | None, start: int = 0) -> np.ndarray | None:
     """The pose of frame ``start``, where tracking begins: from a poses CSV (``init``: its row for
-    that frame, else its first row), else fitted to the sequence's ground-truth joints there."""
+    that frame, else its first row), else fitted to the sequence's ground-truth joints there;
+    None when it is to be found from the frame itself (``init`` "auto" or "tpose", or no ground
+    truth: ``track.autostart``)."""
     from .motion import fit_poses
 
+    if init in AUTO_INITS:
+        return None
     if init:
         frames, poses = posefile.read_poses(init)
         if len(poses) == 0:
@@ -57,7 +65,38 @@ def initial_pose(seq: Sequence, template: Template, init: str | None, start: int
         return p[0]
     if seq.gt_poses is not None and start < len(seq.gt_poses):
         return seq.gt_poses[start]
-    raise InputError(seq.root, f"no initial pose for frame {start}: give --init poses.csv or a sequence with gt/joints.csv")
+    return None
+
+
+def auto_start(tracker: Tracker, seq: Sequence, cam_idx: list[int], template: Template, frame: int, *,
+               tpose: bool, seed: int, progress: bool) -> tuple[np.ndarray, dict]:
+    """The first frame's pose found from its silhouettes and the tracker's energy (``track.autostart``)."""
+    from .autostart import ARMS_DEG, find_start_pose
+
+    images = np.stack([seq.image(i, frame) for i in cam_idx])
+    level = tracker.energy.level(images)
+    say = (lambda m: print(f"track: start: {m}", file=sys.stderr)) if progress else None
+    pose, record = find_start_pose(template, [seq.cameras[i] for i in cam_idx], images,
+                                   np.stack([seq.background(i) for i in cam_idx]),
+                                   energy=lambda P: tracker.energy.full(P, level).energies,
+                                   arms=(0.0,) if tpose else ARMS_DEG, seed=seed, progress=say)
+    return pose, {"frame": frame, **record}
+
+
+def silhouette_quality(tracker: Tracker, images: np.ndarray, pose: np.ndarray) -> list[float]:
+    """Per view, the IoU of the estimate's silhouette and the frame's background subtraction at
+    the working level: a quality signal that needs no ground truth."""
+    from recon.raster import rasterize
+    from recon.silhouette import iou, subtract_background
+
+    E = tracker.energy
+    V = E.template.posed_vertices(pose[None])[0]
+    work = E.working_images(images)
+    out = []
+    for c, cam in enumerate(E.cameras):
+        m = subtract_background(work[c], E.backgrounds[c], min_area_frac=0.0002)
+        out.append(round(float(iou(rasterize(cam, V, E.template.faces).mask[0], m)), 4))
+    return out
 
 
 def content_digest(seq: Sequence, template_path: str | None) -> dict:
@@ -137,21 +176,31 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
                 "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config),
-                "diagnostics": diagnostics, "state": 3, **content_digest(seq, template_path)}
+                "diagnostics": diagnostics, "init": init, "state": 4, **content_digest(seq, template_path)}
     digest = settings_digest(settings)
     state = out / "run.json"
-    pose = initial_pose(seq, template, init, frames.start if len(frames) else 0)   # before any output
+    first = frames.start if len(frames) else 0
+    pose = initial_pose(seq, template, init, first)   # before any output
     if out.exists() and any(out.iterdir()):
         if not resume:
             raise InputError(out, "output folder is not empty; use --resume to continue a stopped run, or another folder")
         if not state.is_file() or json.loads(state.read_text()).get("digest") != digest:
             raise InputError(state, "the stopped run used other settings; --resume needs the same ones")
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(state, json.dumps({"digest": digest, **settings}, indent=1, default=str))
 
     cams = [seq.cameras[i] for i in cam_idx]
     bgs = np.stack([seq.background(i) for i in cam_idx])
     tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
+    start_file = out / "start.json"
+    if pose is None:       # found from the first frame, once: a resumed run reads it back
+        if resume and start_file.is_file():
+            pose = np.array(json.loads(start_file.read_text())["pose"])
+        else:
+            pose, start_record = auto_start(tracker, seq, cam_idx, template, first, tpose=init == "tpose", seed=seed,
+                                            progress=progress)
+            out.mkdir(parents=True, exist_ok=True)
+            write_text(start_file, json.dumps({"pose": pose.tolist(), **start_record}, indent=1))
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(state, json.dumps({"digest": digest, **settings}, indent=1, default=str))
     gt_poses = ground_truth_poses(seq, template, frames) if diagnostics else None
     last, velocity, previous = None, None, None
     done, failures = 0, 0
@@ -184,6 +233,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             J = template.skeleton.joint_centres(pose[None])[0]
             rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
                    "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages,
+                   "silhouette_iou": silhouette_quality(tracker, images, pose),
                    **({"refine": res.refine} if res.refine else {})}
             if gt_poses is not None and f in gt_poses:
                 rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
@@ -232,6 +282,7 @@ def write_outputs(out: Path, template: Template, fps: float) -> None:
     write_text(out / "poses.json", json.dumps({"dof_names": DOF_NAMES, "joint_names": JOINTS, "frames": [
         {"frame": r["frame"], "pose": r["pose"], "skipped": r.get("skipped")} for r in recs]}, indent=0))
     write_text(out / "diagnostics.json", json.dumps([{"frame": r["frame"], "seconds": r.get("seconds"),
-                                                      "skipped": r.get("skipped"), "layers": r.get("layers", [])}
+                                                      "skipped": r.get("skipped"), "layers": r.get("layers", []),
+                                                      "silhouette_iou": r.get("silhouette_iou")}
                                                      for r in recs], indent=0))
     bvh.write_poses(out / "motion.bvh", template.skeleton, poses, fps=fps)

@@ -125,12 +125,13 @@ class Sequence:
         if cap is None:
             cap = v["cap"] = cv2.VideoCapture(str(v["path"]))
             v["next"] = 0
-        if v["next"] != frame:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
+        at = frame + v.get("offset", 0)
+        if v["next"] != at:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, at)
         ok, bgr = cap.read()
         if not ok:
-            raise InputError(v["path"], f"cannot decode frame {frame}")
-        v["next"] = frame + 1
+            raise InputError(v["path"], f"cannot decode frame {at}")
+        v["next"] = at + 1
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
     def close(self) -> None:
@@ -158,11 +159,18 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
         raise InputError(root, "sequence folder does not exist")
     meta_path = root / "meta.json"
     if not meta_path.is_file():
-        raise InputError(meta_path, "sequence has no meta.json (is the folder complete?)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(meta_path, f"not valid JSON ({e})") from None
+        if (root / "intri.yml").is_file() and (root / "images").is_dir():
+            meta = easymocap_meta(root)
+        else:
+            raise InputError(meta_path, "sequence has no meta.json (is the folder complete? a capture of your own "
+                                        "goes in with `track import SRC -o SEQ`)")
+    else:
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as e:
+            raise InputError(meta_path, f"not valid JSON ({e})") from None
+        if not isinstance(meta, dict):
+            raise InputError(meta_path, "must hold a JSON object")
     for key in ("fps", "cameras", "frames"):
         if key not in meta:
             raise InputError(meta_path, f"missing '{key}'")
@@ -180,7 +188,10 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise InputError(meta_path, f"camera name(s) {dupes} listed more than once")
-    cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"))
+    from recon.calibration import image_sizes
+
+    cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"),
+                          image_size=image_sizes(root))
     by_name = {c.name: c for c in cams}
     missing = [n for n in meta["cameras"] if n not in by_name]
     if missing:
@@ -191,10 +202,30 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
         raise InputError(meta_path, f"image_ext must be one of {IMAGE_EXTS}")
     meta["image_ext"] = ext
     videos = {}
+    listed = meta.get("videos", {})
+    if not isinstance(listed, dict):
+        raise InputError(meta_path, "'videos' must map camera names to {\"file\": ..., \"offset\": N}")
     for c in cameras:
         folder = root / "images" / c.name
         video = root / "videos" / f"{c.name}.mp4"
-        if folder.is_dir():
+        if c.name in listed:
+            v = listed[c.name]
+            try:
+                video, offset = root / str(v["file"]), int(v.get("offset", 0))
+            except (TypeError, KeyError, ValueError):
+                raise InputError(meta_path, f"'videos' entry of camera {c.name!r} must be {{\"file\": ..., \"offset\": N}}") from None
+            if not video.is_file() or offset < 0:
+                raise InputError(video, f"video of camera {c.name!r} listed in meta.json is missing (or its offset < 0)")
+            import cv2
+
+            cap = cv2.VideoCapture(str(video))
+            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+            cap.release()
+            if count - offset < n_frames:
+                raise InputError(video, f"video has {count} frames ({count - offset} after its offset {offset}), "
+                                        f"meta.json says {n_frames}")
+            videos[c.name] = {"path": video, "offset": offset}
+        elif folder.is_dir():
             if check_all_frames:
                 have = {p.name for p in folder.iterdir()}
                 absent = [k for k in range(n_frames) if f"{k:06d}{ext}" not in have]
@@ -211,7 +242,7 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
             cap.release()
             if count < n_frames:
                 raise InputError(video, f"video has {count} frames, meta.json says {n_frames}")
-            videos[c.name] = {"path": video}
+            videos[c.name] = {"path": video, "offset": 0}
         else:
             raise InputError(folder, f"camera {c.name!r} has no images (no {folder} and no {video})")
     seq = Sequence(root, cameras, n_frames, fps, meta, _videos=videos)
@@ -221,7 +252,8 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
     bg = root / "background"
     for c in cameras:
         if not (bg / f"{c.name}.png").is_file():
-            raise InputError(bg / f"{c.name}.png", f"camera {c.name!r} has no background image")
+            raise InputError(bg / f"{c.name}.png", f"camera {c.name!r} has no background image (`track import` "
+                                                   "makes one from the take when there is none)")
     gt = root / "gt"
     if (gt / "joints.csv").is_file():
         frames, joints = posefile.read_joints(gt / "joints.csv")
@@ -232,6 +264,38 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
         _check_frames(gt / "poses.csv", frames, n_frames)
         seq.gt_poses = poses
     return seq
+
+
+def easymocap_meta(root: Path) -> dict:
+    """What meta.json would say for a plain EasyMocap folder (``intri.yml``, ``extri.yml``,
+    ``images/<cam>/000000.jpg`` ...): the calibration's cameras, the frames every camera has
+    (numbered from 0), their image type; the frame rate is not stored there (30 assumed)."""
+    from recon.calibration import _fs_open, _names
+
+    fs = _fs_open(root / "intri.yml")
+    try:
+        names = _names(fs, root / "intri.yml")
+    finally:
+        fs.release()
+    counts, exts = {}, set()
+    for n in names:
+        d = root / "images" / n
+        if not d.is_dir():
+            raise InputError(d, f"camera {n!r} of intri.yml has no image folder")
+        files = sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.stem.isdigit())
+        if not files:
+            raise InputError(d, f"camera {n!r} has no numbered images (000000.jpg, ...)")
+        exts |= {p.suffix.lower() for p in files}
+        numbers = {int(p.stem) for p in files}
+        k = 0
+        while k in numbers:
+            k += 1
+        counts[n] = k
+    if len(exts) != 1:
+        raise InputError(root / "images", f"mixes image types {sorted(exts)}: run `track import` to make one sequence")
+    ext = exts.pop()
+    return {"format": FORMAT, "version": 1, "fps": 30.0, "units": "mm", "calibration_units": "m", "cameras": names,
+            "frames": min(counts.values()), "image_ext": ext, "inferred": True}
 
 
 def _check_frames(path: Path, frames: np.ndarray, n_frames: int) -> None:

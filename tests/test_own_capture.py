@@ -1,0 +1,171 @@
+"""A user's own capture: calibration as other tools write it, `track import`, a plain EasyMocap
+folder, and a run that finds its own first pose (no ground truth)."""
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from recon.calibration import read_any, read_easymocap, read_toml
+from recon.errors import InputError
+from track.cli import main as track_main
+from track.importer import plan_import, temporal_background, write_import
+from track.sequence import open_sequence
+from track.user_capture import easymocap_text, strip_sequence
+
+
+@pytest.fixture(scope="module")
+def stripped(synth_seq, tmp_path_factory):
+    """The synthetic sequence as a user has it: EasyMocap files without image sizes, frames,
+    background and T-pose images; no meta.json, no ground truth."""
+    root, _ = synth_seq
+    return strip_sequence(root, tmp_path_factory.mktemp("user") / "capture", dist_key="D")
+
+
+def _project_cv(cam, X):
+    rvec = cv2.Rodrigues(cam.R)[0]
+    uv, _ = cv2.projectPoints(np.asarray(X, np.float64), rvec, np.asarray(cam.t, np.float64), cam.K, cam.dist)
+    return uv.reshape(-1, 2)
+
+
+POINTS = np.array([[0.0, 0.0, 900.0], [300.0, -200.0, 1500.0], [-250.0, 150.0, 100.0]])
+
+
+def test_easymocap_as_it_writes_itself_sizes_from_the_images_and_projections_as_opencv(synth_seq, stripped):
+    seq = open_sequence(synth_seq[0])
+    with pytest.raises(InputError, match="no image size"):
+        read_easymocap(stripped / "intri.yml", stripped / "extri.yml")          # nothing to read the size from
+    cams = read_any(stripped)                                                   # sizes from images/<cam>/
+    assert [c.name for c in cams] == seq.camera_names
+    for a, b in zip(cams, seq.cameras, strict=True):
+        assert (a.width, a.height) == (b.width, b.height)
+        assert np.allclose(a.project(POINTS), _project_cv(b, POINTS), atol=1e-6)
+
+
+def test_integer_names_d_key_and_implausible_units(synth_seq, tmp_path):
+    seq = open_sequence(synth_seq[0])
+    cams = [c.__class__(str(i + 1), c.K, c.R, c.t, c.width, c.height, np.r_[0.01, -0.002, 0, 0, 0])
+            for i, c in enumerate(seq.cameras)]
+    intri, extri = easymocap_text(cams, dist_key="D")
+    (tmp_path / "intri.yml").write_text(intri.replace('- "', "- ").replace('"\n', "\n"))    # names unquoted: ints
+    (tmp_path / "extri.yml").write_text(extri.replace('- "', "- ").replace('"\n', "\n"))
+    got = read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml", image_size=(656, 490))
+    assert [c.name for c in got] == ["1", "2", "3", "4"]
+    assert np.allclose(got[0].dist[:2], [0.01, -0.002])                                      # D_ read, not zeros
+    assert np.allclose(got[1].project(POINTS), _project_cv(cams[1], POINTS), atol=1e-6)
+    # T written in mm but read as metres: cameras kilometres apart, refused with the units to give
+    (tmp_path / "extri.yml").write_text(easymocap_text([c.__class__(c.name, c.K, c.R, c.t * 1000, c.width, c.height)
+                                                        for c in cams])[1])
+    with pytest.raises(InputError, match="give --units mm"):
+        read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml", image_size=(656, 490))
+    assert read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml", units="mm", image_size=(656, 490))
+
+
+def _toml_table(key, c, *, rotation, extra=""):
+    return "\n".join([f"[{key}]", f'name = "{c.name}"', f"size = [{c.width}, {c.height}]",
+                      f"matrix = {np.asarray(c.K).tolist()}", f"distortions = {np.asarray(c.dist)[:5].tolist()}",
+                      f"rotation = {rotation}", f"translation = {(np.asarray(c.t) / 1000).tolist()}", extra, ""])
+
+
+def test_toml_rotation_matrices_fisheye_and_mm(synth_seq, tmp_path):
+    cams = open_sequence(synth_seq[0]).cameras
+    # Caliscope writes 3x3 rotations
+    text = "".join(_toml_table(f"cam_{i}", c, rotation=np.asarray(c.R).tolist()) for i, c in enumerate(cams))
+    (tmp_path / "config.toml").write_text(text)
+    got = read_toml(tmp_path / "config.toml")
+    for a, b in zip(got, cams, strict=True):
+        assert np.allclose(a.project(POINTS), _project_cv(b, POINTS), atol=1e-6)
+    (tmp_path / "fish.toml").write_text(_toml_table("cam_0", cams[0], rotation=cv2.Rodrigues(cams[0].R)[0].ravel().tolist(),
+                                                    extra="fisheye = true"))
+    with pytest.raises(InputError, match="fish.toml: .*fisheye"):
+        read_toml(tmp_path / "fish.toml")
+    # translations in mm read as metres are refused, and read right with units="mm"
+    mm = "".join(_toml_table(f"cam_{i}", c.__class__(c.name, c.K, c.R, c.t * 1000, c.width, c.height, c.dist),
+                             rotation=np.asarray(c.R).tolist()) for i, c in enumerate(cams))
+    (tmp_path / "mm.toml").write_text(mm)
+    with pytest.raises(InputError, match="--units mm"):
+        read_toml(tmp_path / "mm.toml")
+    assert np.allclose(read_toml(tmp_path / "mm.toml", units="mm")[0].centre, cams[0].centre, atol=1e-6)
+
+
+def test_a_plain_easymocap_folder_is_a_sequence(stripped, synth_seq):
+    seq = open_sequence(stripped)                     # no meta.json
+    ref = open_sequence(synth_seq[0])
+    assert seq.n_frames == ref.n_frames and seq.camera_names == ref.camera_names
+    assert np.array_equal(seq.frame(2), ref.frame(2))
+    assert seq.gt_joints is None
+
+
+def test_import_writes_the_sequence_and_refuses_without_touching(stripped, synth_seq, tmp_path):
+    out = tmp_path / "seq"
+    summary = write_import(plan_import(stripped, fps=60), out)
+    seq, ref = open_sequence(out), open_sequence(synth_seq[0])
+    assert seq.fps == 60 and seq.n_frames == ref.n_frames and summary["frames"] == ref.n_frames
+    assert all(np.array_equal(seq.frame(k), ref.frame(k)) for k in range(ref.n_frames))
+    assert np.array_equal(seq.background(0), ref.background(0)) and seq.has_tpose()
+    for a, b in zip(seq.cameras, ref.cameras, strict=True):
+        assert np.allclose(a.project(POINTS), b.project(POINTS), atol=1e-6)
+    # an existing output is never written into; a failed import leaves nothing
+    keep = tmp_path / "mine"
+    keep.mkdir()
+    (keep / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="not an empty folder"):
+        write_import(plan_import(stripped), keep)
+    assert (keep / "notes.txt").read_text() == "mine"
+    broken = tmp_path / "broken"
+    shutil.copytree(stripped, broken)
+    (broken / "images" / "cam2" / "000001.jpg").write_bytes(b"\xff\xd8" + b"\0" * 100)   # truncated JPEG
+    with pytest.raises(InputError, match="000001.jpg: image file is truncated"):
+        plan_import(broken)
+    shutil.rmtree(broken / "images" / "cam3")
+    assert track_main(["import", str(broken), "-o", str(tmp_path / "never")]) == 2
+    assert not (tmp_path / "never").exists() and not list(tmp_path.glob(".never*"))
+
+
+def test_import_from_videos_with_offsets_and_a_background_from_the_take(synth_seq, tmp_path):
+    root, _ = synth_seq
+    src = strip_sequence(root, tmp_path / "cap", videos=True, background=False)
+    out = tmp_path / "seq"
+    write_import(plan_import(src, offsets="cam2=1"), out)
+    seq, ref = open_sequence(out), open_sequence(root)
+    assert seq.n_frames == ref.n_frames - 1 and seq.fps == ref.fps        # fps from the videos
+    # MJPEG is lossy: frame k of cam2 is the source's k + 1, of cam1 its k
+    d = lambda a, b: float(np.abs(a.astype(float) - b).mean())
+    a = seq.image("cam2", 0)
+    assert d(a, ref.image("cam2", 1)) < 3.0 and d(a, ref.image("cam2", 1)) < 0.7 * d(a, ref.image("cam2", 0))
+    assert d(seq.image("cam1", 1), ref.image("cam1", 1)) < 0.7 * d(seq.image("cam1", 1), ref.image("cam1", 0))
+    bg = seq.background("cam1")
+    assert bg.shape == ref.background("cam1").shape
+
+
+def test_temporal_background_rejects_a_moving_subject(rng):
+    scene = rng.integers(40, 200, (30, 40, 3)).astype(np.uint8)
+    frames = np.repeat(scene[None], 9, axis=0).astype(np.int16)
+    for k in range(9):          # a bright block crossing the view, covering each pixel in 2 of 9 frames
+        frames[k, 5:25, 4 * k:4 * k + 8] = 250
+    frames = np.clip(frames + rng.normal(0, 2, frames.shape), 0, 255).astype(np.uint8)
+    bg = temporal_background(list(frames))
+    assert np.abs(bg.astype(float) - scene).max() < 12 and np.abs(bg.astype(float) - scene).mean() < 2.5
+
+
+def test_a_run_without_ground_truth_finds_its_own_first_pose(stripped, built, synth_seq, tmp_path):
+    """Stripped capture -> import -> run with no ground truth and no --init: the start is found from
+    the silhouettes (<= 30 mm from the truth), and the run scores close to one started from the truth."""
+    template, tpath = built
+    seq_dir = tmp_path / "seq"
+    write_import(plan_import(stripped), seq_dir)
+    ref = open_sequence(synth_seq[0])
+    args = ["run", str(seq_dir), "--template", str(tpath), "--frames", "2", "--particles", "60", "--layers", "4",
+            "--quiet"]
+    assert track_main(args + ["-o", str(tmp_path / "auto")]) == 0
+    start = json.loads((tmp_path / "auto" / "start.json").read_text())
+    J0 = template.skeleton.joint_centres(np.array(start["pose"])[None])[0]
+    first = np.linalg.norm(J0 - ref.gt_joints[0], axis=1).mean()
+    assert first < 30.0, first
+    rec = json.loads((tmp_path / "auto" / "frames" / "000001.json").read_text())
+    auto_err = np.linalg.norm(np.array(rec["joints"]) - ref.gt_joints[1], axis=1).mean()
+    assert min(rec["silhouette_iou"]) > 0.8            # the quality signal without ground truth
+    assert auto_err < 30.0, auto_err
+    # resumed, it reads its start back instead of searching again
+    assert track_main(args + ["-o", str(tmp_path / "auto"), "--resume"]) == 0

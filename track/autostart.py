@@ -1,0 +1,127 @@
+"""The first frame's pose found from the frame itself, for takes without ground truth or ``--init``.
+
+``find_start_pose(template, cameras, images, backgrounds)``:
+
+1. each view's silhouette by background subtraction (``recon.silhouette``), and their visual hull
+   (``recon.voxels.carve_silhouettes``, 20 mm voxels) as a surface mesh;
+2. start candidates: the template with its arms lowered (70 and 45 degrees, and the T-pose), facing
+   along each of four headings 90 degrees apart from the hull's principal horizontal axis (a
+   walking stride can make the legs' front-back spread the widest), placed on the hull by a rigid
+   ICP (``recon.register``);
+3. each candidate fitted by the articulated hull ICP and then the pose-only silhouette-cone fit
+   that ``recon build`` uses (``recon.silhouette_fit.fit_pose_and_shape``, ``shape=False``);
+4. the candidates whose silhouette IoU is within ``iou_margin`` of the best are ranked by the
+   tracker's own full-image energy (MI sees the texture, which tells front from back where the
+   outline cannot); the lowest wins;
+5. a limb search: each arm, then each leg, tried in a grid of configurations (abduction, flexion,
+   twist and elbow; hip flexion and knee) with the rest of the body held, the best by the same
+   score kept (a silhouette fit from hanging straight arms stops at the first outline it meets:
+   an arm bent in front of the body, or raised to the wrong side), and the pose fitted once more.
+
+Returns the pose and a record (each candidate's heading, arms, IoU and energy) for the run's
+diagnostics. ``arms=(0,)`` restricts the search to the T-pose (``track run --init tpose``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from recon.register import _rigid_init, articulated_icp, arms_down
+from recon.silhouette import subtract_background
+from recon.silhouette_fit import fit_pose_and_shape
+from recon.skeleton import DOF_INDEX, NDOF
+from recon.template import Template
+
+ARMS_DEG = (70.0, 45.0, 0.0)
+
+
+def frame_masks(images, backgrounds, *, threshold: float = 14.0) -> list[np.ndarray]:
+    """Foreground masks ``(H, W)`` bool of a frame's views by background subtraction."""
+    return [subtract_background(np.asarray(i), np.asarray(b), threshold=threshold)
+            for i, b in zip(images, backgrounds, strict=True)]
+
+
+def _hull(cameras, masks, voxel_mm: float):
+    from recon.voxels import Hull, carve_silhouettes, to_mesh
+
+    origin, vox, occ = carve_silhouettes(cameras, masks, voxel_mm=voxel_mm)
+    hull = Hull(origin, vox, occ, np.zeros(occ.shape + (3,), np.uint8))
+    return to_mesh(hull, smooth_iterations=5)
+
+
+def _ious(template: Template, pose: np.ndarray, cameras, masks) -> list[float]:
+    from recon.quality import silhouette_ious
+
+    return list(silhouette_ious(template.posed_vertices(pose)[0], template.faces, cameras, masks).values())
+
+
+def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=None, arms=ARMS_DEG,
+                    headings: int = 4, voxel_mm: float = 20.0, iou_margin: float = 0.03, seed: int = 0,
+                    progress=None) -> tuple[np.ndarray, dict]:
+    """(pose (25,), record): see the module docstring. ``energy(poses (n, 25)) -> (n,)`` ranks the
+    close candidates (the tracker's full-image energy); without it the best IoU wins."""
+    say = progress or (lambda *_: None)
+    masks = frame_masks(images, backgrounds)
+    mesh = _hull(cameras, masks, voxel_mm)
+    pts = np.asarray(mesh.vertices, np.float64)
+    nrm = np.asarray(mesh.vertex_normals, np.float64)
+    tried = []
+    for deg in arms:
+        start = arms_down(template, deg)
+        seen = []
+        for turn in range(headings // 2):
+            for p, _ in _rigid_init(template, pts, nrm, start, turn=turn * 2 * np.pi / headings):
+                seen.append(p)
+        for p in seen:
+            prior = np.zeros(NDOF)
+            prior[6:] = start[6:]
+            p = articulated_icp(template, p, pts, nrm, seed=seed, prior_pose=prior)
+            prior[:6] = p[:6]
+            p, _ = fit_pose_and_shape(template, p, cameras, masks, shape=False, prior_pose=prior, seed=seed, rounds=4)
+            iou = float(np.mean(_ious(template, p, cameras, masks)))
+            tried.append({"arms_deg": deg, "heading_deg": round(float(np.degrees(p[DOF_INDEX["root_rz"]])), 1),
+                          "iou": round(iou, 4), "pose": p})
+            say(f"start candidate arms {deg:.0f} deg, heading {tried[-1]['heading_deg']} deg: IoU {iou:.3f}")
+    best = max(c["iou"] for c in tried)
+    close = [c for c in tried if c["iou"] >= best - iou_margin]
+    if energy is not None and len(close) > 1:
+        e = np.asarray(energy(np.stack([c["pose"] for c in close])), float)
+        for c, v in zip(close, e, strict=True):
+            c["energy"] = round(float(v), 6)
+        pick = close[int(np.argmin(e))]
+    else:
+        pick = max(close, key=lambda c: c["iou"])
+    def score(poses: np.ndarray) -> np.ndarray:     # lower is better
+        if energy is not None:
+            return np.asarray(energy(poses), float)
+        return -np.array([np.mean(_ious(template, q, cameras, masks)) for q in poses])
+
+    pose = pick["pose"].copy()
+    for limb, grid in limb_grids().items():
+        trial = np.repeat(pose[None], len(grid) + 1, axis=0)
+        trial[1:, list(limb)] = grid
+        pose = trial[int(np.argmin(score(trial)))]
+    prior = np.zeros(NDOF)
+    prior[:] = pose
+    pose, _ = fit_pose_and_shape(template, pose, cameras, masks, shape=False, prior_pose=prior, seed=seed, rounds=4)
+    iou = float(np.mean(_ious(template, pose, cameras, masks)))
+    say(f"after the limb search: IoU {iou:.3f}")
+    record = {"method": "silhouettes", "iou": round(iou, 4), "picked": {k: v for k, v in pick.items() if k != "pose"},
+              "candidates": [{k: v for k, v in c.items() if k != "pose"} for c in tried]}
+    return pose, record
+
+
+def limb_grids() -> dict:
+    """{DOF columns of a limb: (n, k) values to try}: arms by abduction (hanging to half raised),
+    flexion (forward, none, backward), twist and elbow; legs by hip flexion and knee."""
+    d = np.radians
+    out = {}
+    for side, sgn in (("l", -1.0), ("r", 1.0)):
+        cols = np.array([DOF_INDEX[f"{side}_shoulder_ry"], DOF_INDEX[f"{side}_shoulder_rz"],
+                         DOF_INDEX[f"{side}_shoulder_rx"], DOF_INDEX[f"{side}_elbow"]])
+        g = [(sgn * d(ab), -sgn * d(fl), d(tw), d(el)) for ab in (85, 65, 40) for fl in (-35, 0, 35)
+             for tw in (-50, 0, 50) for el in (0, 45, 90)]
+        out[tuple(cols)] = np.array(g)
+    for side in ("l", "r"):
+        cols = np.array([DOF_INDEX[f"{side}_hip_rx"], DOF_INDEX[f"{side}_knee"]])
+        out[tuple(cols)] = np.array([(d(h), d(k)) for h in (-30, 0, 30, 60, 90) for k in (0, 35, 70, 105)])
+    return out

@@ -1,0 +1,384 @@
+"""`track import`: a user's own capture -> a sequence folder (``docs/sequence-layout.md``).
+
+``plan_import(src, ...)`` finds, checks and describes everything before anything is written;
+``write_import(plan, out)`` writes the sequence into a hidden staging folder beside ``out`` and
+renames it into place, so a failed import leaves nothing behind and never touches what exists.
+
+What ``src`` may hold, per camera ``<cam>`` named by the calibration:
+
+* frames: ``images/<cam>/`` (EasyMocap), ``<cam>/`` (image folders; files in name order), or a
+  video ``videos/<cam>.<ext>`` / ``<cam>.<ext>`` in any container OpenCV reads;
+* the calibration: ``intri.yml``/``extri.yml``, one ``*.toml`` (Anipose, Pose2Sim, FreeMoCap,
+  Caliscope) or a Middlebury ``*_par.txt`` (``recon.calibration.find_calibration``), or ``--calib``;
+  image sizes come from the media when the calibration lacks them;
+* ``background`` and ``tpose`` (or given by ``--background`` / ``--tpose``): per camera an image
+  ``<cam>.<ext>``, an image folder ``<cam>/`` (its images averaged) or a video ``<cam>.<ext>``
+  (its frames averaged). Without a background, each camera's is the temporal median of the take
+  (``temporal_background``): pixels the subject covers in a minority of the sampled frames get
+  the scene behind it.
+
+Per-camera frame offsets (``--offsets cam=N``) drop each camera's first N frames, for takes whose
+cameras were not started together; the take is as long as the shortest camera after that.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from recon.calibration import find_calibration, image_sizes, read_any, write_easymocap
+from recon.camera import Camera
+from recon.errors import InputError
+from recon.fileio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, image_file_problem, read_image, video_frames, write_image
+
+from .sequence import FORMAT
+
+
+@dataclass
+class Media:
+    """Where one camera's frames are: image files in order, or a video (``count`` frames)."""
+    kind: str                    # "images" or "video"
+    paths: list[Path]            # the images, or [the video]
+    count: int
+    fps: float | None = None
+
+    @property
+    def where(self) -> Path:
+        return self.paths[0].parent if self.kind == "images" else self.paths[0]
+
+
+@dataclass
+class ImportPlan:
+    src: Path
+    calibration: Path
+    cameras: list[Camera]
+    media: dict                  # name -> Media of the take
+    offsets: dict                # name -> frames dropped at the start
+    n_frames: int
+    fps: float
+    fps_source: str
+    background: dict             # name -> Media or None (then the temporal median)
+    tpose: dict                  # name -> Media or None
+    notes: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        return {"source": str(self.src), "calibration": str(self.calibration), "frames": self.n_frames,
+                "fps": self.fps, "fps_from": self.fps_source,
+                "cameras": {c.name: {"size": [c.width, c.height], "frames_from": str(self.media[c.name].where),
+                                     "offset": self.offsets.get(c.name, 0),
+                                     "background": (str(self.background[c.name].where) if self.background[c.name]
+                                                    else "temporal median of the take"),
+                                     "tpose": str(self.tpose[c.name].where) if self.tpose[c.name] else None}
+                            for c in self.cameras},
+                "notes": self.notes}
+
+
+def _images_in(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+                  and not p.name.startswith("."))
+
+
+def _video(path: Path) -> Media:
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise InputError(path, "video cannot be opened (a container or codec OpenCV cannot read?)")
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        fps = float(cap.get(cv2.CAP_PROP_FPS))
+    finally:
+        cap.release()
+    if count < 1:
+        raise InputError(path, "video holds no frames")
+    return Media("video", [path], count, fps if np.isfinite(fps) and fps > 0 else None)
+
+
+def find_media(base: Path, name: str, *, folders=("images", ""), videos=("videos", "")) -> Media | None:
+    """The frames of camera ``name`` under ``base``: an image folder, else a video; None if neither."""
+    for sub in folders:
+        d = base / sub / name if sub else base / name
+        if d.is_dir():
+            files = _images_in(d)
+            if files:
+                return Media("images", files, len(files))
+    for sub in videos:
+        for suffix in VIDEO_SUFFIXES:
+            for s in (suffix, suffix.upper()):
+                p = (base / sub if sub else base) / f"{name}{s}"
+                if p.is_file():
+                    return _video(p)
+    return None
+
+
+def _still(base: Path | None, name: str) -> Media | None:
+    """A per-camera still under ``base``: ``<cam>.<image ext>``, an image folder ``<cam>/`` or a video."""
+    if base is None:
+        return None
+    for suffix in IMAGE_SUFFIXES:
+        p = base / f"{name}{suffix}"
+        if p.is_file():
+            return Media("images", [p], 1)
+    return find_media(base, name, folders=("",), videos=("",))
+
+
+def _parse_offsets(text: str | None, names: list[str]) -> dict:
+    out = {}
+    for part in (text or "").split(","):
+        if not part.strip():
+            continue
+        cam, _, n = part.partition("=")
+        cam = cam.strip()
+        try:
+            k = int(n)
+        except ValueError:
+            raise InputError(Path(cam or "--offsets"), f"--offsets wants cam=N, got {part!r}") from None
+        if cam not in names:
+            raise InputError(Path(cam), f"--offsets names a camera the calibration does not have (cameras: {names})")
+        if k < 0:
+            raise InputError(Path(cam), f"--offsets must be >= 0, got {k}")
+        out[cam] = k
+    return out
+
+
+def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str | None = None,
+                background: str | Path | None = None, tpose: str | Path | None = None, fps: float | None = None,
+                offsets: str | None = None, cameras: list[str] | None = None) -> ImportPlan:
+    """Find and check everything ``write_import`` needs; InputError naming the file on any problem."""
+    src = Path(src)
+    if not src.is_dir():
+        raise InputError(src, "capture folder does not exist")
+    cal = Path(calib) if calib else find_calibration(src)
+    if cal is None:
+        raise InputError(src, "holds no calibration (intri.yml/extri.yml, a .toml or a *_par.txt): give --calib FILE")
+    if not cal.exists():
+        raise InputError(cal, "calibration file is missing")
+    if cal.name in ("intri.yml", "extri.yml") or cal.is_dir():
+        from recon.calibration import read_easymocap
+
+        root = cal if cal.is_dir() else cal.parent
+        sizes = image_sizes(root)
+        cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=units or "m",
+                              image_size=lambda n: sizes(n) or image_sizes(src)(n))
+    else:
+        cams = read_any(cal, units=units)
+    if cameras:
+        unknown = [n for n in cameras if n not in [c.name for c in cams]]
+        if unknown:
+            raise InputError(cal, f"has no camera(s) {unknown} (cameras: {[c.name for c in cams]})")
+        cams = [c for c in cams if c.name in cameras]
+    names = [c.name for c in cams]
+    media, missing = {}, []
+    for n in names:
+        m = find_media(src, n)
+        if m is None:
+            missing.append(n)
+        else:
+            media[n] = m
+    if missing:
+        raise InputError(src, f"no frames for camera(s) {missing} (looked for images/<cam>/, <cam>/, videos/<cam>.<ext> "
+                              f"and <cam>.<ext>); use --cameras to import the others")
+    notes = []
+    for c in cams:
+        m = media[c.name]
+        if m.kind == "images":
+            for p in m.paths:
+                why = image_file_problem(p)
+                if why:
+                    raise InputError(p, why)
+        w, h = _first_size(m)
+        if (w, h) != (c.width, c.height):
+            raise InputError(m.paths[0], f"frames are {w}x{h} but the calibration of camera {c.name!r} says "
+                                         f"{c.width}x{c.height}")
+    if len({(c.width, c.height) for c in cams}) > 1:
+        notes.append("cameras differ in resolution: " + ", ".join(f"{c.name} {c.width}x{c.height}" for c in cams))
+    offs = _parse_offsets(offsets, names)
+    counts = {n: media[n].count - offs.get(n, 0) for n in names}
+    n_frames = min(counts.values())
+    if n_frames < 1:
+        short = min(counts, key=counts.get)
+        raise InputError(media[short].where, f"camera {short!r} has no frames left after its offset")
+    if len(set(counts.values())) > 1:
+        notes.append("cameras hold different numbers of frames (" + ", ".join(f"{n} {k}" for n, k in counts.items())
+                     + f"): the take is the first {n_frames} of each")
+    vfps = sorted({round(m.fps, 3) for m in media.values() if m.fps})
+    if fps is not None:
+        if not (np.isfinite(fps) and fps > 0):
+            raise InputError(src, f"--fps must be a positive number, got {fps}")
+        fps_source = "--fps"
+    elif vfps:
+        fps, fps_source = vfps[0], "the videos"
+        if len(vfps) > 1:
+            notes.append(f"the videos' frame rates differ ({vfps}); using {fps}")
+    else:
+        fps, fps_source = 30.0, "assumed (image folders carry no frame rate: give --fps)"
+    bg_base = Path(background) if background else (src / "background" if (src / "background").is_dir() else None)
+    tp_base = Path(tpose) if tpose else (src / "tpose" if (src / "tpose").is_dir() else None)
+    for base, what in ((bg_base, "--background"), (tp_base, "--tpose")):
+        if base is not None and not base.is_dir():
+            raise InputError(base, f"{what} must be a folder holding <cam>.png, <cam>/ or <cam>.<video> per camera")
+    bgs = {n: _still(bg_base, n) for n in names}
+    tps = {n: _still(tp_base, n) for n in names}
+    if bg_base is not None and all(v is None for v in bgs.values()):
+        raise InputError(bg_base, f"holds no background for any camera ({names})")
+    if tp_base is not None and any(v is None for v in tps.values()):
+        raise InputError(tp_base, f"has no T-pose image for camera(s) {[n for n in names if tps[n] is None]}")
+    for c in cams:
+        for what, m in (("background", bgs[c.name]), ("T-pose", tps[c.name])):
+            if m is None:
+                continue
+            if m.kind == "images":
+                for p in m.paths:
+                    why = image_file_problem(p)
+                    if why:
+                        raise InputError(p, why)
+            w, h = _first_size(m)
+            if (w, h) != (c.width, c.height):
+                raise InputError(m.paths[0], f"{what} is {w}x{h} but camera {c.name!r} is {c.width}x{c.height}")
+    return ImportPlan(src, cal, cams, media, offs, n_frames, float(fps), fps_source, bgs, tps, notes)
+
+
+def _first_size(m: Media) -> tuple[int, int]:
+    from recon.fileio import media_size
+
+    return media_size(m.paths[0])
+
+
+def mean_image(m: Media, limit: int = 200) -> np.ndarray:
+    """The mean of a still's images or video frames (at most ``limit``), uint8 RGB."""
+    frames = (read_image(p) for p in m.paths) if m.kind == "images" else video_frames(m.paths[0])
+    acc, n = None, 0
+    for im in frames:
+        acc = im.astype(np.float64) if acc is None else acc + im
+        n += 1
+        if n >= limit:
+            break
+    if acc is None:
+        raise InputError(m.where, "holds no readable image")
+    return np.clip(np.rint(acc / n), 0, 255).astype(np.uint8)
+
+
+def take_frames(m: Media, offset: int, indices) -> list[np.ndarray]:
+    """Frames ``indices`` (after ``offset``) of one camera, uint8 RGB."""
+    want = sorted(set(int(i) + offset for i in indices))
+    if m.kind == "images":
+        return [read_image(m.paths[i]) for i in want]
+    out, wanted = [], set(want)
+    for k, im in enumerate(video_frames(m.paths[0])):
+        if k in wanted:
+            out.append(im)
+        if k >= want[-1]:
+            break
+    if len(out) != len(want):
+        raise InputError(m.paths[0], f"video ends before frame {want[-1]}")
+    return out
+
+
+def temporal_background(frames: list[np.ndarray], *, reject_lab: float = 12.0) -> np.ndarray:
+    """A scene without the moving subject from frames ``(N, H, W, 3)`` of a fixed camera: the
+    per-pixel median, then the median again of the samples within ``reject_lab`` Delta E of it
+    (the subject's samples left out), uint8 RGB."""
+    from recon.colour import rgb_to_lab
+
+    F = np.asarray(frames)
+    med = np.median(F, axis=0)
+    lab = rgb_to_lab(F.astype(np.float32))
+    dist = np.linalg.norm(lab - rgb_to_lab(med.astype(np.float32))[None], axis=-1)      # (N, H, W)
+    keep = dist <= reject_lab
+    masked = np.where(keep[..., None], F.astype(np.float32), np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            again = np.nanmedian(masked, axis=0)
+    out = np.where(np.isnan(again), med, again)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def _place(src: Path, dst: Path) -> None:
+    """dst as a hard link to src where the file system allows, else a copy."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def write_import(plan: ImportPlan, out: str | Path, *, progress=None, background_samples: int = 40) -> dict:
+    """Write the sequence folder ``out`` (which must not exist or be empty); returns the summary."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InputError(out, "output exists and is not an empty folder (import never overwrites)")
+    if not out.parent.exists():
+        raise InputError(out.parent, "output's parent folder does not exist")
+    stage = out.parent / f".{out.name}.import-tmp"
+    if stage.exists():
+        shutil.rmtree(stage)            # our own staging folder from an import that was stopped
+    say = progress or (lambda *_: None)
+    stage.mkdir()
+    try:
+        _write(plan, stage, say, background_samples)
+        if out.exists():
+            out.rmdir()                  # empty, checked above
+        stage.rename(out)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return plan.summary()
+
+
+def _write(plan: ImportPlan, stage: Path, say, background_samples: int) -> None:
+    write_easymocap(plan.cameras, stage, units="m")
+    videos, exts = {}, set()
+    for c in plan.cameras:
+        m, off = plan.media[c.name], plan.offsets.get(c.name, 0)
+        if m.kind == "video":
+            (stage / "videos").mkdir(exist_ok=True)
+            dst = stage / "videos" / f"{c.name}{m.paths[0].suffix.lower()}"
+            _place(m.paths[0], dst)
+            videos[c.name] = {"file": f"videos/{dst.name}", "offset": off}
+            continue
+        d = stage / "images" / c.name
+        d.mkdir(parents=True)
+        files = m.paths[off:off + plan.n_frames]
+        ext = files[0].suffix.lower()
+        keep = ext in (".jpg", ".png") and all(p.suffix.lower() == ext for p in files)
+        exts.add(ext if keep else ".png")
+        for k, p in enumerate(files):
+            if keep:
+                _place(p, d / f"{k:06d}{ext}")
+            else:
+                write_image(d / f"{k:06d}.png", read_image(p))
+        say(f"{c.name}: {len(files)} frames from {m.where}")
+    if len(exts) > 1:          # one image_ext for the sequence: re-write the odd cameras as PNG
+        for c in plan.cameras:
+            d = stage / "images" / c.name
+            for p in sorted(d.glob("*.jpg")):
+                write_image(p.with_suffix(".png"), read_image(p))
+                p.unlink()
+        exts = {".png"}
+    (stage / "background").mkdir()
+    sample = np.unique(np.linspace(0, plan.n_frames - 1, min(background_samples, plan.n_frames)).round().astype(int))
+    for c in plan.cameras:
+        b = plan.background[c.name]
+        if b is None:
+            say(f"{c.name}: background from the median of {len(sample)} frames of the take")
+            img = temporal_background(take_frames(plan.media[c.name], plan.offsets.get(c.name, 0), sample))
+        else:
+            img = mean_image(b)
+        write_image(stage / "background" / f"{c.name}.png", img)
+        t = plan.tpose[c.name]
+        if t is not None:
+            (stage / "tpose").mkdir(exist_ok=True)
+            write_image(stage / "tpose" / f"{c.name}.png", mean_image(t))
+    meta = {"format": FORMAT, "version": 1, "fps": plan.fps, "units": "mm", "calibration_units": "m",
+            "cameras": [c.name for c in plan.cameras], "frames": plan.n_frames,
+            "image_ext": exts.pop() if exts else ".jpg",
+            "imported_from": str(plan.src.resolve()), "calibration_from": str(plan.calibration.resolve())}
+    if videos:
+        meta["videos"] = videos
+    (stage / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
