@@ -9,3 +9,5 @@ Modules: ``skeleton`` (25 DOF, limits, batched FK), ``skinning`` (SSD), ``shape`
 Importing is cheap: submodules are imported on use (``from recon import skeleton``); numba
 kernels compile on first call and are cached.
 """
+
+__version__ = "0.2.0"

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import read_easymocap, read_middlebury
+from .calibration import image_sizes, read_easymocap, read_middlebury
 from .camera import Camera
 from .errors import InputError
 from .fileio import read_image
@@ -64,7 +64,7 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
                 units = json.loads((root / "meta.json").read_text()).get("calibration_units", "m")
             except json.JSONDecodeError as e:
                 raise InputError(root / "meta.json", f"not valid JSON ({e})") from None
-        cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=units)
+        cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=units, image_size=image_sizes(root))
         paths = []
         for c in cams:
             p = None

@@ -174,11 +174,14 @@ def _cmd_dofs(a) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="recon", description=__doc__)
+    from recon import __version__
+
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("make-generic", help="make the default generic template from the MakeHuman base mesh")
     s.add_argument("--makehuman", default="../shared/data/makehuman", help="folder with base.obj and the CMU rig")
-    s.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "assets"))
+    s.add_argument("--out", default=str(Path(__file__).resolve().parent / "assets"))
     s.add_argument("--faces", type=int, default=8000, help="target face count after decimation")
     s.set_defaults(func=_cmd_make_generic)
 

@@ -1,6 +1,6 @@
 """Make the default generic template (``assets/``) from the MakeHuman CC0 base mesh.
 
-    recon make-generic --makehuman ../shared/data/makehuman --out assets
+    recon make-generic --makehuman ../shared/data/makehuman --out recon/assets
 
 Steps: take the ``body`` vertex group of ``base.obj`` (no helper geometry, eyes or
 teeth); convert to the world frame (z up, subject facing +y, mm); put the 15 joint
@@ -166,7 +166,7 @@ def make_assets(makehuman: str | Path, out: str | Path, *, target_faces: int = 8
             "generic_vertices": generic.n_vertices, "generic_faces": len(generic.faces)}
 
 
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
+ASSETS = Path(__file__).resolve().parent / "assets"
 
 
 def asset_path(name: str) -> Path:

@@ -169,3 +169,17 @@ def test_a_run_without_ground_truth_finds_its_own_first_pose(stripped, built, sy
     assert auto_err < 30.0, auto_err
     # resumed, it reads its start back instead of searching again
     assert track_main(args + ["-o", str(tmp_path / "auto"), "--resume"]) == 0
+    # outputs users open elsewhere: BVH in metres, TRC joint centres (Y-up, metres)
+    run = tmp_path / "auto"
+    assert track_main(["export", str(run), "--bvh", str(tmp_path / "m.bvh"), "--bvh-units", "m",
+                       "--trc", str(tmp_path / "j.trc")]) == 0
+    from track import bvh
+
+    p_mm, _ = bvh.read(run / "motion.bvh").global_positions(1.0)
+    p_m, _ = bvh.read(tmp_path / "m.bvh").global_positions(1000.0)
+    assert np.abs(p_mm - p_m).max() < 0.01
+    lines = (tmp_path / "j.trc").read_text().splitlines()
+    assert lines[2].split("\t")[2:5] == ["2", "15", "m"] and lines[3].split("\t")[2] == "pelvis"
+    rows = np.array([[float(v) for v in l.split("\t")] for l in lines[5:] if l.strip()])
+    joints = np.array(json.loads((run / "frames" / "000001.json").read_text())["joints"])
+    assert np.allclose(rows[1, 2:].reshape(15, 3) * 1000, joints @ bvh.WORLD_TO_BVH.T, atol=0.01)

@@ -215,8 +215,15 @@ def _segment_channels(s: int) -> list[tuple[str, int | None, float]]:
     return [(b, cols[0], sign), (others[0], None, 1.0), (others[1], None, 1.0)]
 
 
-def write_poses(path: str | Path, skeleton: Skeleton, poses: np.ndarray, *, fps: float) -> None:
-    """Write poses (F, 25) as a BVH (mm, Y-up) of the 10-segment skeleton, atomically."""
+UNIT_SCALE = {"mm": 1.0, "cm": 0.1, "m": 0.001}
+
+
+def write_poses(path: str | Path, skeleton: Skeleton, poses: np.ndarray, *, fps: float, units: str = "mm") -> None:
+    """Write poses (F, 25) as a BVH (Y-up; offsets and root positions in ``units``: mm, the
+    default, cm or m) of the 10-segment skeleton, atomically."""
+    if units not in UNIT_SCALE:
+        raise ValueError(f"units must be one of {sorted(UNIT_SCALE)}, got {units!r}")
+    k = UNIT_SCALE[units]
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] != NDOF:
         raise ValueError(f"poses must be (F, {NDOF}), got {poses.shape}")
@@ -233,7 +240,7 @@ def write_poses(path: str | Path, skeleton: Skeleton, poses: np.ndarray, *, fps:
         off = origins[s] - (origins[seg.parent] if seg.parent >= 0 else origins[s])
         lines.append(f"{ind}{'ROOT' if seg.parent < 0 else 'JOINT'} {seg.name}")
         lines.append(f"{ind}{{")
-        lines.append(f"{ind}\tOFFSET {fmt(WORLD_TO_BVH @ off)}")
+        lines.append(f"{ind}\tOFFSET {fmt(WORLD_TO_BVH @ off * k)}")
         rot = " ".join(f"{b}rotation" for b, _, _ in _segment_channels(s))
         if seg.parent < 0:
             lines.append(f"{ind}\tCHANNELS 6 Xposition Yposition Zposition {rot}")
@@ -245,14 +252,14 @@ def write_poses(path: str | Path, skeleton: Skeleton, poses: np.ndarray, *, fps:
         if not any(cs.parent == s for cs in SEGMENTS):
             lines.append(f"{ind}\tEnd Site")
             lines.append(f"{ind}\t{{")
-            lines.append(f"{ind}\t\tOFFSET {fmt(WORLD_TO_BVH @ (ends[s] - origins[s]))}")
+            lines.append(f"{ind}\t\tOFFSET {fmt(WORLD_TO_BVH @ (ends[s] - origins[s]) * k)}")
             lines.append(f"{ind}\t}}")
         lines.append(f"{ind}}}")
 
     emit(0, 0)
     lines += ["MOTION", f"Frames: {len(poses)}", f"Frame Time: {1.0 / fps:.10f}"]
     order = _dfs_order()
-    root_pos = poses[:, :3] @ WORLD_TO_BVH.T
+    root_pos = poses[:, :3] @ WORLD_TO_BVH.T * k
     for f in range(len(poses)):
         vals = list(root_pos[f])
         for s in order:
@@ -315,3 +322,23 @@ def read_poses(path: str | Path) -> tuple[np.ndarray, Skeleton, float]:
     for name, p in ends.items():
         rest[JOINT_INDEX[name]] = p
     return poses, Skeleton(rest), bvh.fps
+
+
+def write_trc(path: str | Path, joints: np.ndarray, names, *, fps: float, units: str = "m", frames=None) -> None:
+    """Joint centres ``(F, J, 3)`` world mm as an OpenSim / Pose2Sim TRC marker file (Y-up like
+    the BVH, ``units`` m (default), cm or mm), atomically."""
+    from recon.fileio import write_text
+
+    if units not in UNIT_SCALE:
+        raise ValueError(f"units must be one of {sorted(UNIT_SCALE)}, got {units!r}")
+    J = np.asarray(joints, np.float64) @ WORLD_TO_BVH.T * UNIT_SCALE[units]
+    F, n = J.shape[:2]
+    frames = np.arange(F) if frames is None else np.asarray(frames)
+    head = ["PathFileType\t4\t(X/Y/Z)\t" + Path(path).name,
+            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+            f"{fps:.2f}\t{fps:.2f}\t{F}\t{n}\t{units}\t{fps:.2f}\t{int(frames[0]) + 1 if F else 1}\t{F}",
+            "Frame#\tTime\t" + "\t".join(f"{m}\t\t" for m in names).rstrip("\t"),
+            "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(n)), ""]
+    rows = [f"{int(f) + 1}\t{f / fps:.6f}\t" + "\t".join(f"{v:.6f}" for v in J[i].ravel())
+            for i, f in enumerate(frames)]
+    write_text(path, "\n".join(head + rows) + "\n")

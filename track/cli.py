@@ -85,6 +85,44 @@ def _cmd_import(a) -> int:
     return 0
 
 
+def _cmd_export(a) -> int:
+    import numpy as np
+
+    from recon.errors import InputError
+    from recon.skeleton import JOINTS
+    from recon.template import load
+
+    from . import bvh
+    from .records import load_frames
+
+    run_dir = Path(a.run)
+    state = run_dir / "run.json"
+    if not state.is_file():
+        raise InputError(state, "not a track run folder (no run.json)")
+    settings = json.loads(state.read_text())
+    recs = [r for r in load_frames(run_dir) if not r.get("skipped")]
+    if not recs:
+        raise InputError(run_dir, "holds no tracked frame")
+    tpath = a.template or settings.get("template")
+    if not tpath or not Path(tpath).is_file():
+        raise InputError(Path(tpath or run_dir), "the run's template is missing: give --template")
+    if not (a.bvh or a.trc):
+        raise InputError(run_dir, "nothing to export: give --bvh FILE and/or --trc FILE")
+    skel = load(tpath).skeleton
+    from .sequence import open_sequence
+
+    fps = a.fps or open_sequence(settings["sequence"], check_all_frames=False).fps
+    poses = np.array([r["pose"] for r in recs])
+    frames = [r["frame"] for r in recs]
+    if a.bvh:
+        bvh.write_poses(a.bvh, skel, poses, fps=fps, units=a.bvh_units)
+        print(f"wrote {a.bvh} ({len(poses)} frames, {a.bvh_units})")
+    if a.trc:
+        bvh.write_trc(a.trc, skel.joint_centres(poses), JOINTS, fps=fps, units=a.trc_units, frames=frames)
+        print(f"wrote {a.trc} ({len(poses)} frames, {len(JOINTS)} joint centres, {a.trc_units})")
+    return 0
+
+
 def _cmd_retarget(a) -> int:
     import numpy as np
     from tqdm import tqdm
@@ -204,6 +242,9 @@ def _cmd_eval(a) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="track", description=__doc__)
+    from recon import __version__
+
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render a synthetic multi-view sequence with exact ground truth")
@@ -299,6 +340,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cameras", help="comma-separated cameras to import (default all the calibration has)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_import)
+
+    s = sub.add_parser("export", help="a run's motion as BVH (mm, cm or m) and/or TRC joint centres (OpenSim, Pose2Sim)")
+    s.add_argument("run", help="a track run folder")
+    s.add_argument("--bvh", help="BVH file to write")
+    s.add_argument("--bvh-units", choices=["mm", "cm", "m"], default="mm", help="default mm (as run/motion.bvh)")
+    s.add_argument("--trc", help="TRC marker file of the 15 joint centres to write")
+    s.add_argument("--trc-units", choices=["mm", "cm", "m"], default="m", help="default m (as Pose2Sim writes)")
+    s.add_argument("--template", help="default: the run's template")
+    s.add_argument("--fps", type=float, help="default: the sequence's")
+    s.set_defaults(func=_cmd_export)
 
     s = sub.add_parser("retarget", help="retarget a BVH clip onto the 25-DOF skeleton; writes BVH and poses CSV")
     s.add_argument("bvh")
