@@ -183,3 +183,11 @@ def test_a_run_without_ground_truth_finds_its_own_first_pose(stripped, built, sy
     rows = np.array([[float(v) for v in l.split("\t")] for l in lines[5:] if l.strip()])
     joints = np.array(json.loads((run / "frames" / "000001.json").read_text())["joints"])
     assert np.allclose(rows[1, 2:].reshape(15, 3) * 1000, joints @ bvh.WORLD_TO_BVH.T, atol=0.01)
+    # pictures without ground truth: overlays, the silhouette-IoU plot, a video
+    assert track_main(["overlay", str(run), "--frames", "1", "--video", str(tmp_path / "o.mp4")]) == 0
+    shot = cv2.imread(str(run / "overlay" / "overlay_000001.png"))
+    assert shot is not None and shot.shape[0] > 400 and (run / "overlay" / "quality.png").is_file()
+    cap = cv2.VideoCapture(str(tmp_path / "o.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 2
+    cap.release()
+    assert track_main(["overlay", str(run), "--frames", "3"]) == 2        # frame 3 was not tracked

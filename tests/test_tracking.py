@@ -330,7 +330,8 @@ def test_a_corrupt_frame_is_skipped_with_a_warning(synth_seq, built, tmp_path):
 
 
 def test_a_skipped_frame_is_counted_and_retried_by_resume(synth_seq, built, tmp_path):
-    from track.run import run
+    from recon.errors import InputError
+    from track.run import initial_pose, run
 
     root, _ = synth_seq
     template, tpath = built
@@ -343,7 +344,13 @@ def test_a_skipped_frame_is_counted_and_retried_by_resume(synth_seq, built, tmp_
     with pytest.warns(UserWarning, match="frame 1 skipped"):
         s = run(open_sequence(seq_dir), template, tmp_path / "o", **kw)
     assert s["frames_skipped"] == 1 and s["frames_tracked"] == 2
+    from track import posefile
     from track.cli import main as track_main
+
+    fr, P = posefile.read_poses(tmp_path / "o" / "poses.csv")          # the skipped frame has no estimate
+    assert list(fr) == [0, 1, 2] and np.isnan(P[1]).all() and np.isfinite(P[[0, 2]]).all()
+    with pytest.raises(InputError, match="frame 1 has no estimate"):
+        initial_pose(open_sequence(seq_dir), template, str(tmp_path / "o" / "poses.csv"), 1)
 
     (tmp_path / "o" / "frames" / "000002.json").rename(tmp_path / "frame2.json")      # as if the run had stopped
     assert track_main(["eval", str(tmp_path / "o"), "--gt", str(seq_dir), "--frames", "0"]) == 0
@@ -356,6 +363,8 @@ def test_a_skipped_frame_is_counted_and_retried_by_resume(synth_seq, built, tmp_
     assert s["frames_skipped"] == 0 and s["frames_tracked"] == 1              # only frame 1 was tracked again
     rec = json.loads((tmp_path / "o" / "frames" / "000001.json").read_text())
     assert "skipped" not in rec and len(rec["layers"]) == 2
+    fr, P = posefile.read_poses(tmp_path / "o" / "poses.csv")
+    assert list(fr) == [0, 1, 2] and np.allclose(P[1], rec["pose"])
 
 
 def test_start_frame_begins_from_its_own_ground_truth(synth_seq, built):
@@ -485,3 +494,23 @@ def test_stage_clock_counts_nested_stages_once():
     s = clock.take()
     assert 0.025 <= s["inner"] < 0.06 and 0.015 <= s["outer"] < 0.04
     assert clock.take() == {}
+
+
+def test_appended_outputs_equal_the_rewrite_from_the_records(built, tmp_path):
+    from track import posefile
+    from track.records import write_record
+    from track.run import append_outputs, write_outputs
+
+    template, _ = built
+    rest = template.skeleton.rest_pose()
+    for f in range(5):
+        pose = rest + 0.01 * f
+        rec = ({"frame": f, "skipped": "bad image", "pose": pose.tolist()} if f == 2 else
+               {"frame": f, "pose": pose.tolist(), "layers": [], "seconds": 1.0})
+        write_record(tmp_path, rec)
+        append_outputs(tmp_path, template, rec)
+    appended = {n: (tmp_path / n).read_text() for n in ("poses.csv", "joints.csv")}
+    write_outputs(tmp_path, template, 30.0)
+    assert appended == {n: (tmp_path / n).read_text() for n in appended}
+    fr, J = posefile.read_joints(tmp_path / "joints.csv")
+    assert list(fr) == list(range(5)) and np.isnan(J[2]).all() and np.isfinite(J[[0, 1, 3, 4]]).all()

@@ -8,4 +8,6 @@ Modules: ``sequence``, ``importer`` (`track import`), ``user_capture`` (a synthe
 Importing is cheap: submodules are imported on use. ``track`` imports from ``recon``, never the reverse.
 """
 
-from recon import __version__  # noqa: E402,F401  (one version for the package)
+from recon import __version__  # noqa: E402  (one version for the package)
+
+__all__ = ["__version__"]

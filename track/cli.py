@@ -85,6 +85,27 @@ def _cmd_import(a) -> int:
     return 0
 
 
+def _cmd_overlay(a) -> int:
+    from recon.errors import InputError
+    from recon.template import load
+
+    from .evaluate import overlays
+    from .sequence import open_sequence
+
+    state = Path(a.run) / "run.json"
+    if not state.is_file():
+        raise InputError(state, "not a track run folder (no run.json)")
+    try:
+        frames = [int(x) for x in a.frames.split(",")] if a.frames else None
+    except ValueError:
+        raise InputError(Path(a.run), f"--frames must be comma-separated frame numbers, got {a.frames!r}") from None
+    seq = open_sequence(a.sequence or json.loads(state.read_text())["sequence"], check_all_frames=False)
+    res = overlays(a.run, seq, template=load(a.template) if a.template else None, frames=frames, dest=a.dest,
+                   video=a.video)
+    print(json.dumps(res, indent=1))
+    return 0
+
+
 def _cmd_export(a) -> int:
     import numpy as np
 
@@ -340,6 +361,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cameras", help="comma-separated cameras to import (default all the calibration has)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_import)
+
+    s = sub.add_parser("overlay", help="pictures of a run without ground truth: overlays, silhouette IoU, a video")
+    s.add_argument("run", help="a track run folder")
+    s.add_argument("--frames", help="comma-separated frames to draw (default first, middle, last)")
+    s.add_argument("--video", help="also write an MP4 of every tracked frame's overlay")
+    s.add_argument("--sequence", help="default: the run's sequence")
+    s.add_argument("--template", help="default: the run's template")
+    s.add_argument("--dest", help="default RUN/overlay")
+    s.set_defaults(func=_cmd_overlay)
 
     s = sub.add_parser("export", help="a run's motion as BVH (mm, cm or m) and/or TRC joint centres (OpenSim, Pose2Sim)")
     s.add_argument("run", help="a track run folder")

@@ -122,3 +122,83 @@ def _plot(path: Path, frames, err, summary) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp)
     plt.close(fig)
+
+
+def overlays(out: str | Path, seq: Sequence, *, template: Template | None = None, frames: list[int] | None = None,
+             dest: str | Path | None = None, video: str | Path | None = None, progress=None) -> dict:
+    """Pictures of a run that need no ground truth: ``overlay_<frame>.png`` (the tracked template
+    and skeleton over every view) for ``frames`` (default: first, middle, last), ``quality.png``
+    (each view's silhouette IoU against frame), and with ``video`` an MP4 of every tracked frame's
+    overlay."""
+    import cv2
+
+    out = Path(out)
+    dest = Path(dest) if dest else out / "overlay"
+    recs = [r for r in load_frames(out) if not r.get("skipped")]
+    if not recs:
+        raise InputError(out / "frames", "no tracked frames (run track run first)")
+    run_info = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else {}
+    if template is None:
+        tp = run_info.get("template")
+        if not tp or not Path(tp).is_file():
+            raise InputError(out / "run.json", "does not name an existing template; pass --template")
+        template = load(tp)
+    used = run_info.get("cameras", seq.camera_names)
+    pose_of = {int(r["frame"]): np.array(r["pose"]) for r in recs}
+    fr = sorted(pose_of)
+    if max(fr) >= seq.n_frames:
+        raise InputError(out, f"tracked frame {max(fr)} is beyond the sequence's {seq.n_frames} frames")
+    unknown = [f for f in (frames or []) if f not in pose_of]
+    if unknown:
+        raise InputError(out, f"frame(s) {unknown} were not tracked in this run")
+    pick = frames if frames else sorted({fr[0], fr[len(fr) // 2], fr[-1]})
+    written = []
+    for f in pick:
+        p = dest / f"overlay_{f:06d}.png"
+        write_image(p, overlay(seq, template, pose_of[f], f, used))
+        written.append(str(p))
+    q = [(r["frame"], r["silhouette_iou"]) for r in recs if r.get("silhouette_iou")]
+    if q:
+        _quality_plot(dest / "quality.png", q, used)
+    if video:
+        from recon.fileio import atomic_path
+
+        first = overlay(seq, template, pose_of[fr[0]], fr[0], used)
+        with atomic_path(video, suffix=".mp4") as tmp:
+            w = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(seq.fps), (first.shape[1], first.shape[0]))
+            if not w.isOpened():
+                raise InputError(Path(video), "OpenCV cannot write an MP4 here")
+            for k, f in enumerate(fr):
+                img = first if k == 0 else overlay(seq, template, pose_of[f], f, used)
+                w.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                if progress:
+                    progress(k + 1, len(fr))
+            w.release()
+    return {"pictures": written, "quality": str(dest / "quality.png") if q else None,
+            "video": str(video) if video else None,
+            "silhouette_iou_median": ({c: float(np.median([v[i] for _, v in q])) for i, c in enumerate(used)} if q else None)}
+
+
+def _quality_plot(path: Path, q, cams) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f = [a for a, _ in q]
+    v = np.array([b for _, b in q])
+    fig, ax = plt.subplots(figsize=(8, 3), dpi=100)
+    for i, c in enumerate(cams[:v.shape[1]]):
+        ax.plot(f, v[:, i], label=c)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("silhouette IoU")
+    ax.set_ylim(0, 1)
+    ax.legend(loc="lower right", fontsize=7, ncol=len(cams))
+    ax.set_title("tracked template against background subtraction, per view")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    from recon.fileio import write_bytes
+
+    write_bytes(path, buf.getvalue())

@@ -18,12 +18,29 @@ POSE_COLUMNS = ("frame",) + DOF_NAMES
 JOINT_COLUMNS = ("frame",) + tuple(f"{j}_{a}" for j in JOINTS for a in "xyz")
 
 
+def _row(f, row, fmt) -> str:
+    return f"{int(f)}," + ",".join(fmt % v for v in row) + "\n"
+
+
 def _write(path, columns, frames, values, fmt):
     buf = io.StringIO()
     buf.write(",".join(columns) + "\n")
     for f, row in zip(frames, values):
-        buf.write(f"{int(f)}," + ",".join(fmt % v for v in row) + "\n")
+        buf.write(_row(f, row, fmt))
     write_text(path, buf.getvalue())
+
+
+def append_rows(path, kind: str, frames, values) -> None:
+    """Append rows to a ``kind`` ("poses" or "joints") table, its header first when the file is
+    new or empty; a frame with no estimate (skipped) is a row of ``nan``."""
+    columns, fmt = (POSE_COLUMNS, "%.12g") if kind == "poses" else (JOINT_COLUMNS, "%.4f")
+    values = np.asarray(values, np.float64).reshape(len(frames), len(columns) - 1)
+    path = Path(path)
+    new = not path.is_file() or path.stat().st_size == 0
+    with open(path, "a") as fh:
+        if new:
+            fh.write(",".join(columns) + "\n")
+        fh.write("".join(_row(f, r, fmt) for f, r in zip(frames, values)))
 
 
 def _read(path, columns) -> tuple[np.ndarray, np.ndarray]:

@@ -5,9 +5,11 @@ Outputs in ``<out>/``:
 * ``frames/000000.json`` — one file per finished frame: pose, joint centres, per-layer diagnostics,
   seconds, and ``skipped`` with the reason when the frame could not be read (written atomically;
   their presence is the resume state);
-* ``poses.csv``, ``poses.json``, ``joints.csv`` (mm), ``motion.bvh``, ``diagnostics.json`` —
-  rewritten (atomically) from the frame files every 30 s and at the end (also when stopped), each complete (a long
-  run no longer rewrites them after every frame);
+* ``poses.csv`` and ``joints.csv`` (mm) — a row appended as each frame finishes (a skipped
+  frame is a row of ``nan``), so a long take costs the same output work per frame at frame 10,000
+  as at frame 1; ``poses.json``, ``motion.bvh`` (mm), ``diagnostics.json`` — written at the end
+  (also when stopped); all of them rewritten whole from the frame files at the start of a resumed
+  run and at the end;
 * ``run.json`` — the settings; ``--resume`` refuses a folder whose settings differ.
 
 Frame ``k``'s randomness comes from ``numpy.random.default_rng([seed, k])`` and its temporal
@@ -55,11 +57,12 @@ def initial_pose(seq: Sequence, template: Template, init: str | None, start: int
         if len(poses) == 0:
             raise InputError(init, "no poses")
         rows = np.flatnonzero(np.asarray(frames) == start)
-        if len(rows):
-            return poses[rows[0]]
-        if len(poses) > 1:
+        if not len(rows) and len(poses) > 1:
             raise InputError(init, f"has no row for frame {start}, where tracking starts")
-        return poses[0]
+        pose = poses[rows[0]] if len(rows) else poses[0]
+        if not np.all(np.isfinite(pose)):
+            raise InputError(init, f"its row for frame {start} has no estimate (nan: a skipped frame)")
+        return pose
     if seq.gt_joints is not None and start < len(seq.gt_joints):
         p, _ = fit_poses(template.skeleton, seq.gt_joints[start:start + 1])
         return p[0]
@@ -118,7 +121,6 @@ def settings_digest(d: dict) -> str:
     return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-OUTPUT_EVERY_S = 30.0   # poses.csv etc. are rewritten from the records at most this often, and at the end
 
 
 def ground_truth_poses(seq: Sequence, template: Template, frames: range | None = None) -> dict[int, np.ndarray] | None:
@@ -205,8 +207,11 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     last, velocity, previous = None, None, None
     done, failures = 0, 0
     bar = tqdm(list(frames), desc="track", unit="frame", disable=not progress)
-    t_run = t_written = time.perf_counter()
+    t_run = time.perf_counter()
     pending_output = 0.0
+    recorded = [int(p.stem) for p in (out / "frames").glob("[0-9]" * 6 + ".json")] if (out / "frames").is_dir() else []
+    newest = max(recorded, default=-1)
+    write_outputs(out, template, seq.fps)     # a resumed run's outputs made whole, then appended to
     try:   # the outputs follow the records however the loop ends (Ctrl-C, SIGTERM, a bad record)
         for f in bar:
             path = record_path(out, f)
@@ -223,7 +228,11 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 images = np.stack([seq.image(i, f) for i in cam_idx])
             except InputError as e:  # one unreadable frame: say so, mark it, keep the last pose, go on
                 warnings.warn(f"frame {f} skipped: {e}")
-                write_record(out, {"frame": f, "skipped": str(e), "pose": pose.tolist()})
+                rec = {"frame": f, "skipped": str(e), "pose": pose.tolist()}
+                write_record(out, rec)
+                if f > newest:
+                    append_outputs(out, template, rec)
+                    newest = f
                 last, velocity, previous = None, None, None
                 continue
             predicted = pose.copy()
@@ -243,9 +252,9 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             t1 = time.perf_counter()
             write_record(out, rec, res.particles)
             done += 1
-            if time.perf_counter() - t_written > OUTPUT_EVERY_S:   # the records are the state; outputs now and then
-                write_outputs(out, template, seq.fps)
-                t_written = time.perf_counter()
+            if f > newest:      # in order: appended (a retried frame among done ones waits for the end)
+                append_outputs(out, template, rec)
+                newest = f
             pending_output = time.perf_counter() - t1
             bar.set_postfix(s_per_frame=f"{rec['seconds']:.1f}")
     finally:
@@ -271,18 +280,36 @@ def stage_profile(out: str | Path) -> dict:
 
 
 def write_outputs(out: Path, template: Template, fps: float) -> None:
+    """Every output rewritten from the records (at the start of a resumed run and at the end):
+    a skipped frame is a row of nan in poses.csv and joints.csv and repeats the last pose in the
+    BVH (which cannot hold a gap)."""
     recs = load_frames(out)
     if not recs:
         return
     frames = [r["frame"] for r in recs]
     poses = np.array([r["pose"] for r in recs])
+    skipped = np.array([bool(r.get("skipped")) for r in recs])
     joints = template.skeleton.joint_centres(poses)
-    posefile.write_poses(out / "poses.csv", frames, poses)
-    posefile.write_joints(out / "joints.csv", frames, joints)
+    posefile.write_poses(out / "poses.csv", frames, np.where(skipped[:, None], np.nan, poses))
+    posefile.write_joints(out / "joints.csv", frames, np.where(skipped[:, None, None], np.nan, joints))
     write_text(out / "poses.json", json.dumps({"dof_names": DOF_NAMES, "joint_names": JOINTS, "frames": [
-        {"frame": r["frame"], "pose": r["pose"], "skipped": r.get("skipped")} for r in recs]}, indent=0))
+        {"frame": r["frame"], "pose": None if r.get("skipped") else r["pose"], "skipped": r.get("skipped")}
+        for r in recs]}, indent=0))
     write_text(out / "diagnostics.json", json.dumps([{"frame": r["frame"], "seconds": r.get("seconds"),
                                                       "skipped": r.get("skipped"), "layers": r.get("layers", []),
                                                       "silhouette_iou": r.get("silhouette_iou")}
                                                      for r in recs], indent=0))
     bvh.write_poses(out / "motion.bvh", template.skeleton, poses, fps=fps)
+
+
+def append_outputs(out: Path, template: Template, rec: dict) -> None:
+    """One finished (or skipped) frame appended to poses.csv and joints.csv: O(1) a frame
+    however long the take; the JSON and BVH outputs are written at the end."""
+    f = [rec["frame"]]
+    if rec.get("skipped"):
+        posefile.append_rows(out / "poses.csv", "poses", f, np.full((1, len(DOF_NAMES)), np.nan))
+        posefile.append_rows(out / "joints.csv", "joints", f, np.full((1, len(JOINTS) * 3), np.nan))
+        return
+    pose = np.asarray(rec["pose"])[None]
+    posefile.append_rows(out / "poses.csv", "poses", f, pose)
+    posefile.append_rows(out / "joints.csv", "joints", f, template.skeleton.joint_centres(pose))
