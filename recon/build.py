@@ -89,9 +89,10 @@ def contact_sheet(cap: Capture, vertices: np.ndarray, template: Template, *, sca
 
 def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo: bool = True,
           photo_threshold: float = 8.0, generic: Template | None = None, nonrigid: bool = True,
-          texture_size: int = 1024, quiet: bool = False) -> dict:
+          texture_size: int = 1024, quiet: bool = False, frame: int | None = None) -> dict:
     """Run the whole of stage one; returns the build report (also written as <stem>_build.json).
     ``texture_size`` > 0 also makes a UV atlas and bakes a texture of that size (``recon.texture``).
+    ``frame``: build from that frame of a sequence instead of its T-pose capture.
 
     Every setting and the capture are checked before anything is written; the outputs are
     written into a hidden staging folder beside ``out`` and moved into place at the end, the
@@ -105,11 +106,12 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
     if not (np.isfinite(voxel_mm) and 1.0 <= voxel_mm <= 100.0):
         raise InputError(out, f"voxel size must be 1 to 100 mm, got {voxel_mm}")
     _say(f"[1/5] reading the capture {capture}", quiet)
-    cap = load_capture(capture)
+    cap = load_capture(capture, frame=frame)
     stage = _staging(out)   # the outputs are written here and moved into place at the very end
     try:
         report = _build(cap, capture, out, stage, voxel_mm=voxel_mm, photo=photo, photo_threshold=photo_threshold,
-                        generic=generic, nonrigid=nonrigid, texture_size=texture_size, quiet=quiet, t_start=t_start)
+                        generic=generic, nonrigid=nonrigid, texture_size=texture_size, quiet=quiet, t_start=t_start,
+                        frame=frame)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
@@ -154,7 +156,7 @@ def _publish(stage: Path, out: Path) -> None:
 
 
 def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_threshold, generic, nonrigid, texture_size,
-           quiet, t_start) -> dict:
+           quiet, t_start, frame=None) -> dict:
     from .generic import default_template
 
     stem = stage / out.stem
@@ -172,7 +174,7 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
     _say("[3/5] registering the generic template (scale, rigid ICP, articulated ICP, non-rigid)", quiet)
     t0 = time.perf_counter()
     reg = register(generic or default_template(), mesh, hull_inside(hull), nonrigid=nonrigid,
-                   cameras=cap.cameras, masks=cap.masks,
+                   cameras=cap.cameras, masks=cap.masks, any_pose=frame is not None,
                    progress=lambda d: _say(f"  {d['step']}: template-to-hull {d['template_to_hull_mean_mm']:.1f} mm, "
                                            f"hull-to-template {d['hull_to_template_mean_mm']:.1f} mm", quiet))
     t_reg = time.perf_counter() - t0

@@ -49,9 +49,42 @@ def _find_image(folder: Path, stem: str) -> Path | None:
     return None
 
 
+def sequence_frame(root: Path, name: str, frame: int) -> tuple[np.ndarray, Path]:
+    """(RGB image, where) of frame ``frame`` of camera ``name`` in a sequence folder:
+    ``images/<cam>/NNNNNN.<ext>`` or the camera's video (``meta.json`` "videos", with its offset,
+    else ``videos/<cam>.mp4``)."""
+    import cv2
+
+    for ext in (".jpg", ".jpeg", ".png"):
+        p = root / "images" / name / f"{frame:06d}{ext}"
+        if p.is_file():
+            return read_image(p), p
+    meta = {}
+    if (root / "meta.json").is_file():
+        try:
+            meta = json.loads((root / "meta.json").read_text())
+        except json.JSONDecodeError as e:
+            raise InputError(root / "meta.json", f"not valid JSON ({e})") from None
+    v = (meta.get("videos") or {}).get(name)
+    video, offset = (root / v["file"], int(v.get("offset", 0))) if isinstance(v, dict) else (root / "videos" / f"{name}.mp4", 0)
+    if not video.is_file():
+        raise InputError(root / "images" / name, f"camera {name!r} has no frame {frame} (no image, no video)")
+    cap = cv2.VideoCapture(str(video))
+    try:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, frame + offset)
+        ok, bgr = cap.read()
+    finally:
+        cap.release()
+    if not ok:
+        raise InputError(video, f"cannot decode frame {frame + offset}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), video
+
+
 def load_capture(path: str | Path, *, threshold: float | None = None, bg_threshold: float = 14.0,
-                 views: list[str] | None = None) -> Capture:
-    """Read a capture folder (see the module docstring); InputError naming the file on any problem."""
+                 views: list[str] | None = None, frame: int | None = None) -> Capture:
+    """Read a capture folder (see the module docstring); InputError naming the file on any problem.
+    ``frame``: the subject's images are that frame of a sequence (``images/<cam>/`` or its
+    videos) instead of its T-pose capture, for takes without one."""
     root = Path(path)
     if not root.is_dir():
         raise InputError(root, "capture folder does not exist")
@@ -66,7 +99,7 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
                 raise InputError(root / "meta.json", f"not valid JSON ({e})") from None
         cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=units, image_size=image_sizes(root))
         paths = []
-        for c in cams:
+        for c in cams if frame is None else []:
             p = None
             for folder in (root / "tpose", root / "images", root):
                 p = _find_image(folder, c.name)
@@ -79,6 +112,11 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
         bgs = [root / "background" / f"{c.name}.png" for c in cams]
         if all(b.is_file() for b in bgs):
             backgrounds = [read_image(b) for b in bgs]
+        if frame is not None:
+            if frame < 0:
+                raise InputError(root, f"--frame must be >= 0, got {frame}")
+            frames = [sequence_frame(root, c.name, frame) for c in cams]
+            paths = [p for _, p in frames]
     elif pars:
         cams = read_middlebury(pars[0])
         paths = [pars[0].parent / f"{c.name}.png" for c in cams]
@@ -96,9 +134,13 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
         cams, paths = [cams[i] for i in sel], [paths[i] for i in sel]
         if backgrounds is not None:
             backgrounds = [backgrounds[i] for i in sel]
+        if frame is not None:
+            frames = [frames[i] for i in sel]
+    if frame is not None and not (root / "intri.yml").is_file():
+        raise InputError(root, "--frame needs a sequence folder (intri.yml/extri.yml and images/ or videos/)")
     images = []
-    for c, p in zip(cams, paths):
-        img = read_image(p)
+    for k, (c, p) in enumerate(zip(cams, paths)):
+        img = frames[k][0] if frame is not None else read_image(p)
         if img.shape[:2] != (c.height, c.width):
             raise InputError(p, f"image is {img.shape[1]}x{img.shape[0]} but the calibration of {c.name!r} "
                                 f"says {c.width}x{c.height}")

@@ -70,7 +70,7 @@ def _cmd_build(a) -> int:
     from .build import build
 
     report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
-                   nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet)
+                   nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet, frame=a.frame)
     print(json.dumps({"template": report["template"], "seconds": report["seconds"]["total"],
                       "registration": report["registration"][-1],
                       "template_silhouette_iou": report["template_silhouette_iou"]}, indent=1))
@@ -211,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="RMS deviation of a voxel's chromaticity across views (0-255 scale) that carves it")
     s.add_argument("--no-photo", action="store_true", help="silhouettes only (no photo-consistency)")
     s.add_argument("--no-nonrigid", action="store_true", help="skip the non-rigid refinement")
+    s.add_argument("--frame", type=int, help="build from this frame of the sequence (a take without a T-pose capture)")
     s.add_argument("--texture-size", type=int, default=1024,
                    help="texture image size in texels, 256 to 4096 (a square; 0: vertex colours only). Default 1024")
     s.add_argument("--quiet", action="store_true")

@@ -70,13 +70,35 @@ def _lab(rgb: np.ndarray) -> np.ndarray:
     return rgb_to_lab(np.asarray(rgb, np.float32).reshape(-1, 3))
 
 
+def _reference_colours(ref_mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """The reference's interpolated vertex colour (N, 3) at the closest surface point of each point:
+    trimesh's exact closest point, or, when points lie so far from the reference that trimesh's
+    candidate search runs out of memory (a template that does not fit), the nearest of 400,000
+    surface samples (about 2 mm apart on a body)."""
+    cols = ref_mesh.visual.vertex_colors[:, :3].astype(float)
+    try:
+        closest, _, tri = trimesh.proximity.closest_point(ref_mesh, points)
+    except MemoryError:
+        from scipy.spatial import cKDTree
+
+        rng = np.random.default_rng(0)
+        tri = rng.choice(len(ref_mesh.faces), 400_000, p=ref_mesh.area_faces / ref_mesh.area)
+        r = rng.random((len(tri), 2))
+        flip = r.sum(1) > 1
+        r[flip] = 1 - r[flip]
+        bary = np.c_[1 - r.sum(1), r]
+        samples = np.einsum("nk,nkc->nc", bary, ref_mesh.triangles[tri])
+        _, nn = cKDTree(samples).query(points)
+        return np.einsum("vk,vkc->vc", bary[nn], cols[ref_mesh.faces[tri[nn]]])
+    bary = trimesh.triangles.points_to_barycentric(ref_mesh.triangles[tri], closest)
+    return np.einsum("vk,vkc->vc", np.clip(bary, 0, 1), cols[ref_mesh.faces[tri]])
+
+
 def colour_error(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray | None = None) -> dict:
     """Mean CIELab Delta E between vertex colours and the reference's at the closest points."""
     V = np.asarray(vertices, np.float64)
     sel = np.ones(len(V), bool) if seen is None else np.asarray(seen, bool)
-    closest, dist, tri = trimesh.proximity.closest_point(ref_mesh, V[sel])
-    bary = trimesh.triangles.points_to_barycentric(ref_mesh.triangles[tri], closest)
-    ref_rgb = np.einsum("vk,vkc->vc", np.clip(bary, 0, 1), ref_mesh.visual.vertex_colors[ref_mesh.faces[tri], :3].astype(float))
+    ref_rgb = _reference_colours(ref_mesh, V[sel])
     ours = np.asarray(colors, float)[sel]
     raw = np.linalg.norm(_lab(ours) - _lab(ref_rgb), axis=1)
     gain = (ours * ref_rgb).sum(0) / np.maximum((ours * ours).sum(0), 1e-9)   # least-squares gain per channel

@@ -260,9 +260,37 @@ def arms_down(template: Template, deg: float) -> np.ndarray:
     return p
 
 
+def limb_grids() -> dict:
+    """{DOF columns of a limb: (n, k) values to try}: arms by abduction (hanging to half raised),
+    flexion (forward, none, backward), twist and elbow; legs by hip flexion and knee."""
+    d = np.radians
+    out = {}
+    for side, sgn in (("l", -1.0), ("r", 1.0)):
+        cols = np.array([DOF_INDEX[f"{side}_shoulder_ry"], DOF_INDEX[f"{side}_shoulder_rz"],
+                         DOF_INDEX[f"{side}_shoulder_rx"], DOF_INDEX[f"{side}_elbow"]])
+        g = [(sgn * d(ab), -sgn * d(fl), d(tw), d(el)) for ab in (85, 65, 40) for fl in (-35, 0, 35)
+             for tw in (-50, 0, 50) for el in (0, 45, 90)]
+        out[tuple(cols)] = np.array(g)
+    for side in ("l", "r"):
+        cols = np.array([DOF_INDEX[f"{side}_hip_rx"], DOF_INDEX[f"{side}_knee"]])
+        out[tuple(cols)] = np.array([(d(h), d(k)) for h in (-30, 0, 30, 60, 90) for k in (0, 35, 70, 105)])
+    return out
+
+
+def limb_search(pose: np.ndarray, score) -> np.ndarray:
+    """Each limb in turn (``limb_grids``) tried at its grid's configurations with the rest of the
+    body held; the lowest ``score(poses (n, 25)) -> (n,)`` kept (the pose as it is among them)."""
+    pose = np.asarray(pose, np.float64).copy()
+    for limb, grid in limb_grids().items():
+        trial = np.repeat(pose[None], len(grid) + 1, axis=0)
+        trial[1:, list(limb)] = grid
+        pose = trial[int(np.argmin(score(trial)))]
+    return pose
+
+
 def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
              outward_weight: float | None = None, cameras=None, masks=None, progress=None,
-             seed: int = 0, shape: bool = True) -> Registration:
+             seed: int = 0, shape: bool = True, any_pose: bool = False) -> Registration:
     """All steps to the hull's surface mesh (trimesh); ``inside_fn(points) -> bool`` tells
     whether points lie inside the hull.
 
@@ -273,7 +301,9 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     non-rigid step (``nonrigid``) moves the outline onto every silhouette, inside the hull
     (``recon.silhouette_fit``). Without them, only the hull is used: proportions from three
     measures, and a hull-driven non-rigid step when the hull is within 1.3 times the template's
-    volume (eight views, not four); ``outward_weight=None`` means 0.3."""
+    volume (eight views, not four); ``outward_weight=None`` means 0.3. ``any_pose`` (a frame of a
+    take rather than a T- or A-pose capture, with silhouettes): before the silhouette fit, each limb
+    is searched in a grid of configurations (``limb_search``) by silhouette IoU."""
     from .quality import silhouette_ious
 
     hull_pts = np.array(hull_mesh.vertices, dtype=np.float64)
@@ -305,6 +335,14 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     say(dists[-1])
     if silhouettes:
         prior[:6] = pose[:6]
+        if any_pose:
+            from .quality import silhouette_ious
+
+            pose = limb_search(pose, lambda P: -np.array([np.mean(list(silhouette_ious(
+                t.posed_vertices(p)[0], t.faces, cameras, masks).values())) for p in P]))
+            prior[6:] = pose[6:]
+            dists.append({"step": "limb search", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+            say(dists[-1])
         pose, q = fit_pose_and_shape(t, pose, cameras, masks, shape=shape, prior_pose=prior, seed=seed)
         if shape:
             t = apply_shape(t, q)

@@ -191,3 +191,20 @@ def test_a_run_without_ground_truth_finds_its_own_first_pose(stripped, built, sy
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 2
     cap.release()
     assert track_main(["overlay", str(run), "--frames", "3"]) == 2        # frame 3 was not tracked
+
+
+def test_a_capture_from_a_frame_of_the_take(synth_seq, tmp_path):
+    from recon.capture import load_capture
+
+    root, _ = synth_seq
+    ref = open_sequence(root)
+    cap = load_capture(root, frame=2)
+    assert all(np.array_equal(a, b) for a, b in zip(cap.images, ref.frame(2), strict=True))
+    assert all(m.mean() > 0.005 for m in cap.masks)             # the subject found against the background
+    with pytest.raises(InputError, match="no frame 99"):
+        load_capture(root, frame=99)
+    src = strip_sequence(root, tmp_path / "v", videos=True)
+    write_import(plan_import(src, offsets="cam3=1"), tmp_path / "seq")
+    vid = load_capture(tmp_path / "seq", frame=1)                 # from the videos, with the offset
+    d = lambda a, b: float(np.abs(a.astype(float) - b).mean())
+    assert d(vid.images[2], ref.image("cam3", 2)) < 0.7 * d(vid.images[2], ref.image("cam3", 1))

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from recon.register import _rigid_init, articulated_icp, arms_down
+from recon.register import _rigid_init, articulated_icp, arms_down, limb_search
 from recon.silhouette import subtract_background
 from recon.silhouette_fit import fit_pose_and_shape
 from recon.skeleton import DOF_INDEX, NDOF
@@ -95,11 +95,7 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
             return np.asarray(energy(poses), float)
         return -np.array([np.mean(_ious(template, q, cameras, masks)) for q in poses])
 
-    pose = pick["pose"].copy()
-    for limb, grid in limb_grids().items():
-        trial = np.repeat(pose[None], len(grid) + 1, axis=0)
-        trial[1:, list(limb)] = grid
-        pose = trial[int(np.argmin(score(trial)))]
+    pose = limb_search(pick["pose"], score)
     prior = np.zeros(NDOF)
     prior[:] = pose
     pose, _ = fit_pose_and_shape(template, pose, cameras, masks, shape=False, prior_pose=prior, seed=seed, rounds=4)
@@ -108,20 +104,3 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
     record = {"method": "silhouettes", "iou": round(iou, 4), "picked": {k: v for k, v in pick.items() if k != "pose"},
               "candidates": [{k: v for k, v in c.items() if k != "pose"} for c in tried]}
     return pose, record
-
-
-def limb_grids() -> dict:
-    """{DOF columns of a limb: (n, k) values to try}: arms by abduction (hanging to half raised),
-    flexion (forward, none, backward), twist and elbow; legs by hip flexion and knee."""
-    d = np.radians
-    out = {}
-    for side, sgn in (("l", -1.0), ("r", 1.0)):
-        cols = np.array([DOF_INDEX[f"{side}_shoulder_ry"], DOF_INDEX[f"{side}_shoulder_rz"],
-                         DOF_INDEX[f"{side}_shoulder_rx"], DOF_INDEX[f"{side}_elbow"]])
-        g = [(sgn * d(ab), -sgn * d(fl), d(tw), d(el)) for ab in (85, 65, 40) for fl in (-35, 0, 35)
-             for tw in (-50, 0, 50) for el in (0, 45, 90)]
-        out[tuple(cols)] = np.array(g)
-    for side in ("l", "r"):
-        cols = np.array([DOF_INDEX[f"{side}_hip_rx"], DOF_INDEX[f"{side}_knee"]])
-        out[tuple(cols)] = np.array([(d(h), d(k)) for h in (-30, 0, 30, 60, 90) for k in (0, 35, 70, 105)])
-    return out
