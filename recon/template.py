@@ -210,9 +210,12 @@ def _png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def export_glb(template: Template, path: str | Path) -> None:
+def export_glb(template: Template, path: str | Path, *, poses: np.ndarray | None = None, fps: float = 30.0) -> None:
     """Binary glTF 2.0 with the skin: 10 joints, weights, inverse bind matrices (opens in Blender);
-    with the texture as its base colour when the template has one, else vertex colours."""
+    with the texture as its base colour when the template has one, else vertex colours. With
+    ``poses (F, 25)``: an animation ("motion", ``fps`` frames a second) that moves the skeleton's
+    nodes through them (each segment's rotation, the root's translation), so the subject plays the
+    tracked motion."""
     tex = template.texture
     if tex is not None:
         vi, ui, tri = split_corners(template)
@@ -278,6 +281,9 @@ def export_glb(template: Template, path: str | Path) -> None:
         material = {"name": "texture", "pbrMetallicRoughness": {
             "baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0}}
 
+    animations = []
+    if poses is not None:
+        animations = [_animation(template, np.asarray(poses, np.float64), fps, add, FLOAT)]
     nodes = []
     for s, seg in enumerate(SEGMENTS):
         t = origins[s] - (origins[seg.parent] if seg.parent >= 0 else 0.0)
@@ -299,6 +305,7 @@ def export_glb(template: Template, path: str | Path) -> None:
         **extra,
         "skins": [{"name": "skeleton", "joints": list(range(len(SEGMENTS))), "skeleton": 0,
                    "inverseBindMatrices": a_ibm}],
+        **({"animations": animations} if animations else {}),
         "accessors": accessors,
         "bufferViews": views,
         "buffers": [{"byteLength": sum(len(b) for b in blobs)}],
@@ -311,6 +318,32 @@ def export_glb(template: Template, path: str | Path) -> None:
     out += struct.pack("<II", len(js), 0x4E4F534A) + js
     out += struct.pack("<II", len(binary), 0x004E4942) + binary
     write_bytes(path, out)
+
+
+def _animation(template: Template, poses: np.ndarray, fps: float, add, FLOAT: int) -> dict:
+    """The glTF animation of ``poses``: per segment node a rotation (its local rotation, in glTF's
+    axes), and the root's translation; linear interpolation between frames."""
+    from scipy.spatial.transform import Rotation
+
+    from .skeleton import ROOT_TRANSLATION, segment_rotations
+
+    if poses.ndim != 2 or poses.shape[1] != 25 or len(poses) == 0 or not np.all(np.isfinite(poses)):
+        raise ValueError(f"poses must be (F, 25) finite with F >= 1, got {poses.shape}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    C = _TO_GLTF * 1e3                                   # the axes change (a rotation), without the mm -> m
+    rot = C[None, None] @ segment_rotations(poses) @ C.T[None, None]     # (F, 10, 3, 3) in glTF axes
+    times = (np.arange(len(poses)) / fps).astype(np.float32)
+    a_t = add(times[:, None], FLOAT, "SCALAR", None, minmax=True)
+    samplers, channels = [], []
+    for s in range(len(SEGMENTS)):
+        q = Rotation.from_matrix(rot[:, s]).as_quat().astype(np.float32)     # x, y, z, w as glTF wants
+        samplers.append({"input": a_t, "output": add(q, FLOAT, "VEC4", None), "interpolation": "LINEAR"})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": s, "path": "rotation"}})
+    root = (poses[:, ROOT_TRANSLATION] @ _TO_GLTF.T).astype(np.float32)
+    samplers.append({"input": a_t, "output": add(root, FLOAT, "VEC3", None), "interpolation": "LINEAR"})
+    channels.append({"sampler": len(samplers) - 1, "target": {"node": 0, "path": "translation"}})
+    return {"name": "motion", "samplers": samplers, "channels": channels}
 
 
 def export_obj(template: Template, path: str | Path, *, vertices=None) -> list[Path]:

@@ -208,3 +208,62 @@ def test_a_capture_from_a_frame_of_the_take(synth_seq, tmp_path):
     vid = load_capture(tmp_path / "seq", frame=1)                 # from the videos, with the offset
     d = lambda a, b: float(np.abs(a.astype(float) - b).mean())
     assert d(vid.images[2], ref.image("cam3", 2)) < 0.7 * d(vid.images[2], ref.image("cam3", 1))
+
+
+def _glb(path):
+    import struct
+
+    data = path.read_bytes()
+    n_js = struct.unpack("<I", data[12:16])[0]
+    doc = json.loads(data[20:20 + n_js])
+    binary = data[20 + n_js + 8:]
+
+    def accessor(i):
+        a = doc["accessors"][i]
+        v = doc["bufferViews"][a["bufferView"]]
+        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}[a["type"]]
+        dtype = {5126: np.float32, 5121: np.uint8, 5125: np.uint32}[a["componentType"]]
+        raw = np.frombuffer(binary, dtype, a["count"] * width, v.get("byteOffset", 0))
+        return raw.reshape(a["count"], width)
+    return doc, accessor
+
+
+def test_the_animated_gltf_moves_the_skeleton_through_the_poses(built, tmp_path):
+    """Read back by a glTF reader written from the specification: each node's global transform at
+    frame k (the animation's TRS down the node tree) is the skeleton's segment transform of pose k."""
+    from scipy.spatial.transform import Rotation
+
+    from recon.template import _TO_GLTF, export_glb
+
+    template, _ = built
+    rng = np.random.default_rng(3)
+    poses = template.skeleton.rest_pose()[None] + rng.normal(0, 0.3, (4, 25)) * (np.arange(25) >= 3)
+    poses[:, :3] += rng.normal(0, 200, (4, 3))
+    export_glb(template, tmp_path / "m.glb", poses=poses, fps=25.0)
+    doc, acc = _glb(tmp_path / "m.glb")
+    (anim,) = doc["animations"]
+    times = acc(anim["samplers"][0]["input"]).ravel()
+    assert np.allclose(times, np.arange(4) / 25.0)
+    trs = {}
+    for ch in anim["channels"]:
+        trs[(ch["target"]["node"], ch["target"]["path"])] = acc(anim["samplers"][ch["sampler"]]["output"])
+    nodes = doc["nodes"]
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+    G_ref = template.skeleton.segment_transforms(poses)                    # (F, 10, 4, 4) world, mm
+    C = np.eye(4)
+    C[:3, :3] = _TO_GLTF * 1e3
+    for k in range(4):
+        glob = {}
+        for i in range(10):
+            M = np.eye(4)
+            M[:3, :3] = Rotation.from_quat(trs[(i, "rotation")][k]).as_matrix()
+            M[:3, 3] = trs[(i, "translation")][k] if (i, "translation") in trs else nodes[i]["translation"]
+            glob[i] = (glob[parent[i]] if i in parent else np.eye(4)) @ M
+            want = C @ G_ref[k, i] @ C.T
+            want[:3, 3] *= 1e-3                                           # glTF in metres
+            assert np.allclose(glob[i], want, atol=1e-5), (k, i)
+    import trimesh
+
+    scene = trimesh.load(tmp_path / "m.glb")                         # a general reader takes it too
+    (mesh,) = scene.geometry.values()
+    assert mesh.faces.shape == template.faces.shape

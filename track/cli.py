@@ -127,9 +127,10 @@ def _cmd_export(a) -> int:
     tpath = a.template or settings.get("template")
     if not tpath or not Path(tpath).is_file():
         raise InputError(Path(tpath or run_dir), "the run's template is missing: give --template")
-    if not (a.bvh or a.trc):
-        raise InputError(run_dir, "nothing to export: give --bvh FILE and/or --trc FILE")
-    skel = load(tpath).skeleton
+    if not (a.bvh or a.trc or a.glb):
+        raise InputError(run_dir, "nothing to export: give --bvh, --trc and/or --glb FILE")
+    template = load(tpath)
+    skel = template.skeleton
     from .sequence import open_sequence
 
     fps = a.fps or open_sequence(settings["sequence"], check_all_frames=False).fps
@@ -141,6 +142,14 @@ def _cmd_export(a) -> int:
     if a.trc:
         bvh.write_trc(a.trc, skel.joint_centres(poses), JOINTS, fps=fps, units=a.trc_units, frames=frames)
         print(f"wrote {a.trc} ({len(poses)} frames, {len(JOINTS)} joint centres, {a.trc_units})")
+    if a.glb:
+        from recon.template import export_glb
+
+        if [f - frames[0] for f in frames] != list(range(len(frames))):
+            print(f"note: frames {frames[0]}..{frames[-1]} have gaps (skipped frames): the animation plays the "
+                  f"{len(frames)} tracked ones at {fps} fps", file=sys.stderr)
+        export_glb(template, a.glb, poses=poses, fps=fps)
+        print(f"wrote {a.glb} (the textured, skinned subject playing {len(poses)} frames)")
     return 0
 
 
@@ -376,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bvh", help="BVH file to write")
     s.add_argument("--bvh-units", choices=["mm", "cm", "m"], default="mm", help="default mm (as run/motion.bvh)")
     s.add_argument("--trc", help="TRC marker file of the 15 joint centres to write")
+    s.add_argument("--glb", help="animated glTF of the template following the motion (Blender: File > Import > glTF)")
     s.add_argument("--trc-units", choices=["mm", "cm", "m"], default="m", help="default m (as Pose2Sim writes)")
     s.add_argument("--template", help="default: the run's template")
     s.add_argument("--fps", type=float, help="default: the sequence's")
