@@ -357,3 +357,22 @@ def find_calibration(folder: str | Path) -> Path | None:
         return tomls[0]
     pars = sorted(folder.glob("*_par.txt"))
     return pars[0] if pars else None
+
+
+# world rotations that take the named axis to +z (proper rotations, the other axes kept right-handed)
+_UP = {"z": np.eye(3), "-z": np.diag([1.0, -1.0, -1.0]),
+       "y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]), "-y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
+       "x": np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]]), "-x": np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])}
+UP_AXES = tuple(_UP)
+
+
+def reorient(cameras: Sequence[Camera], up: str) -> list[Camera]:
+    """The same cameras in a world turned so that its axis ``up`` (x, y, z, -x, -y or -z: the
+    calibration's vertical, pointing up) becomes +z, as the toolkit assumes; the world origin
+    stays. A world point X becomes Q X, and each camera's R becomes R Q^T."""
+    from dataclasses import replace
+
+    if up not in _UP:
+        raise ValueError(f"up must be one of {UP_AXES}, got {up!r}")
+    Q = _UP[up]
+    return [replace(c, R=np.asarray(c.R) @ Q.T) for c in cameras]

@@ -58,6 +58,10 @@ def _cmd_calib(a) -> int:
     from .calibration import read_any, write_easymocap
 
     cams = read_any(a.source, units=a.units)
+    if a.up != "z":
+        from .calibration import reorient
+
+        cams = reorient(cams, a.up)
     intri, extri = write_easymocap(cams, a.out)
     for c in cams:
         hf, vf = c.fov_deg()
@@ -201,6 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("source")
     s.add_argument("-o", "--out", required=True, help="output folder")
     s.add_argument("--units", choices=["m", "mm", "cm"], default=None, help="translation units of the source (default m)")
+    s.add_argument("--up", default="z", choices=["z", "-z", "y", "-y", "x", "-x"],
+                   help="the calibration world's up axis, turned to +z as the toolkit assumes (default z; write --up=-y)")
     s.set_defaults(func=_cmd_calib)
 
     s = sub.add_parser("build", help="make a subject template from a calibrated T-pose capture")

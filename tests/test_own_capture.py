@@ -267,3 +267,25 @@ def test_the_animated_gltf_moves_the_skeleton_through_the_poses(built, tmp_path)
     scene = trimesh.load(tmp_path / "m.glb")                         # a general reader takes it too
     (mesh,) = scene.geometry.values()
     assert mesh.faces.shape == template.faces.shape
+
+
+@pytest.mark.parametrize("up", ["y", "-y", "x", "-x", "-z"])
+def test_a_world_that_is_not_z_up_is_turned(synth_seq, tmp_path, up):
+    from dataclasses import replace
+
+    from recon.calibration import _UP, reorient, write_easymocap
+    from recon.cli import main as recon_main
+
+    cams = open_sequence(synth_seq[0]).cameras
+    Q = _UP[up]
+    assert np.allclose(Q @ {"y": [0, 1, 0], "-y": [0, -1, 0], "x": [1, 0, 0], "-x": [-1, 0, 0], "-z": [0, 0, -1]}[up],
+                       [0, 0, 1]) and np.isclose(np.linalg.det(Q), 1)
+    other = [replace(c, R=np.asarray(c.R) @ Q) for c in cams]          # the same rig in a world whose up is `up`
+    X = POINTS @ Q                                                     # the points in that world (rows: Q^T x)
+    assert np.allclose(other[0].project(X), cams[0].project(POINTS))
+    back = reorient(other, up)
+    assert all(np.allclose(a.R, b.R) and np.allclose(a.project(POINTS), b.project(POINTS)) for a, b in zip(back, cams))
+    write_easymocap(other, tmp_path / "src")
+    assert recon_main(["calib", str(tmp_path / "src"), "-o", str(tmp_path / "out"), f"--up={up}"]) == 0
+    got = read_any(tmp_path / "out")
+    assert np.allclose(got[1].project(POINTS), cams[1].project(POINTS), atol=1e-6)

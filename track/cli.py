@@ -76,7 +76,7 @@ def _cmd_import(a) -> int:
     from .importer import plan_import, write_import
 
     plan = plan_import(a.source, calib=a.calib, units=a.units, background=a.background, tpose=a.tpose, fps=a.fps,
-                       offsets=a.offsets, cameras=a.cameras.split(",") if a.cameras else None)
+                       offsets=a.offsets, cameras=a.cameras.split(",") if a.cameras else None, up=a.up)
     say = (lambda m: print(f"track import: {m}", file=sys.stderr)) if not a.quiet else None
     summary = write_import(plan, a.out, progress=say)
     print(json.dumps({"out": str(a.out), **summary}, indent=1))
@@ -368,6 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fps", type=float, help="frame rate (default: the videos', else 30)")
     s.add_argument("--offsets", help="frames to drop at the start of cameras not started together: cam=N,...")
     s.add_argument("--cameras", help="comma-separated cameras to import (default all the calibration has)")
+    s.add_argument("--up", default="z", choices=["z", "-z", "y", "-y", "x", "-x"],
+                   help="the calibration world's up axis, turned to +z as the toolkit assumes (default z; write --up=-y)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_import)
 

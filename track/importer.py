@@ -147,7 +147,7 @@ def _parse_offsets(text: str | None, names: list[str]) -> dict:
 
 def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str | None = None,
                 background: str | Path | None = None, tpose: str | Path | None = None, fps: float | None = None,
-                offsets: str | None = None, cameras: list[str] | None = None) -> ImportPlan:
+                offsets: str | None = None, cameras: list[str] | None = None, up: str = "z") -> ImportPlan:
     """Find and check everything ``write_import`` needs; InputError naming the file on any problem."""
     src = Path(src)
     if not src.is_dir():
@@ -166,6 +166,10 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
                               image_size=lambda n: sizes(n) or image_sizes(src)(n))
     else:
         cams = read_any(cal, units=units)
+    if up != "z":
+        from recon.calibration import reorient
+
+        cams = reorient(cams, up)
     if cameras:
         unknown = [n for n in cameras if n not in [c.name for c in cams]]
         if unknown:
