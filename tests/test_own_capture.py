@@ -127,8 +127,10 @@ def test_import_from_videos_with_offsets_and_a_background_from_the_take(synth_se
     root, _ = synth_seq
     src = strip_sequence(root, tmp_path / "cap", videos=True, background=False)
     out = tmp_path / "seq"
-    write_import(plan_import(src, offsets="cam2=1"), out)
+    summary = write_import(plan_import(src, offsets="cam2=1"), out)
     seq, ref = open_sequence(out), open_sequence(root)
+    # three frames of a slow walk: the median keeps the subject, and the import says so
+    assert any("stand still too long" in n for n in summary["notes"])
     assert seq.n_frames == ref.n_frames - 1 and seq.fps == ref.fps        # fps from the videos
     # MJPEG is lossy: frame k of cam2 is the source's k + 1, of cam1 its k
     d = lambda a, b: float(np.abs(a.astype(float) - b).mean())
@@ -147,6 +149,12 @@ def test_temporal_background_rejects_a_moving_subject(rng):
     frames = np.clip(frames + rng.normal(0, 2, frames.shape), 0, 255).astype(np.uint8)
     bg = temporal_background(list(frames))
     assert np.abs(bg.astype(float) - scene).max() < 12 and np.abs(bg.astype(float) - scene).mean() < 2.5
+    from track.importer import median_background_problem
+
+    assert median_background_problem(list(frames), bg) is None                  # the subject moved: fine
+    still = np.repeat(frames[4:5], 9, axis=0)                                     # the subject never moves
+    still[[0, 8]] = frames[[0, 8]]
+    assert "stand still" in median_background_problem(list(still), temporal_background(list(still)))
 
 
 def test_a_run_without_ground_truth_finds_its_own_first_pose(stripped, built, synth_seq, tmp_path):

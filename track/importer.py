@@ -304,6 +304,22 @@ def temporal_background(frames: list[np.ndarray], *, reject_lab: float = 12.0) -
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
+def median_background_problem(frames, background: np.ndarray) -> str | None:
+    """Why a temporal background looks unreliable, or None: a subject seen against its true
+    background covers about the same share of every frame; where the median kept the subject
+    (it stood still for much of the take), the share falls in the frames it resembles."""
+    from recon.silhouette import subtract_background
+
+    share = np.array([subtract_background(f, background).mean() for f in frames])
+    if len(share) < 3 or share.max() <= 0:
+        return None
+    if share.min() < 0.5 * share.max():
+        return (f"against the take's median the subject covers {100 * share.min():.1f} to {100 * share.max():.1f} % "
+                "of the sampled frames: it may stand still too long for a temporal background (the median keeps "
+                "it); give --background images of the empty scene")
+    return None
+
+
 def _place(src: Path, dst: Path) -> None:
     """dst as a hard link to src where the file system allows, else a copy."""
     try:
@@ -371,7 +387,11 @@ def _write(plan: ImportPlan, stage: Path, say, background_samples: int) -> None:
         b = plan.background[c.name]
         if b is None:
             say(f"{c.name}: background from the median of {len(sample)} frames of the take")
-            img = temporal_background(take_frames(plan.media[c.name], plan.offsets.get(c.name, 0), sample))
+            frames = take_frames(plan.media[c.name], plan.offsets.get(c.name, 0), sample)
+            img = temporal_background(frames)
+            note = median_background_problem(frames, img)
+            if note:
+                plan.notes.append(f"{c.name}: {note}")
         else:
             img = mean_image(b)
         write_image(stage / "background" / f"{c.name}.png", img)
