@@ -16,7 +16,10 @@
 5. a limb search: each arm, then each leg, tried in a grid of configurations (abduction, flexion,
    twist and elbow; hip flexion and knee) with the rest of the body held, the best by the same
    score kept (a silhouette fit from hanging straight arms stops at the first outline it meets:
-   an arm bent in front of the body, or raised to the wrong side), and the pose fitted once more.
+   an arm bent in front of the body, or raised to the wrong side), and the pose fitted once more;
+6. with the tracker's energy, the compass search the tracker refines its estimates with
+   (``track.refine.pattern_search``, 20 iterations from 0.5 sigma0): the silhouettes cannot tell
+   a forearm's twist or an arm in front of the body, the texture can.
 
 Returns the pose and a record (each candidate's heading, arms, IoU and energy) for the run's
 diagnostics. ``arms=(0,)`` restricts the search to the T-pose (``track run --init tpose``).
@@ -56,7 +59,7 @@ def _ious(template: Template, pose: np.ndarray, cameras, masks) -> list[float]:
 
 def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=None, arms=ARMS_DEG,
                     headings: int = 4, voxel_mm: float = 20.0, iou_margin: float = 0.03, seed: int = 0,
-                    progress=None) -> tuple[np.ndarray, dict]:
+                    refine_iterations: int = 20, progress=None) -> tuple[np.ndarray, dict]:
     """(pose (25,), record): see the module docstring. ``energy(poses (n, 25)) -> (n,)`` ranks the
     close candidates (the tracker's full-image energy); without it the best IoU wins."""
     say = progress or (lambda *_: None)
@@ -101,6 +104,19 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
     pose, _ = fit_pose_and_shape(template, pose, cameras, masks, shape=False, prior_pose=prior, seed=seed, rounds=4)
     iou = float(np.mean(_ious(template, pose, cameras, masks)))
     say(f"after the limb search: IoU {iou:.3f}")
+    refined = None
+    if energy is not None:
+        from .refine import pattern_search
+        from .temporal import DEFAULT_SIGMA0, sigma_vector
+
+        ref = pattern_search(lambda P: np.asarray(energy(P), float), pose, 0.5 * sigma_vector(DEFAULT_SIGMA0),
+                             refine_iterations)
+        refined = {"energy_start": round(ref.start_energy, 6), "energy": round(ref.energy, 6),
+                   "evaluations": ref.evaluations}
+        pose = ref.pose
+        iou = float(np.mean(_ious(template, pose, cameras, masks)))
+        say(f"after the local search on the energy ({ref.start_energy:.4f} -> {ref.energy:.4f}): IoU {iou:.3f}")
     record = {"method": "silhouettes", "iou": round(iou, 4), "picked": {k: v for k, v in pick.items() if k != "pose"},
+              **({"local_search": refined} if refined else {}),
               "candidates": [{k: v for k, v in c.items() if k != "pose"} for c in tried]}
     return pose, record
