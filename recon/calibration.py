@@ -23,7 +23,7 @@ import numpy as np
 
 from .camera import Camera, rotation_is_valid
 from .errors import InputError
-from .fileio import atomic_path
+from .fileio import write_text
 
 UNIT_MM = {"m": 1000.0, "mm": 1.0, "cm": 10.0}
 
@@ -35,10 +35,20 @@ def _unit(units: str) -> float:
 
 
 def _fs_open(path: Path):
+    """An OpenCV FileStorage over the file's text, read by Python (OpenCV's own file opening
+    crashes on a path that is not UTF-8)."""
     if not path.is_file():
         raise InputError(path, "calibration file is missing")
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(path, "not a text file (not UTF-8): not an OpenCV FileStorage file") from None
+    except OSError as e:
+        raise InputError(path, f"cannot be read ({e.strerror or e})") from None
+    if not text.strip():
+        raise InputError(path, "is empty")
+    try:
+        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
     except cv2.error as e:
         raise InputError(path, f"not an OpenCV FileStorage file ({e.msg.strip() if hasattr(e, 'msg') else e})") from None
     if not fs.isOpened():
@@ -198,15 +208,14 @@ def write_easymocap(cameras: Sequence[Camera], folder: str | Path, *, units: str
     out = []
     for fname, writer in (("intri.yml", _write_intri), ("extri.yml", _write_extri)):
         path = folder / fname
-        with atomic_path(path) as tmp:
-            fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
-            fs.startWriteStruct("names", cv2.FileNode_SEQ)
-            for n in names:
-                fs.write("", n)
-            fs.endWriteStruct()
-            for c in cameras:
-                writer(fs, c, scale)
-            fs.release()
+        fs = cv2.FileStorage("", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
+        fs.startWriteStruct("names", cv2.FileNode_SEQ)
+        for n in names:
+            fs.write("", n)
+        fs.endWriteStruct()
+        for c in cameras:
+            writer(fs, c, scale)
+        write_text(path, fs.releaseAndGetString())      # Python writes the file: any path, atomically
         out.append(path)
     return out[0], out[1]
 
@@ -312,10 +321,11 @@ def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = No
             raise InputError(path, f"line {i} ({name}): R is not a rotation matrix")
         if image_size is None:
             img = path.parent / name
-            im = cv2.imread(str(img), cv2.IMREAD_UNCHANGED)
-            if im is None:
+            from .fileio import media_size
+
+            if not img.is_file():
                 raise InputError(img, "image named in the calibration is missing or unreadable")
-            size = (im.shape[1], im.shape[0])
+            size = media_size(img)
         else:
             size = image_size
         try:

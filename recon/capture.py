@@ -69,7 +69,9 @@ def sequence_frame(root: Path, name: str, frame: int) -> tuple[np.ndarray, Path]
     video, offset = (root / v["file"], int(v.get("offset", 0))) if isinstance(v, dict) else (root / "videos" / f"{name}.mp4", 0)
     if not video.is_file():
         raise InputError(root / "images" / name, f"camera {name!r} has no frame {frame} (no image, no video)")
-    cap = cv2.VideoCapture(str(video))
+    from .fileio import cv_path
+
+    cap = cv2.VideoCapture(cv_path(video))
     try:
         cap.set(cv2.CAP_PROP_POS_FRAMES, frame + offset)
         ok, bgr = cap.read()

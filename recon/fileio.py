@@ -108,10 +108,12 @@ def write_image(path: str | Path, rgb, *, jpeg_quality: int = 95) -> None:
     if rgb.dtype != np.uint8 or rgb.ndim not in (2, 3):
         raise ValueError(f"write_image wants (H, W[, 3]) uint8, got {rgb.shape} {rgb.dtype}")
     img = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if Path(path).suffix.lower() in (".jpg", ".jpeg") else []
-    with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), img, params):
-            raise OSError(f"{path}: OpenCV could not write the image")
+    suffix = Path(path).suffix.lower()
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if suffix in (".jpg", ".jpeg") else []
+    ok, data = cv2.imencode(suffix or ".png", img, params)     # encoded here, written by Python: any path
+    if not ok:
+        raise OSError(f"{path}: OpenCV could not encode the image")
+    write_bytes(path, data.tobytes())
 
 
 def read_image(path: str | Path):
@@ -178,6 +180,20 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
 
 
+def cv_path(path: str | Path) -> str:
+    """``path`` as OpenCV's video I/O takes it; InputError for a path that is not UTF-8 (OpenCV
+    crashes on one)."""
+    from .errors import InputError
+
+    text = str(path)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(Path(path), "the path is not valid UTF-8, which OpenCV's video reader cannot open: "
+                                     "rename the file or folder") from None
+    return text
+
+
 def media_size(path: str | Path) -> tuple[int, int]:
     """(width, height) of an image or video file, read from the file; InputError when it cannot be."""
     import cv2
@@ -186,7 +202,7 @@ def media_size(path: str | Path) -> tuple[int, int]:
 
     path = Path(path)
     if path.suffix.lower() in VIDEO_SUFFIXES:
-        cap = cv2.VideoCapture(str(path))
+        cap = cv2.VideoCapture(cv_path(path))
         try:
             ok, frame = cap.read() if cap.isOpened() else (False, None)
         finally:
@@ -204,7 +220,7 @@ def video_frames(path: str | Path) -> Iterator[np.ndarray]:
 
     from .errors import InputError
 
-    cap = cv2.VideoCapture(str(path))
+    cap = cv2.VideoCapture(cv_path(path))
     if not cap.isOpened():
         cap.release()
         raise InputError(path, "video cannot be opened (a container or codec OpenCV cannot read?)")

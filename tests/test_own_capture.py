@@ -297,3 +297,31 @@ def test_a_world_that_is_not_z_up_is_turned(synth_seq, tmp_path, up):
     assert recon_main(["calib", str(tmp_path / "src"), "-o", str(tmp_path / "out"), f"--up={up}"]) == 0
     got = read_any(tmp_path / "out")
     assert np.allclose(got[1].project(POINTS), cams[1].project(POINTS), atol=1e-6)
+
+
+def test_paths_that_are_not_utf8_work_or_are_refused_without_a_crash(synth_seq, tmp_path):
+    """OpenCV's own file opening crashes on such a path: the calibration and images go through
+    Python instead. Run in a child process so that a crash fails the test instead of the suite."""
+    import os
+    import subprocess
+    import sys
+
+    bad = os.fsencode(tmp_path) + b"/caf\xe9"            # Latin-1 bytes, not UTF-8
+    code = f"""
+import os, numpy as np
+from recon.calibration import read_easymocap, write_easymocap
+from recon.fileio import read_image, write_image
+from track.sequence import open_sequence
+d = os.fsdecode({bad!r})
+os.makedirs(d)
+cams = open_sequence({str(synth_seq[0])!r}).cameras
+write_easymocap(cams, d)
+back = read_easymocap(os.path.join(d, "intri.yml"), os.path.join(d, "extri.yml"))
+assert [c.name for c in back] == [c.name for c in cams] and np.allclose(back[0].R, cams[0].R)
+img = (np.arange(48 * 64 * 3) % 251).astype(np.uint8).reshape(48, 64, 3)
+write_image(os.path.join(d, "a.png"), img)
+assert np.array_equal(read_image(os.path.join(d, "a.png")), img)
+print("ok")
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", (r.returncode, r.stderr[-1500:])

@@ -85,7 +85,9 @@ def _images_in(folder: Path) -> list[Path]:
 def _video(path: Path) -> Media:
     import cv2
 
-    cap = cv2.VideoCapture(str(path))
+    from recon.fileio import cv_path
+
+    cap = cv2.VideoCapture(cv_path(path))
     try:
         if not cap.isOpened():
             raise InputError(path, "video cannot be opened (a container or codec OpenCV cannot read?)")

@@ -23,7 +23,7 @@ import numpy as np
 from recon.calibration import read_easymocap
 from recon.camera import Camera
 from recon.errors import InputError
-from recon.fileio import read_image
+from recon.fileio import cv_path, read_image
 
 from . import posefile
 
@@ -123,7 +123,7 @@ class Sequence:
         v = self._videos[name]
         cap = v.get("cap")
         if cap is None:
-            cap = v["cap"] = cv2.VideoCapture(str(v["path"]))
+            cap = v["cap"] = cv2.VideoCapture(cv_path(v["path"]))
             v["next"] = 0
         at = frame + v.get("offset", 0)
         if v["next"] != at:
@@ -218,7 +218,7 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
                 raise InputError(video, f"video of camera {c.name!r} listed in meta.json is missing (or its offset < 0)")
             import cv2
 
-            cap = cv2.VideoCapture(str(video))
+            cap = cv2.VideoCapture(cv_path(video))
             count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
             cap.release()
             if count - offset < n_frames:
@@ -237,7 +237,7 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
         elif video.is_file():
             import cv2
 
-            cap = cv2.VideoCapture(str(video))
+            cap = cv2.VideoCapture(cv_path(video))
             count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
             cap.release()
             if count < n_frames:
