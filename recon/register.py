@@ -268,8 +268,8 @@ def limb_grids() -> dict:
     for side, sgn in (("l", -1.0), ("r", 1.0)):
         cols = np.array([DOF_INDEX[f"{side}_shoulder_ry"], DOF_INDEX[f"{side}_shoulder_rz"],
                          DOF_INDEX[f"{side}_shoulder_rx"], DOF_INDEX[f"{side}_elbow"]])
-        g = [(sgn * d(ab), -sgn * d(fl), d(tw), d(el)) for ab in (85, 65, 40) for fl in (-35, 0, 35)
-             for tw in (-50, 0, 50) for el in (0, 45, 90)]
+        g = [(sgn * d(ab), -sgn * d(fl), d(tw), d(el)) for ab in (85, 65, 40) for fl in (-45, -20, 0, 20, 45)
+             for tw in (-50, 0, 50) for el in (0, 30, 60, 90, 125)]
         out[tuple(cols)] = np.array(g)
     for side in ("l", "r"):
         cols = np.array([DOF_INDEX[f"{side}_hip_rx"], DOF_INDEX[f"{side}_knee"]])

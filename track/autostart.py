@@ -99,9 +99,10 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
         return -np.array([np.mean(_ious(template, q, cameras, masks)) for q in poses])
 
     pose = limb_search(pick["pose"], score)
-    prior = np.zeros(NDOF)
-    prior[:] = pose
-    pose, _ = fit_pose_and_shape(template, pose, cameras, masks, shape=False, prior_pose=prior, seed=seed, rounds=4)
+    pose, _ = fit_pose_and_shape(template, pose, cameras, masks, shape=False, prior_pose=pose.copy(), seed=seed,
+                                 rounds=4)
+    if energy is not None:      # once more on the energy alone, from the fitted body
+        pose = limb_search(pose, score)
     iou = float(np.mean(_ious(template, pose, cameras, masks)))
     say(f"after the limb search: IoU {iou:.3f}")
     refined = None
