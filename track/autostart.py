@@ -17,9 +17,12 @@
    twist and elbow; hip flexion and knee) with the rest of the body held, the best by the same
    score kept (a silhouette fit from hanging straight arms stops at the first outline it meets:
    an arm bent in front of the body, or raised to the wrong side), and the pose fitted once more;
-6. with the tracker's energy, the compass search the tracker refines its estimates with
-   (``track.refine.pattern_search``, 20 iterations from 0.5 sigma0): the silhouettes cannot tell
-   a forearm's twist or an arm in front of the body, the texture can.
+6. with the tracker's energy: the limb search again, on the energy among the configurations whose
+   silhouette IoU stays within a margin of the current one, then the compass search the tracker
+   refines its estimates with (``track.refine.pattern_search``, 20 iterations from 0.5 sigma0):
+   the silhouettes cannot tell a forearm's twist or an arm in front of the body, the texture can.
+   Each margin in ``iou_keep`` (0.01, 0.03) is a branch and the lowest final energy wins (one
+   margin alone lost an arm on one body or another).
 
 Returns the pose and a record (each candidate's heading, arms, IoU and energy) for the run's
 diagnostics. ``arms=(0,)`` restricts the search to the T-pose (``track run --init tpose``).
@@ -59,7 +62,7 @@ def _ious(template: Template, pose: np.ndarray, cameras, masks) -> list[float]:
 
 def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=None, arms=ARMS_DEG,
                     headings: int = 4, voxel_mm: float = 20.0, iou_margin: float = 0.03, seed: int = 0,
-                    refine_iterations: int = 20, progress=None) -> tuple[np.ndarray, dict]:
+                    refine_iterations: int = 20, iou_keep=(0.01, 0.03), progress=None) -> tuple[np.ndarray, dict]:
     """(pose (25,), record): see the module docstring. ``energy(poses (n, 25)) -> (n,)`` ranks the
     close candidates (the tracker's full-image energy); without it the best IoU wins."""
     say = progress or (lambda *_: None)
@@ -93,30 +96,39 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
         pick = close[int(np.argmin(e))]
     else:
         pick = max(close, key=lambda c: c["iou"])
-    def score(poses: np.ndarray) -> np.ndarray:     # lower is better
-        if energy is not None:
-            return np.asarray(energy(poses), float)
-        return -np.array([np.mean(_ious(template, q, cameras, masks)) for q in poses])
+    def scorer(keep: float):
+        def score(poses: np.ndarray) -> np.ndarray:     # lower is better; poses[0] is the limb as it is
+            iou = np.array([np.mean(_ious(template, q, cameras, masks)) for q in poses])
+            if energy is None:
+                return -iou
+            # the energy decides among the configurations that keep the outline within ``keep``
+            # IoU (an arm moved out of the silhouette can find a lower energy on the background)
+            return np.asarray(energy(poses), float) + 10.0 * np.maximum(iou[0] - iou - keep, 0.0)
+        return score
 
-    pose = limb_search(pick["pose"], score)
+    pose = limb_search(pick["pose"], scorer(iou_keep[0]))
     pose, _ = fit_pose_and_shape(template, pose, cameras, masks, shape=False, prior_pose=pose.copy(), seed=seed,
                                  rounds=4)
-    if energy is not None:      # once more on the energy alone, from the fitted body
-        pose = limb_search(pose, score)
     iou = float(np.mean(_ious(template, pose, cameras, masks)))
-    say(f"after the limb search: IoU {iou:.3f}")
+    say(f"after the limb search and fit: IoU {iou:.3f}")
     refined = None
-    if energy is not None:
-        from .refine import pattern_search
+    if energy is not None:   # once more on the energy, from the fitted body, then the compass search;
+        from .refine import pattern_search                     # each IoU margin a branch, the lowest energy wins
         from .temporal import DEFAULT_SIGMA0, sigma_vector
 
-        ref = pattern_search(lambda P: np.asarray(energy(P), float), pose, 0.5 * sigma_vector(DEFAULT_SIGMA0),
-                             refine_iterations)
+        branches = []
+        for keep in iou_keep:
+            ref = pattern_search(lambda P: np.asarray(energy(P), float), limb_search(pose, scorer(keep)),
+                                 0.5 * sigma_vector(DEFAULT_SIGMA0), refine_iterations)
+            branches.append((ref.energy, keep, ref))
+            say(f"branch IoU margin {keep}: energy {ref.start_energy:.4f} -> {ref.energy:.4f}")
+        _, keep, ref = min(branches, key=lambda b: b[0])
         refined = {"energy_start": round(ref.start_energy, 6), "energy": round(ref.energy, 6),
-                   "evaluations": ref.evaluations}
+                   "evaluations": ref.evaluations, "iou_margin": keep,
+                   "branches": [{"iou_margin": k, "energy": round(e, 6)} for e, k, _ in branches]}
         pose = ref.pose
         iou = float(np.mean(_ious(template, pose, cameras, masks)))
-        say(f"after the local search on the energy ({ref.start_energy:.4f} -> {ref.energy:.4f}): IoU {iou:.3f}")
+        say(f"after the local search on the energy: IoU {iou:.3f}")
     record = {"method": "silhouettes", "iou": round(iou, 4), "picked": {k: v for k, v in pick.items() if k != "pose"},
               **({"local_search": refined} if refined else {}),
               "candidates": [{k: v for k, v in c.items() if k != "pose"} for c in tried]}
