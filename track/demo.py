@@ -32,6 +32,7 @@ def main(argv=None) -> int:
 
     from recon import quality
     from recon.build import build
+    from recon.errors import InputError
     from recon.fileio import write_image
     from recon.template import load
 
@@ -65,8 +66,20 @@ def main(argv=None) -> int:
 
     print(f"[3/4] track run: MI + gradual sampling, {a.particles} particles x {a.layers} layers", flush=True)
     run_dir = out / "track"
-    run(seq, t, run_dir, config=APFConfig(particles=a.particles, layers=a.layers), likelihood="mi", seed=0,
-        resume=True, template_path=str(tpl.resolve()))
+    kw = dict(config=APFConfig(particles=a.particles, layers=a.layers), likelihood="mi", seed=0, resume=True,
+              template_path=str(tpl.resolve()))
+    try:
+        run(seq, t, run_dir, **kw)
+    except InputError as e:
+        if "other settings" not in str(e):
+            raise
+        # a run of an older version of the demo: kept aside (renamed, not deleted), tracked afresh
+        k = 1
+        while (out / f"track.previous-{k}").exists():
+            k += 1
+        run_dir.rename(out / f"track.previous-{k}")
+        print(f"      an earlier demo's run used other settings: moved to {out / f'track.previous-{k}'}")
+        run(seq, t, run_dir, **kw)
 
     print("[4/4] track eval", flush=True)
     s = evaluate(run_dir, seq, template=t)
@@ -78,5 +91,15 @@ def main(argv=None) -> int:
     return 0
 
 
+def _main() -> int:
+    from recon.errors import InputError
+
+    try:
+        return main()
+    except InputError as e:
+        print(f"demo: error: {e}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(_main())
