@@ -163,9 +163,9 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
         from recon.calibration import read_easymocap
 
         root = cal if cal.is_dir() else cal.parent
-        sizes = image_sizes(root)
+        beside, in_src = image_sizes(root), image_sizes(src)
         cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=units or "m",
-                              image_size=lambda n: sizes(n) or image_sizes(src)(n))
+                              image_size=lambda n: beside(n) or in_src(n))
     else:
         cams = read_any(cal, units=units)
     if up != "z":
@@ -190,16 +190,7 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
                               f"and <cam>.<ext>); use --cameras to import the others")
     notes = []
     for c in cams:
-        m = media[c.name]
-        if m.kind == "images":
-            for p in m.paths:
-                why = image_file_problem(p)
-                if why:
-                    raise InputError(p, why)
-        w, h = _first_size(m)
-        if (w, h) != (c.width, c.height):
-            raise InputError(m.paths[0], f"frames are {w}x{h} but the calibration of camera {c.name!r} says "
-                                         f"{c.width}x{c.height}")
+        _check_media(media[c.name], c, "frames are")
     if len({(c.width, c.height) for c in cams}) > 1:
         notes.append("cameras differ in resolution: " + ", ".join(f"{c.name} {c.width}x{c.height}" for c in cams))
     offs = _parse_offsets(offsets, names)
@@ -234,24 +225,26 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
     if tp_base is not None and any(v is None for v in tps.values()):
         raise InputError(tp_base, f"has no T-pose image for camera(s) {[n for n in names if tps[n] is None]}")
     for c in cams:
-        for what, m in (("background", bgs[c.name]), ("T-pose", tps[c.name])):
-            if m is None:
-                continue
-            if m.kind == "images":
-                for p in m.paths:
-                    why = image_file_problem(p)
-                    if why:
-                        raise InputError(p, why)
-            w, h = _first_size(m)
-            if (w, h) != (c.width, c.height):
-                raise InputError(m.paths[0], f"{what} is {w}x{h} but camera {c.name!r} is {c.width}x{c.height}")
+        for what, m in (("background is", bgs[c.name]), ("T-pose is", tps[c.name])):
+            if m is not None:
+                _check_media(m, c, what)
     return ImportPlan(src, cal, cams, media, offs, n_frames, float(fps), fps_source, bgs, tps, notes)
 
 
-def _first_size(m: Media) -> tuple[int, int]:
+def _check_media(m: Media, cam: Camera, what: str) -> None:
+    """InputError naming the file when one of ``m``'s images is missing, empty or truncated, or
+    its size is not the calibration's (``what``: "frames are", "background is", ...)."""
     from recon.fileio import media_size
 
-    return media_size(m.paths[0])
+    if m.kind == "images":
+        for p in m.paths:
+            why = image_file_problem(p)
+            if why:
+                raise InputError(p, why)
+    w, h = media_size(m.paths[0])
+    if (w, h) != (cam.width, cam.height):
+        raise InputError(m.paths[0], f"{what} {w}x{h} but the calibration of camera {cam.name!r} says "
+                                     f"{cam.width}x{cam.height}")
 
 
 def mean_image(m: Media, limit: int = 200) -> np.ndarray:
