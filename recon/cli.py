@@ -177,6 +177,8 @@ def _cmd_dofs(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .calibration import UP_AXES
+
     p = argparse.ArgumentParser(prog="recon", description=__doc__)
     from recon import __version__
 
@@ -205,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("source")
     s.add_argument("-o", "--out", required=True, help="output folder")
     s.add_argument("--units", choices=["m", "mm", "cm"], default=None, help="translation units of the source (default m)")
-    s.add_argument("--up", default="z", choices=["z", "-z", "y", "-y", "x", "-x"],
+    s.add_argument("--up", default="z", choices=UP_AXES,
                    help="the calibration world's up axis, turned to +z as the toolkit assumes (default z; write --up=-y)")
     s.set_defaults(func=_cmd_calib)
 

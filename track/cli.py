@@ -271,6 +271,8 @@ def _cmd_eval(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from recon.calibration import UP_AXES
+
     p = argparse.ArgumentParser(prog="track", description=__doc__)
     from recon import __version__
 
@@ -368,7 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fps", type=float, help="frame rate (default: the videos', else 30)")
     s.add_argument("--offsets", help="frames to drop at the start of cameras not started together: cam=N,...")
     s.add_argument("--cameras", help="comma-separated cameras to import (default all the calibration has)")
-    s.add_argument("--up", default="z", choices=["z", "-z", "y", "-y", "x", "-x"],
+    s.add_argument("--up", default="z", choices=UP_AXES,
                    help="the calibration world's up axis, turned to +z as the toolkit assumes (default z; write --up=-y)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_import)
