@@ -261,10 +261,6 @@ def run(argv, parser, prog: str) -> int:
     Ctrl-C or SIGTERM (handled alike: what is complete is kept, nothing half-written)."""
     import signal
 
-    import numba
-
-    # OpenMP before TBB: the TBB here is too old for numba, and probing it prints a warning every run
-    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
     args = parser.parse_args(argv)
     old = signal.signal(signal.SIGTERM, _terminate) if threading_main() else None
     try:
