@@ -14,7 +14,6 @@ threshold recipe for a dark background (``recon.silhouette.threshold_recipe``).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +22,7 @@ import numpy as np
 from .calibration import image_sizes, read_easymocap, read_middlebury
 from .camera import Camera
 from .errors import InputError
-from .fileio import read_image
+from .fileio import read_image, read_json
 from .silhouette import subtract_background, threshold_recipe
 
 
@@ -49,22 +48,16 @@ def _find_image(folder: Path, stem: str) -> Path | None:
     return None
 
 
-def sequence_frame(root: Path, name: str, frame: int) -> tuple[np.ndarray, Path]:
+def sequence_frame(root: Path, name: str, frame: int, meta: dict) -> tuple[np.ndarray, Path]:
     """(RGB image, where) of frame ``frame`` of camera ``name`` in a sequence folder:
-    ``images/<cam>/NNNNNN.<ext>`` or the camera's video (``meta.json`` "videos", with its offset,
-    else ``videos/<cam>.mp4``)."""
+    ``images/<cam>/NNNNNN.<ext>`` or the camera's video (``meta`` (its meta.json) "videos", with
+    its offset, else ``videos/<cam>.mp4``)."""
     import cv2
 
     for ext in (".jpg", ".jpeg", ".png"):
         p = root / "images" / name / f"{frame:06d}{ext}"
         if p.is_file():
             return read_image(p), p
-    meta = {}
-    if (root / "meta.json").is_file():
-        try:
-            meta = json.loads((root / "meta.json").read_text())
-        except json.JSONDecodeError as e:
-            raise InputError(root / "meta.json", f"not valid JSON ({e})") from None
     v = (meta.get("videos") or {}).get(name)
     video, offset = (root / v["file"], int(v.get("offset", 0))) if isinstance(v, dict) else (root / "videos" / f"{name}.mp4", 0)
     if not video.is_file():
@@ -93,13 +86,9 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
     pars = sorted(root.glob("*_par.txt"))
     backgrounds = None
     if (root / "intri.yml").is_file():
-        units = "m"
-        if (root / "meta.json").is_file():
-            try:
-                units = json.loads((root / "meta.json").read_text()).get("calibration_units", "m")
-            except json.JSONDecodeError as e:
-                raise InputError(root / "meta.json", f"not valid JSON ({e})") from None
-        cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=units, image_size=image_sizes(root))
+        meta = read_json(root / "meta.json") if (root / "meta.json").is_file() else {}
+        cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"),
+                              image_size=image_sizes(root))
         paths = []
         for c in cams if frame is None else []:
             p = None
@@ -117,7 +106,7 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
         if frame is not None:
             if frame < 0:
                 raise InputError(root, f"--frame must be >= 0, got {frame}")
-            frames = [sequence_frame(root, c.name, frame) for c in cams]
+            frames = [sequence_frame(root, c.name, frame, meta) for c in cams]
             paths = [p for _, p in frames]
     elif pars:
         cams = read_middlebury(pars[0])

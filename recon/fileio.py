@@ -232,3 +232,24 @@ def video_frames(path: str | Path) -> Iterator[np.ndarray]:
             yield cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
     finally:
         cap.release()
+
+
+def read_json(path: str | Path, *, what: str = "file", expect: type | None = dict):
+    """The JSON in ``path``; InputError naming the file when it is missing, unreadable, not
+    valid JSON or (``expect``) not of that type."""
+    import json
+
+    from .errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, f"{what} is missing")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise InputError(path, f"not valid JSON ({e})") from None
+    except OSError as e:
+        raise InputError(path, f"cannot be read ({e.strerror or e})") from None
+    if expect is not None and not isinstance(data, expect):
+        raise InputError(path, f"must hold a JSON {'object' if expect is dict else expect.__name__}")
+    return data

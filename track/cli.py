@@ -90,16 +90,15 @@ def _cmd_overlay(a) -> int:
     from recon.template import load
 
     from .evaluate import overlays
+    from .records import run_settings
     from .sequence import open_sequence
 
-    state = Path(a.run) / "run.json"
-    if not state.is_file():
-        raise InputError(state, "not a track run folder (no run.json)")
+    settings = run_settings(a.run)
     try:
         frames = [int(x) for x in a.frames.split(",")] if a.frames else None
     except ValueError:
         raise InputError(Path(a.run), f"--frames must be comma-separated frame numbers, got {a.frames!r}") from None
-    seq = open_sequence(a.sequence or json.loads(state.read_text())["sequence"], check_all_frames=False)
+    seq = open_sequence(a.sequence or settings["sequence"], check_all_frames=False)
     res = overlays(a.run, seq, template=load(a.template) if a.template else None, frames=frames, dest=a.dest,
                    video=a.video)
     print(json.dumps(res, indent=1))
@@ -114,13 +113,10 @@ def _cmd_export(a) -> int:
     from recon.template import load
 
     from . import bvh
-    from .records import load_frames
+    from .records import load_frames, run_settings
 
     run_dir = Path(a.run)
-    state = run_dir / "run.json"
-    if not state.is_file():
-        raise InputError(state, "not a track run folder (no run.json)")
-    settings = json.loads(state.read_text())
+    settings = run_settings(run_dir)
     recs = [r for r in load_frames(run_dir) if not r.get("skipped")]
     if not recs:
         raise InputError(run_dir, "holds no tracked frame")
@@ -194,13 +190,10 @@ def _cmd_run(a) -> int:
 
     cfg = APFConfig()
     if a.config:
+        from recon.fileio import read_json
+
         p = Path(a.config)
-        if not p.is_file():
-            raise InputError(p, "config file is missing")
-        try:
-            over = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise InputError(p, f"not valid JSON ({e})") from None
+        over = read_json(p, what="config file", expect=None)
         if not isinstance(over, dict):
             raise InputError(p, "must hold a JSON object of settings (see track.apf.APFConfig)")
         for k, v in over.items():

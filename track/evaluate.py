@@ -20,7 +20,7 @@ from recon.skeleton import JOINTS
 from recon.template import Template, load
 
 from .overview import draw_skeleton, mosaic
-from .records import load_frames
+from .records import load_frames, run_settings
 from .sequence import Sequence
 
 
@@ -54,7 +54,7 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
         raise InputError(out / "frames", "no tracked frames to evaluate (run track run first)")
     if seq.gt_joints is None:
         raise InputError(seq.root / "gt" / "joints.csv", "the sequence has no ground-truth joints")
-    run_info = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else {}
+    run_info = run_settings(out) if (out / "run.json").is_file() else {}
     if template is None:
         tp = run_info.get("template")
         if not tp:
@@ -137,7 +137,7 @@ def overlays(out: str | Path, seq: Sequence, *, template: Template | None = None
     recs = [r for r in load_frames(out) if not r.get("skipped")]
     if not recs:
         raise InputError(out / "frames", "no tracked frames (run track run first)")
-    run_info = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else {}
+    run_info = run_settings(out) if (out / "run.json").is_file() else {}
     if template is None:
         tp = run_info.get("template")
         if not tp or not Path(tp).is_file():

@@ -72,3 +72,14 @@ def read_particles(out: str | Path, frame: int) -> ParticleSet | None:
             return ParticleSet(z["particles"], z["weights"])
     except (OSError, ValueError, KeyError) as e:
         raise InputError(path, f"particle file cannot be read ({e}); delete it and its .json to redo the frame") from None
+
+
+def run_settings(out: str | Path) -> dict:
+    """A run folder's ``run.json`` (its settings); InputError naming it when it is missing
+    (not a run folder) or broken."""
+    from recon.fileio import read_json
+
+    path = Path(out) / "run.json"
+    if not path.is_file():
+        raise InputError(path, "not a track run folder (no run.json)")
+    return read_json(path)

@@ -29,14 +29,14 @@ from pathlib import Path
 import numpy as np
 
 from recon.errors import InputError
-from recon.fileio import write_text
+from recon.fileio import read_json, write_text
 from recon.skeleton import DOF_NAMES, JOINTS
 from recon.template import Template
 
 from . import bvh, posefile
 from .apf import APFConfig, Tracker
 from .likelihood import make_likelihood
-from .records import load_frames, read_particles, read_record, record_path, write_record
+from .records import load_frames, read_particles, read_record, record_path, run_settings, write_record
 from .sequence import Sequence
 
 
@@ -186,7 +186,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     if out.exists() and any(out.iterdir()):
         if not resume:
             raise InputError(out, "output folder is not empty; use --resume to continue a stopped run, or another folder")
-        if not state.is_file() or json.loads(state.read_text()).get("digest") != digest:
+        if not state.is_file() or run_settings(out).get("digest") != digest:
             raise InputError(state, "the stopped run used other settings; --resume needs the same ones")
 
     cams = [seq.cameras[i] for i in cam_idx]
@@ -195,7 +195,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     start_file = out / "start.json"
     if pose is None:       # found from the first frame, once: a resumed run reads it back
         if resume and start_file.is_file():
-            pose = np.array(json.loads(start_file.read_text())["pose"])
+            pose = np.array(read_json(start_file)["pose"])
         else:
             pose, start_record = auto_start(tracker, seq, cam_idx, template, first, tpose=init == "tpose", seed=seed,
                                             progress=progress)

@@ -14,7 +14,6 @@ Frame ``k`` of every camera and row ``k`` of the ground truth are the same insta
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,7 +22,7 @@ import numpy as np
 from recon.calibration import read_easymocap
 from recon.camera import Camera
 from recon.errors import InputError
-from recon.fileio import cv_path, read_image
+from recon.fileio import cv_path, read_image, read_json
 
 from . import posefile
 
@@ -165,12 +164,7 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
             raise InputError(meta_path, "sequence has no meta.json (is the folder complete? a capture of your own "
                                         "goes in with `track import SRC -o SEQ`)")
     else:
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
-            raise InputError(meta_path, f"not valid JSON ({e})") from None
-        if not isinstance(meta, dict):
-            raise InputError(meta_path, "must hold a JSON object")
+        meta = read_json(meta_path)
     for key in ("fps", "cameras", "frames"):
         if key not in meta:
             raise InputError(meta_path, f"missing '{key}'")
