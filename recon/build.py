@@ -22,7 +22,7 @@ import numpy as np
 from .bake import bake_colours
 from .capture import Capture, load_capture
 from .errors import InputError
-from .fileio import atomic_path, write_image, write_text
+from .fileio import atomic_path, staging_folder, write_image, write_text
 from .raster import rasterize
 from .quality import hull_distance, low_iou_warnings, silhouette_ious
 from .register import register
@@ -127,18 +127,7 @@ def _staging(out: Path) -> Path:
     build is ours, and is removed first); InputError when the place cannot be written."""
     if out.is_dir():
         raise InputError(out, "is a folder; give the template's file name (.npz)")
-    stage = out.parent / f".{out.stem}.build-tmp"
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if stage.exists():
-            if not (stage / STAGING_MARK).is_file():
-                raise InputError(stage, "is in the way and was not made by recon build; move it away")
-            shutil.rmtree(stage)
-        stage.mkdir()
-        (stage / STAGING_MARK).write_text("outputs of a recon build in progress\n")
-    except OSError as e:
-        raise InputError(out.parent, f"cannot write the template here ({e.strerror or e})") from None
-    return stage
+    return staging_folder(out.parent / f".{out.stem}.build-tmp", STAGING_MARK, "recon build")
 
 
 def _publish(stage: Path, out: Path) -> None:

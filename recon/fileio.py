@@ -253,3 +253,26 @@ def read_json(path: str | Path, *, what: str = "file", expect: type | None = dic
     if expect is not None and not isinstance(data, expect):
         raise InputError(path, f"must hold a JSON {'object' if expect is dict else expect.__name__}")
     return data
+
+
+def staging_folder(stage: str | Path, mark: str, owner: str) -> Path:
+    """A new, empty folder ``stage`` for outputs in progress, holding the file ``mark`` that says
+    it is ``owner``'s (e.g. "recon build"): one left by a stopped run (it has the mark) is removed
+    first, anything else there is refused, never removed. InputError when the place cannot be
+    written."""
+    import shutil
+
+    from .errors import InputError
+
+    stage = Path(stage)
+    try:
+        stage.parent.mkdir(parents=True, exist_ok=True)
+        if stage.exists():
+            if not (stage / mark).is_file():
+                raise InputError(stage, f"is in the way and was not made by {owner}; move it away")
+            shutil.rmtree(stage)
+        stage.mkdir()
+        (stage / mark).write_text(f"outputs of a {owner} in progress\n")
+    except OSError as e:
+        raise InputError(stage.parent, f"cannot write here ({e.strerror or e})") from None
+    return stage

@@ -10,7 +10,7 @@ import pytest
 from recon.calibration import read_any, read_easymocap, read_toml
 from recon.errors import InputError
 from track.cli import main as track_main
-from track.importer import plan_import, temporal_background, write_import
+from track.importer import STAGING_MARK, plan_import, temporal_background, write_import
 from track.sequence import open_sequence
 from track.user_capture import easymocap_text, strip_sequence
 
@@ -113,6 +113,13 @@ def test_import_writes_the_sequence_and_refuses_without_touching(stripped, synth
     with pytest.raises(InputError, match="not an empty folder"):
         write_import(plan_import(stripped), keep)
     assert (keep / "notes.txt").read_text() == "mine"
+    theirs = tmp_path / ".other.import-tmp"                # a folder in the staging place that is not ours
+    theirs.mkdir()
+    (theirs / "a.txt").write_text("theirs")
+    with pytest.raises(InputError, match="import-tmp: is in the way"):
+        write_import(plan_import(stripped), tmp_path / "other")
+    assert (theirs / "a.txt").read_text() == "theirs" and not (tmp_path / "other").exists()
+    assert not (out / STAGING_MARK).exists()             # the published sequence carries no staging mark
     broken = tmp_path / "broken"
     shutil.copytree(stripped, broken)
     (broken / "images" / "cam2" / "000001.jpg").write_bytes(b"\xff\xd8" + b"\0" * 100)   # truncated JPEG

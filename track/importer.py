@@ -33,9 +33,13 @@ import numpy as np
 from recon.calibration import find_calibration, image_sizes, read_any, write_easymocap
 from recon.camera import Camera
 from recon.errors import InputError
-from recon.fileio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, image_file_problem, read_image, video_frames, write_image
+from recon.fileio import (IMAGE_SUFFIXES, VIDEO_SUFFIXES, image_file_problem, read_image, staging_folder, video_frames,
+                          write_image)
 
 from .sequence import FORMAT
+
+
+STAGING_MARK = ".track-import-staging"
 
 
 @dataclass
@@ -330,18 +334,18 @@ def write_import(plan: ImportPlan, out: str | Path, *, progress=None, background
         raise InputError(out, "output exists and is not an empty folder (import never overwrites)")
     if not out.parent.exists():
         raise InputError(out.parent, "output's parent folder does not exist")
-    stage = out.parent / f".{out.name}.import-tmp"
-    if stage.exists():
-        shutil.rmtree(stage)            # our own staging folder from an import that was stopped
+    stage = staging_folder(out.parent / f".{out.name}.import-tmp", STAGING_MARK, "track import")
     say = progress or (lambda *_: None)
-    stage.mkdir()
     try:
         _write(plan, stage, say, background_samples)
+        (stage / STAGING_MARK).unlink()
         if out.exists():
             out.rmdir()                  # empty, checked above
         stage.rename(out)
-    except BaseException:
+    except BaseException as e:
         shutil.rmtree(stage, ignore_errors=True)
+        if isinstance(e, OSError) and not isinstance(e, FileNotFoundError):
+            raise InputError(out, f"cannot write the sequence here ({e.strerror or e}); nothing was written") from None
         raise
     return plan.summary()
 
