@@ -96,6 +96,7 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
         pick = close[int(np.argmin(e))]
     else:
         pick = max(close, key=lambda c: c["iou"])
+
     def scorer(keep: float):
         def score(poses: np.ndarray) -> np.ndarray:     # lower is better; poses[0] is the limb as it is
             iou = np.array([np.mean(_ious(template, q, cameras, masks)) for q in poses])

@@ -41,13 +41,17 @@ def read_record(path: Path) -> dict:
     return rec
 
 
-def load_frames(out: str | Path) -> list[dict]:
-    """Every finished frame's record, in frame order."""
+def recorded_frames(out: str | Path) -> list[int]:
+    """The frames that have a record, in order (names of six digits only)."""
     d = frames_dir(out)
     if not d.is_dir():
         return []
-    names = sorted(p.name for p in d.iterdir() if _NAME.match(p.name))
-    return [read_record(d / n) for n in names]
+    return sorted(int(m.group(1)) for m in (_NAME.match(p.name) for p in d.iterdir()) if m)
+
+
+def load_frames(out: str | Path) -> list[dict]:
+    """Every finished frame's record, in frame order."""
+    return [read_record(record_path(out, f)) for f in recorded_frames(out)]
 
 
 def write_record(out: str | Path, rec: dict, particles: ParticleSet | None = None) -> None:

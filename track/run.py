@@ -36,7 +36,8 @@ from recon.template import Template
 from . import bvh, posefile
 from .apf import APFConfig, Tracker
 from .likelihood import make_likelihood
-from .records import load_frames, read_particles, read_record, record_path, run_settings, write_record
+from .records import (load_frames, read_particles, read_record, record_path, recorded_frames, run_settings,
+                      write_record)
 from .sequence import Sequence
 
 
@@ -209,8 +210,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     bar = tqdm(list(frames), desc="track", unit="frame", disable=not progress)
     t_run = time.perf_counter()
     pending_output = 0.0
-    recorded = [int(p.stem) for p in (out / "frames").glob("[0-9]" * 6 + ".json")] if (out / "frames").is_dir() else []
-    newest = max(recorded, default=-1)
+    newest = max(recorded_frames(out), default=-1)
     write_outputs(out, template, seq.fps)     # a resumed run's outputs made whole, then appended to
     try:   # the outputs follow the records however the loop ends (Ctrl-C, SIGTERM, a bad record)
         for f in bar:
