@@ -15,6 +15,11 @@ pose, for every seed, in this process:
 
 ``--variant NAME=JSON`` adds others (e.g. ``'norefine={"refine_iterations": 0}'``).
 
+``--old-commit COMMIT`` (default bb5c728, the tracker before the search redesign; ``""`` for none)
+also times that commit's own ``track run`` on the same sequence, template, frames and seeds, in a
+git worktree under --work (made once), one subprocess per seed, from its per-frame ``seconds``;
+the speed-ups are then against it as well (``speedup_vs_old``).
+
 Printed: median seconds a frame per variant (over frames and seeds), its ratio to the baseline
 timed in the same run, microseconds per particle per layer per camera, the median seconds per
 stage (skinning, projection, rasterising or rendering, blurring, likelihood, sampling, resampling,
@@ -24,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -48,6 +55,32 @@ def make_sequence(work: Path):
     return seq, tpl
 
 
+def time_old_commit(commit: str, work: Path, seq_path: Path, tpl_path: Path, frames: list[int], seeds: list[int],
+                    gt_joints: np.ndarray, particles: int, layers: int, cameras: int) -> dict:
+    """Seconds a frame and mean joint error of ``commit``'s own ``track run`` (a worktree in ``work``)."""
+    tree = work / f"old-{commit}"
+    if not (tree / "track" / "cli.py").is_file():
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), commit], check=True,
+                       stdout=subprocess.DEVNULL)
+    secs, errs = [], []
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    for seed in seeds:
+        out = work / f"old-{commit}-run-seed{seed}-{len(frames)}f-{particles}x{layers}"
+        if not (out / "frames" / f"{frames[-1]:06d}.json").is_file():
+            cmd = [sys.executable, "-m", "track.cli", "run", str(seq_path.resolve()), "--template", str(tpl_path.resolve()),
+                   "-o", str(out), "--frames", str(len(frames)), "--seed", str(seed), "--particles", str(particles),
+                   "--layers", str(layers), "--quiet"] + (["--resume"] if out.exists() else [])
+            subprocess.run(cmd, check=True, cwd=tree, env=env)
+        recs = [json.loads((out / "frames" / f"{f:06d}.json").read_text()) for f in frames]
+        s = [r["seconds"] for r in recs]
+        e = [float(np.linalg.norm(np.array(r["joints"]) - gt_joints[r["frame"]], axis=1).mean()) for r in recs]
+        print(f"{commit} seed {seed}: {np.median(s):.2f} s/frame, {np.mean(e):.1f} mm", flush=True)
+        secs += s
+        errs += e
+    return {"s_per_frame": float(np.median(secs)), "mean_mm": float(np.mean(errs)),
+            "us_per_particle_layer_camera": 1e6 * float(np.median(secs)) / (particles * layers * cameras)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sequence")
@@ -59,6 +92,7 @@ def main() -> int:
     ap.add_argument("--work", default="/tmp/track-speed")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
                     help="another variant: APF settings over the defaults, e.g. 'fine={\"blur_first\": 0}'")
+    ap.add_argument("--old-commit", default="bb5c728", help="also time this commit's track run ('' for none)")
     ap.add_argument("--only", nargs="+", help="run only these variants (the baseline is still needed for ratios)")
     a = ap.parse_args()
     variants = dict(VARIANTS)
@@ -108,10 +142,17 @@ def main() -> int:
         results[name] = {"s_per_frame": float(np.median(secs)), "mean_mm": float(np.mean(errs)),
                          "us_per_particle_layer_camera": 1e6 * float(np.median(secs)) / (a.particles * a.layers * C),
                          "stages": {k: round(float(np.median([s.get(k, 0.0) for s in stages])), 3) for k in keys}}
+    if a.old_commit:
+        results[f"commit {a.old_commit}"] = time_old_commit(a.old_commit, Path(a.work), seq_path, tpl_path, frames, a.seeds,
+                                                            seq.gt_joints, a.particles, a.layers, C)
     if "images+blur" in results:
         base = results["images+blur"]["s_per_frame"]
         for r in results.values():
             r["speedup"] = round(base / r["s_per_frame"], 2)
+    if a.old_commit:
+        old = results[f"commit {a.old_commit}"]["s_per_frame"]
+        for r in results.values():
+            r["speedup_vs_old"] = round(old / r["s_per_frame"], 2)
     print(json.dumps({"sequence": str(seq_path), "frames": len(frames), "seeds": a.seeds, "particles": a.particles,
                       "layers": a.layers, "cameras": C, "variants": results}, indent=1))
     return 0

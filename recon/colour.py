@@ -14,4 +14,7 @@ def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
     if a.ndim < 1 or a.shape[-1] != 3:
         raise ValueError(f"rgb must be (..., 3), got {a.shape}")
     shp = a.shape
-    return cv2.cvtColor(a.reshape(-1, 1, 3) / np.float32(255.0), cv2.COLOR_RGB2Lab).reshape(shp)
+    if a.size == 0:
+        return np.zeros(shp, np.float32)
+    # one row of pixels: OpenCV converts row by row, and an (N, 1) image is N rows (6x slower)
+    return cv2.cvtColor(a.reshape(1, -1, 3) / np.float32(255.0), cv2.COLOR_RGB2Lab).reshape(shp)

@@ -194,6 +194,41 @@ class PointRaster(NamedTuple):
     depth: np.ndarray
 
 
+class PointTargets(NamedTuple):
+    """Chosen pixels of ``C`` views prepared once for ``rasterize_points`` (``point_targets``) and
+    reused for any number of batches: ``lookup (C, H, W)`` each pixel's index in its view's list
+    (-1: not chosen), ``starts (C + 1,)`` where each view's pixels begin in ``background
+    (sum K_c, 3)``, ``sizes (C,)``."""
+    lookup: np.ndarray
+    starts: np.ndarray
+    background: np.ndarray
+    sizes: np.ndarray
+
+
+def point_targets(pixels: Sequence[np.ndarray], height: int, width: int, *,
+                  background: Sequence[np.ndarray] | None = None) -> PointTargets:
+    """``PointTargets`` of ``pixels[c]``, flat indices ``y * width + x`` of view ``c`` (distinct);
+    ``background[c] (K_c, 3)`` fills the pixels no triangle covers (default 0)."""
+    C = len(pixels)
+    lookup = np.full((C, height, width), -1, np.int32)
+    sizes = np.array([len(p) for p in pixels], np.int64)
+    for c, p in enumerate(pixels):
+        p = np.asarray(p, np.int64)
+        if len(p) and (p.min() < 0 or p.max() >= height * width):
+            raise ValueError(f"pixels of view {c} fall outside the {width}x{height} image")
+        lookup[c].flat[p] = np.arange(len(p), dtype=np.int32)
+        if np.count_nonzero(lookup[c] >= 0) != len(p):
+            raise ValueError(f"pixels of view {c} are not distinct")
+    starts = np.r_[0, np.cumsum(sizes)].astype(np.int64)
+    if background is None:
+        bg = np.zeros((int(starts[-1]), 3), np.float32)
+    else:
+        if len(background) != C or any(np.shape(b) != (s, 3) for b, s in zip(background, sizes)):
+            raise ValueError("background must give one colour (K_c, 3) per pixel of each view")
+        bg = np.concatenate([np.asarray(b, np.float32) for b in background]) if C else np.zeros((0, 3), np.float32)
+    return PointTargets(lookup, starts, np.ascontiguousarray(bg, np.float32), sizes)
+
+
 def _points_kernel():
     """Compile the chosen-pixel kernel on first use."""
     global _raster_points
@@ -211,19 +246,35 @@ def _points_kernel():
             for k in range(K):
                 depth[b, k] = np.inf
             for f in range(F):
+                # the cheapest tests first (half the faces of a closed mesh face away), the
+                # divisions only for a triangle that covers a chosen pixel; the same triangles
+                # as ``_triangle``
                 i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-                ok, xmin, xmax, ymin, ymax, inv, iz0, iz1, iz2, x0, y0, x1, y1, x2, y2 = \
-                    _triangle(uv, z, b, i0, i1, i2, cull, H, W)
-                if not ok:
+                x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
+                x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
+                x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
+                area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+                if not abs(area) >= 1e-12 or area * cull > 0.0:
                     continue
-                for py in range(ymin, ymax + 1):
-                    for px in range(xmin, xmax + 1):
+                fx0 = max(np.ceil(min(x0, min(x1, x2))), 0.0)
+                fx1 = min(np.floor(max(x0, max(x1, x2))), W - 1.0)
+                fy0 = max(np.ceil(min(y0, min(y1, y2))), 0.0)
+                fy1 = min(np.floor(max(y0, max(y1, y2))), H - 1.0)
+                if not (fx0 <= fx1 and fy0 <= fy1):
+                    continue
+                z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
+                if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6:
+                    continue
+                inv = 1.0 / area
+                for py in range(int(fy0), int(fy1) + 1):
+                    for px in range(int(fx0), int(fx1) + 1):
                         k = lookup[c, py, px]
                         if k < 0:
                             continue
                         w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
                         if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
                             continue
+                        iz0, iz1, iz2 = 1.0 / z0, 1.0 / z1, 1.0 / z2
                         d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
                         if d < depth[b, k]:
                             depth[b, k] = d
@@ -246,16 +297,19 @@ def _points_kernel():
 _raster_points = None
 
 
-def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray, pixels: Sequence[np.ndarray],
-                     height: int, width: int, *, view: np.ndarray | None = None,
-                     background: Sequence[np.ndarray] | None = None, cull_back_faces: bool = False,
-                     texture=None) -> PointRaster:
+def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray,
+                     pixels: Sequence[np.ndarray] | PointTargets, height: int | None = None, width: int | None = None, *,
+                     view: np.ndarray | None = None, background: Sequence[np.ndarray] | None = None,
+                     cull_back_faces: bool = False, texture=None, out: PointRaster | None = None) -> PointRaster:
     """Rasterise already-projected vertices (``uv (B, V, 2)``, ``z (B, V)``, as ``rasterize_projected``)
     at chosen pixels only, with no whole-image buffers: ``pixels[c]`` flat indices ``y * width + x``
-    of view ``c`` (distinct), ``view (B,)`` the view of each batch item (default all 0).
-    ``background[c] (K_c, 3)`` fills the pixels no triangle covers (default 0). Pixel ``k`` of item
-    ``b`` is ``pixels[view[b]][k]``; the same triangles, depths and colours (``texture`` too) as
-    ``rasterize_projected``."""
+    of view ``c`` (distinct), or the ``PointTargets`` prepared from them once (``point_targets``,
+    which then holds the size and the background), ``view (B,)`` the view of each batch item
+    (default all 0). ``background[c] (K_c, 3)`` fills the pixels no triangle covers (default 0).
+    Pixel ``k`` of item ``b`` is ``pixels[view[b]][k]``; the same triangles, depths and colours
+    (``texture`` too) as ``rasterize_projected``. ``out``: a ``PointRaster`` of at least ``B``
+    items and ``max K_c`` pixels to write into (its first ``B`` items are returned), so that a
+    caller looping over batches allocates once."""
     uv = np.ascontiguousarray(uv, dtype=np.float64)
     z = np.ascontiguousarray(z, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
@@ -266,36 +320,28 @@ def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: n
     col = np.ascontiguousarray(colors, dtype=np.float32)
     if col.shape != (uv.shape[1], 3):
         raise ValueError(f"colors must be (V, 3), got {col.shape}")
-    B, C = uv.shape[0], len(pixels)
+    if isinstance(pixels, PointTargets):
+        if background is not None:
+            raise ValueError("prepared targets hold their background (give it to point_targets)")
+        t = pixels
+    else:
+        t = point_targets(pixels, height, width, background=background)
+    B, C = uv.shape[0], len(t.sizes)
     view = np.zeros(B, np.int64) if view is None else np.asarray(view, np.int64)
     if view.shape != (B,) or (B and (view.min() < 0 or view.max() >= C)):
         raise ValueError(f"view must be ({B},) indices into the {C} pixel sets")
-    lookup = np.full((C, height, width), -1, np.int32)
-    sizes = np.array([len(p) for p in pixels], np.int64)
-    for c, p in enumerate(pixels):
-        p = np.asarray(p, np.int64)
-        if len(p) and (p.min() < 0 or p.max() >= height * width):
-            raise ValueError(f"pixels of view {c} fall outside the {width}x{height} image")
-        lookup[c].flat[p] = np.arange(len(p), dtype=np.int32)
-        if (lookup[c] >= 0).sum() != len(p):
-            raise ValueError(f"pixels of view {c} are not distinct")
-    starts = np.r_[0, np.cumsum(sizes)].astype(np.int64)
-    if background is None:
-        bg = np.zeros((int(starts[-1]), 3), np.float32)
-    else:
-        if len(background) != C or any(np.shape(b) != (s, 3) for b, s in zip(background, sizes)):
-            raise ValueError("background must give one colour (K_c, 3) per pixel of each view")
-        bg = np.concatenate([np.asarray(b, np.float32) for b in background]) if C else np.zeros((0, 3), np.float32)
-    K = int(sizes.max()) if C else 0
-    colour = np.zeros((B, K, 3), np.float32)
-    depth = np.full((B, K), np.inf, np.float32)
-    mask = np.zeros((B, K), bool)
-    uv = np.where(np.isfinite(uv), uv, -1e9)
+    K = int(t.sizes.max()) if C else 0
+    if out is None:
+        out = PointRaster(np.zeros((B, K, 3), np.float32), np.zeros((B, K), bool), np.full((B, K), np.inf, np.float32))
+    elif (len(out.colour) < B or out.colour.shape[1:] != (K, 3) or out.mask.shape[1:] != (K,)
+          or out.depth.shape[1:] != (K,) or out.colour.dtype != np.float32):
+        raise ValueError(f"out must hold at least {B} items of {K} pixels")
+    out = PointRaster(out.colour[:B], out.mask[:B], out.depth[:B])
     if B and K:
         cuv, tex, textured = _texture_args(texture, len(faces))
-        _points_kernel()(uv, z, faces, col, cuv, tex, textured, view, lookup, starts, np.ascontiguousarray(bg),
-                         1.0 if cull_back_faces else 0.0, colour, depth, mask)
-    return PointRaster(colour, mask, depth)
+        _points_kernel()(uv, z, faces, col, cuv, tex, textured, view, t.lookup, t.starts, t.background,
+                         1.0 if cull_back_faces else 0.0, out.colour, out.depth, out.mask)
+    return out
 
 
 def rasterize(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, faces: np.ndarray,

@@ -219,19 +219,19 @@ def test_the_tracker_paints_the_texture_at_a_mip_level_near_one_pixel(synth_seq,
     pose = _true_pose(seq, template)
     frame = seq.frame(0)
     pixels = tex.all_pixels()
-    r_tex = tex._sampled(pose[None], 0.0, pixels)
-    r_vert = vert._sampled(pose[None], 0.0, pixels)
+    r_tex = tex.synthesise(pose[None], pixels)
+    r_vert = vert.synthesise(pose[None], pixels)
     obs = tex.working_images(frame)
     err = {}
     for name, r in (("texture", r_tex), ("vertex", r_vert)):
         e = []
-        for c, (rgb, m) in enumerate(r):
-            lab_s, lab_o = to_lab(rgb[0][m[0]]), to_lab(obs[c].reshape(-1, 3)[pixels[c]][m[0]])
+        for c, (lab, m) in enumerate(r):
+            lab_s, lab_o = lab[0][m[0]], to_lab(obs[c].reshape(-1, 3)[pixels[c]][m[0]])
             e.append(np.linalg.norm(lab_s - lab_o, axis=1).mean())
         err[name] = float(np.mean(e))
     body = np.concatenate([m[0] for _, m in r_tex])
     diff = np.abs(np.concatenate([r[0] for r, _ in r_tex]) - np.concatenate([r[0] for r, _ in r_vert]))[body]
-    assert diff.mean() > 2.0                                       # grey levels: the texture is what is drawn
+    assert diff.mean() > 2.0                                       # Delta E: the texture is what is drawn
     assert err["texture"] <= err["vertex"] + 0.2, err
     with pytest.raises(ValueError, match="needs a template with a texture"):
         ParticleEnergy(load(built[1]).__class__(template.vertices, template.faces, template.colors, template.weights,

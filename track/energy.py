@@ -2,13 +2,16 @@
 
 ``ParticleEnergy`` holds the template, the cameras and mean backgrounds at the *working level*
 (full resolution x ``scale``), and a likelihood (``track.likelihood``). Pixels are chosen at the
-working level. A frame is compared at a ``Level``: ``level(images, factor=, blur=)`` takes the
-working-level images, blurred by ``blur`` px (the paper's form), and, for ``factor`` > 1, averages
-them over the pixels of a pyramid level ``factor`` times coarser (``LevelMap``: each level pixel
-is the area of the working pixels whose centres fall in it), converts them to CIELab and builds
-the likelihood for them, once per frame and level. ``__call__(poses (P, 25), level, pixels)``
-maps the working-level pixels to the level's, synthesises each particle's views at the working
-pixels those cover (over the mean backgrounds), averages them over the same areas, and returns:
+working level. Views are synthesised in CIELab: the vertex colours, the texture and the
+backgrounds are converted once, and the rasteriser interpolates Lab (no colour conversion per
+particle). A frame is compared at a ``Level``: ``level(images, factor=, blur=)`` takes the
+working-level images in RGB and Lab, blurred by ``blur`` px (the paper's form), and, for
+``factor`` > 1, averages them over the pixels of a pyramid level ``factor`` times coarser
+(``LevelMap``: each level pixel is the area of the working pixels whose centres fall in it), and
+builds the likelihood for them, once per frame and level. ``__call__(poses (P, 25), level,
+pixels)`` maps the working-level pixels to the level's, synthesises each particle's views at the
+working pixels those cover (over the mean backgrounds), averages them over the same areas, and
+returns:
 
 * ``energies (P,)`` — the mean over views of each view's energy (the paper's eq. 3);
 * ``per_view (P, C)``;
@@ -36,10 +39,10 @@ import numpy as np
 
 from recon.camera import Camera, project_all
 from recon.colour import rgb_to_lab
-from recon.raster import rasterize_points
+from recon.raster import PointRaster, PointTargets, point_targets, rasterize_points
 from recon.template import Template
 
-from .likelihood import Observation, observation
+from .likelihood import Observation
 from .render import ParticleRenderer, can_cull, scale_image
 
 PATHS = ("sampled", "images")
@@ -103,6 +106,30 @@ def _group_means(rgb, mask, first, out_rgb, out_mask):
             n = b - a
             out_rgb[p, k, 0], out_rgb[p, k, 1], out_rgb[p, k, 2] = r / n, g / n, bl / n
             out_mask[p, k] = cov >= 0.5 * n
+
+
+@nb.njit(parallel=True, cache=True)
+def _distance_sums(lab, obs, out):
+    for k in nb.prange(lab.shape[1]):
+        acc = 0.0
+        for p in range(lab.shape[0]):
+            d0 = lab[p, k, 0] - obs[k, 0]
+            d1 = lab[p, k, 1] - obs[k, 1]
+            d2 = lab[p, k, 2] - obs[k, 2]
+            acc += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        out[k] = acc
+
+
+def lab_distance_sums(lab: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(K,) the sum over particles of the CIELab distance (Delta E 76) between synthesised
+    ``lab (n, K, 3)`` and ``observed (K, 3)``: gradual sampling's pixel errors, before the mean."""
+    lab = np.ascontiguousarray(lab, np.float32)
+    observed = np.ascontiguousarray(observed, np.float32)
+    if lab.ndim != 3 or lab.shape[1:] != observed.shape or observed.shape[-1:] != (3,):
+        raise ValueError(f"need lab (n, K, 3) and observed (K, 3), got {lab.shape} and {observed.shape}")
+    out = np.zeros(lab.shape[1])
+    _distance_sums(lab, observed, out)
+    return out
 
 
 def group_means(rgb: np.ndarray, mask: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -218,12 +245,22 @@ class ParticleEnergy:
         self.cull = can_cull(template)
         self.cameras = [c.scaled(scale) for c in cameras]
         self.texture, self.mip = surface_texture(template, self.cameras, appearance)
-        palette = self.colors if self.texture is None else self.texture[1].reshape(-1, 3)
-        self.likelihood = likelihood.with_template(rgb_to_lab(palette))
+        # the views are synthesised in CIELab: vertex colours, texture and backgrounds converted
+        # once, interpolated and averaged in Lab (no conversion per particle)
+        self.colors_lab = rgb_to_lab(self.colors)
+        self.texture_lab = None if self.texture is None else (self.texture[0], rgb_to_lab(self.texture[1]))
+        palette = self.colors_lab if self.texture is None else self.texture_lab[1].reshape(-1, 3)
+        self.likelihood = likelihood.with_template(palette)
         self.backgrounds = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
-        self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds, backend=backend,
-                                         texture=self.texture) if path == "images" else None
+        self.backgrounds_lab = rgb_to_lab(self.backgrounds)
+        self.renderer = None
+        if path == "images":   # pyrender draws RGB (converted after compositing), the numba rasteriser Lab
+            lab = backend == "numba"
+            self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds_lab if lab else self.backgrounds,
+                                             backend=backend, texture=self.texture_lab if lab else self.texture,
+                                             colors=self.colors_lab if lab else None)
         self._maps: dict[float, LevelMap] = {}
+        self._background_levels: dict = {}
         self.clock = StageClock()
 
     def level_map(self, factor: float) -> LevelMap:
@@ -243,21 +280,33 @@ class ParticleEnergy:
         """Full-resolution frame ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level."""
         return np.stack([scale_image(np.asarray(im), self.scale) for im in images]).astype(np.float32)
 
+    def _at_level(self, images: np.ndarray, factor: float, blur: float) -> np.ndarray:
+        """Working-level ``(C, H, W, 3)`` images blurred by ``blur`` px and averaged over the
+        level's pixels: ``(C, h * w, 3)``."""
+        v = blur_images(images, blur).reshape(len(images), -1, 3)
+        return v if factor == 1.0 else self.level_map(factor).average(v)
+
     def level(self, images: np.ndarray, *, factor: float = 1.0, blur: float = 0.0) -> Level:
-        """The ``Level`` of a full-resolution frame ``(C, H0, W0, 3)``: the working-level images,
-        blurred by ``blur`` px, averaged over the areas of the level's pixels."""
+        """The ``Level`` of a full-resolution frame ``(C, H0, W0, 3)``: the working-level images
+        (RGB and CIELab) blurred by ``blur`` px and averaged over the areas of the level's pixels,
+        as the synthesised views are (in Lab), and the backgrounds alike (once per level)."""
         if blur > 0 and self.path != "images":
             raise ValueError("blurred levels need the images path (path='images'); the sampled path uses coarser levels")
         with self.clock("levels"):
             C = len(images)
-            obs, bgs = (blur_images(v, blur).reshape(C, -1, 3) for v in (self.working_images(images), self.backgrounds))
+            rgb = self.working_images(images)
+            obs, obs_lab = (self._at_level(v, factor, blur) for v in (rgb, rgb_to_lab(rgb)))
+            key = (factor, blur)
+            if key not in self._background_levels:
+                self._background_levels[key] = tuple(self._at_level(v, factor, blur)
+                                                     for v in (self.backgrounds, self.backgrounds_lab))
+            bgs, bgs_lab = self._background_levels[key]
             if factor != 1.0:
                 m = self.level_map(factor)
-                obs, bgs = m.average(obs), m.average(bgs)
                 shape = (C, m.height, m.width, 3)
             else:
                 shape = (C,) + self.backgrounds.shape[1:]
-            ob = observation(obs.reshape(shape), bgs.reshape(shape))
+            ob = Observation(obs.reshape(shape), obs_lab, bgs.reshape(shape), bgs_lab)
             return Level(factor, blur, ob, self.likelihood.frame(ob))
 
     def project(self, poses: np.ndarray) -> np.ndarray:
@@ -285,48 +334,69 @@ class ParticleEnergy:
         P = len(poses)
         per_view = np.zeros((P, C))
         err = [np.zeros(len(px)) for px in lpix]
-        synth = self._sampled if self.path == "sampled" else self._images
+        if self.path == "sampled":
+            targets = point_targets(work, H, W, background=[self.backgrounds_lab[c].reshape(-1, 3)[px]
+                                                             for c, px in enumerate(work)])
+            K = int(targets.sizes.max()) if C else 0
+            n = min(self.chunk, P) * C
+            buffers = PointRaster(np.empty((n, K, 3), np.float32), np.empty((n, K), bool), np.empty((n, K), np.float32))
+            synth = lambda x, blur, work: self._sampled(x, targets, buffers)     # noqa: E731
+        else:
+            synth = self._images
         for s in range(0, P, self.chunk):
-            for c, (rgb, mask) in enumerate(synth(poses[s:s + self.chunk], level.blur, work)):
+            for c, (lab, mask) in enumerate(synth(poses[s:s + self.chunk], level.blur, work)):
                 if len(lpix[c]) == 0:
                     continue
                 if members is not None:     # area means over each level pixel's working pixels
-                    rgb, mask = group_means(rgb, mask, members[c][1])
-                per_view[s:s + len(rgb), c], e = self._score(level, c, rgb, mask, lpix[c], errors)
+                    lab, mask = group_means(lab, mask, members[c][1])
+                per_view[s:s + len(lab), c], e = self._score(level, c, lab, mask, lpix[c], errors)
                 err[c] += e
         return EnergyResult(per_view.mean(1), per_view, [e[i] / P for e, i in zip(err, inverse, strict=True)])
 
-    def _score(self, level: Level, c: int, rgb: np.ndarray, mask: np.ndarray, px: np.ndarray,
+    def synthesise(self, poses: np.ndarray, pixels: list[np.ndarray], *, blur: float = 0.0) -> list:
+        """Per view, the synthesised CIELab ``(P, K_c, 3)`` and silhouette ``(P, K_c)`` of ``poses``
+        at working-level ``pixels`` (the path's way: only those pixels, or whole images blurred
+        by ``blur`` px), over the mean backgrounds."""
+        poses = np.atleast_2d(np.asarray(poses, float))
+        if self.path == "images":
+            return self._images(poses, blur, pixels)
+        C, H, W = self.shape
+        targets = point_targets(pixels, H, W, background=[self.backgrounds_lab[c].reshape(-1, 3)[np.asarray(px)]
+                                                          for c, px in enumerate(pixels)])
+        return self._sampled(poses, targets, None)
+
+    def _score(self, level: Level, c: int, lab: np.ndarray, mask: np.ndarray, px: np.ndarray,
                errors: bool = True) -> tuple[np.ndarray, np.ndarray | float]:
         """(n,) energies and (K,) summed Lab errors (0 when not ``errors``) of view ``c`` from
-        synthesised RGB ``(n, K, 3)``."""
+        synthesised CIELab ``(n, K, 3)``."""
         with self.clock("likelihood"):
-            lab = rgb_to_lab(rgb)
             e = level.likelihood.view_energy(c, lab, mask, px)
-            return e, (np.linalg.norm(lab - level.obs.lab[c][px][None], axis=2).sum(0) if errors else 0.0)
+            return e, (lab_distance_sums(lab, level.obs.lab[c][px]) if errors else 0.0)
 
-    def _sampled(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
-        """Per view, synthesised RGB ``(n, K_c, 3)`` and silhouette ``(n, K_c)`` at working-level
-        ``pixels``: only those pixels rasterised."""
+    def _sampled(self, poses: np.ndarray, targets: PointTargets, out: PointRaster):
+        """Per view, synthesised CIELab ``(n, K_c, 3)`` and silhouette ``(n, K_c)`` at the working-level
+        pixels of ``targets``: only those pixels rasterised (into ``out``)."""
         C, H, W = self.shape
         with self.clock("skinning"):
             V = self.template.posed_vertices(poses)                            # (n, Vn, 3)
         n = len(V)
         with self.clock("projection"):
             uv, z = project_all(self.cameras, V)                               # (n, C, Vn, 2), (n, C, Vn)
-        bg = [self.backgrounds[c].reshape(-1, 3)[px] for c, px in enumerate(pixels)]
         with self.clock("rasterising"):
-            r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.colors,
-                                 pixels, H, W, view=np.tile(np.arange(C), n), background=bg, cull_back_faces=self.cull,
-                                 texture=self.texture)
+            r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.colors_lab,
+                                 targets, view=np.tile(np.arange(C), n), cull_back_faces=self.cull,
+                                 texture=self.texture_lab, out=out)
         col, mask = r.colour.reshape(n, C, -1, 3), r.mask.reshape(n, C, -1)
-        return [(col[:, c, :len(px)], mask[:, c, :len(px)]) for c, px in enumerate(pixels)]
+        return [(col[:, c, :k], mask[:, c, :k]) for c, k in enumerate(targets.sizes)]
 
     def _images(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
-        """The same from whole rendered images (composited and blurred by ``blur`` px when > 0)."""
+        """The same from whole rendered images (composited and blurred by ``blur`` px when > 0;
+        in Lab, as the observation is blurred)."""
         C, H, W = self.shape
         with self.clock("rendering"):
-            r = self.renderer.render(poses, composite=blur > 0, uint8=True)
+            r = self.renderer.render(poses, composite=blur > 0)
+        rgb_out = self.renderer.backend != "numba"       # pyrender draws RGB: converted here
+        bgs = self.backgrounds if rgb_out else self.backgrounds_lab
         out = []
         for c, px in enumerate(pixels):
             ys, xs = np.divmod(px, W)
@@ -336,11 +406,15 @@ class ParticleEnergy:
                 y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
                 x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
                 with self.clock("blurring"):
-                    rgb = np.stack([cv2.GaussianBlur(im[y0:y1, x0:x1], (0, 0), blur)[ys - y0, xs - x0]
-                                    for im in r.images[:, c]]).astype(np.float32)
+                    ims = r.images[:, c, y0:y1, x0:x1]
+                    if rgb_out:
+                        ims = rgb_to_lab(ims)
+                    col = np.stack([cv2.GaussianBlur(im, (0, 0), blur)[ys - y0, xs - x0] for im in ims])
             else:
-                rgb = np.where(m[..., None], r.images[:, c, ys, xs], self.backgrounds[c][ys, xs][None])
-            out.append((rgb, m))
+                col = np.where(m[..., None], r.images[:, c, ys, xs], bgs[c][ys, xs][None])
+                if rgb_out:
+                    col = rgb_to_lab(col)
+            out.append((col.astype(np.float32), m))
         return out
 
     def full(self, poses: np.ndarray, level: Level) -> EnergyResult:

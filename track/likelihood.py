@@ -90,70 +90,89 @@ def _spread(x, lo, h, n):
 
 
 @nb.njit(cache=True)
-def _smooth(src, dst, kernel, R, axis, n0, n1):
-    """dst[:n0, :n1] = src convolved with ``kernel`` (centre at R) along ``axis``, zero outside."""
-    C = (kernel.shape[0] - 1) // 2
-    for i in range(n0):
-        for j in range(n1):
-            dst[i, j] = 0.0
-    for i in range(n0):
-        for j in range(n1):
-            v = src[i, j]
-            if v == 0.0:
-                continue
-            for d in range(-R, R + 1):
-                w = v * kernel[C + d]
-                if axis == 0:
-                    if 0 <= i + d < n0:
-                        dst[i + d, j] += w
-                elif 0 <= j + d < n1:
-                    dst[i, j + d] += w
+def _observed_cells(obs, lo, h, n, cell, frac):
+    """Each observed value's grid cell and weight of the next cell (``_spread``), per channel:
+    the same for every particle, so found once per call."""
+    for k in range(obs.shape[0]):
+        for ch in range(3):
+            cell[k, ch], frac[k, ch] = _spread(obs[k, ch], lo[ch], h[ch], n[ch])
 
 
 @nb.njit(parallel=True, cache=True)
-def _mi_kernel(obs, syn, lo_o, h_o, n_o, lo_s, h_s, n_s, k_o, R_o, k_s, R_s, out):
-    """obs (K, 3), syn (P, K, 3) Lab -> out (P, 3) MI in nats per channel (binned Parzen)."""
+def _mi_kernel(cell, frac, syn, lo_s, h_s, n_o, n_s, k_o, R_o, k_s, R_s, out):
+    """Observed cells ``cell, frac (K, 3)`` and synthesised ``syn (P, K, 3)`` Lab -> out (P, 3) MI
+    in nats per channel (binned Parzen: linear spreading onto the grid, the grid smoothed by the
+    kernels along each axis, zero outside)."""
     P, K = syn.shape[0], syn.shape[1]
     G0, G1 = n_o.max(), n_s.max()
+    Co, Cs = (k_o.shape[1] - 1) // 2, (k_s.shape[1] - 1) // 2
     for p in nb.prange(P):
         hst = np.zeros((G0, G1))
         tmp = np.zeros((G0, G1))
+        rows = np.zeros(G0, np.bool_)
+        pa = np.zeros(G0)
+        pb = np.zeros(G1)
         for ch in range(3):
             a, b = n_o[ch], n_s[ch]
-            for i in range(a):
-                for j in range(b):
-                    hst[i, j] = 0.0
+            lo, ih, top = lo_s[ch], 1.0 / h_s[ch], b - 1.000001
+            hst[:a, :b] = 0.0
+            rows[:a] = False
             for k in range(K):
-                i, fi = _spread(obs[k, ch], lo_o[ch], h_o[ch], a)
-                j, fj = _spread(syn[p, k, ch], lo_s[ch], h_s[ch], b)
+                i, fi = cell[k, ch], frac[k, ch]
+                t = (syn[p, k, ch] - lo) * ih
+                t = min(max(t, 0.0), top)
+                j = int(t)
+                fj = t - j
                 hst[i, j] += (1.0 - fi) * (1.0 - fj)
                 hst[i + 1, j] += fi * (1.0 - fj)
                 hst[i, j + 1] += (1.0 - fi) * fj
                 hst[i + 1, j + 1] += fi * fj
-            _smooth(hst, tmp, k_o[ch], R_o[ch], 0, a, b)
-            _smooth(tmp, hst, k_s[ch], R_s[ch], 1, a, b)
+                rows[i] = True
+                rows[i + 1] = True
+            # along the observed axis, whole rows at a time (only rows that hold samples spread)
+            tmp[:a, :b] = 0.0
+            for i in range(a):
+                if not rows[i]:
+                    continue
+                for d in range(-R_o[ch], R_o[ch] + 1):
+                    r = i + d
+                    if 0 <= r < a:
+                        w = k_o[ch, Co + d]
+                        for j in range(b):
+                            tmp[r, j] += w * hst[i, j]
+            # along the synthesised axis, with the marginals and the total on the way
+            pb[:b] = 0.0
             total = 0.0
             for i in range(a):
+                hst[i, :b] = 0.0
+                for d in range(-R_s[ch], R_s[ch] + 1):
+                    w = k_s[ch, Cs + d]
+                    for j in range(max(0, d), min(b, b + d)):
+                        hst[i, j] += w * tmp[i, j - d]
+                row = 0.0
                 for j in range(b):
-                    total += hst[i, j]
+                    row += hst[i, j]
+                    pb[j] += hst[i, j]
+                pa[i] = row
+                total += row
             if total <= 0.0:
                 out[p, ch] = 0.0
                 continue
-            pa = np.zeros(a)
-            pb = np.zeros(b)
-            for i in range(a):
-                for j in range(b):
-                    pa[i] += hst[i, j]
-                    pb[j] += hst[i, j]
+            # MI = (sum v ln v - sum pa ln pa - sum pb ln pb) / T + ln T over the unnormalised joint
+            eps = 1e-12 * total
             mi = 0.0
             for i in range(a):
-                if pa[i] <= 0.0:
+                if pa[i] <= eps:
                     continue
                 for j in range(b):
                     v = hst[i, j]
-                    if v > 1e-12 * total:
-                        mi += v * np.log(v * total / (pa[i] * pb[j]))
-            out[p, ch] = mi / total
+                    if v > eps:
+                        mi += v * np.log(v)
+                mi -= pa[i] * np.log(pa[i])
+            for j in range(b):
+                if pb[j] > eps:
+                    mi -= pb[j] * np.log(pb[j])
+            out[p, ch] = max(mi / total + np.log(total), 0.0)
 
 
 def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma_lab, grid_obs: Grid,
@@ -176,8 +195,9 @@ def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma
     out = np.zeros((s.shape[0], 3))
     if o.shape[0] == 0:
         return out
-    _mi_kernel(o, s, grid_obs.lo, grid_obs.h, grid_obs.n, grid_syn.lo, grid_syn.h, grid_syn.n,
-               k_o, R_o, k_s, R_s, out)
+    cell, frac = np.empty((len(o), 3), np.int64), np.empty((len(o), 3))
+    _observed_cells(o, grid_obs.lo, grid_obs.h, grid_obs.n, cell, frac)
+    _mi_kernel(cell, frac, s, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, k_o, R_o, k_s, R_s, out)
     return out
 
 

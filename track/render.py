@@ -45,20 +45,24 @@ class ParticleRenderer:
     """Render poses (P, 25) of ``template`` in ``cameras`` over ``backgrounds`` (C, H, W, 3)."""
 
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, *,
-                 backend: str = "numba", texture=None):
-        """``texture`` (corner UVs (F, 3, 2), image): paint it instead of the vertex colours."""
+                 backend: str = "numba", texture=None, colors: np.ndarray | None = None):
+        """``texture`` (corner UVs (F, 3, 2), image): paint it instead of the vertex colours;
+        ``colors (V, 3)``: vertex colours other than the template's (the numba backend draws any
+        three channels, e.g. CIELab with a Lab texture and Lab backgrounds; uint8 compositing and
+        pyrender need RGB 0..255)."""
         if backend not in ("numba", "pyrender"):
             raise ValueError(f"unknown renderer backend {backend!r} (use 'numba' or 'pyrender')")
         self.texture = texture
         self.template = template
         self.cameras = list(cameras)
         self.backgrounds = np.asarray(backgrounds, np.float32)
-        self._bg8 = np.clip(np.rint(self.backgrounds), 0, 255).astype(np.uint8)
         C, H, W = len(self.cameras), self.cameras[0].height, self.cameras[0].width
         if self.backgrounds.shape != (C, H, W, 3):
             raise ValueError(f"backgrounds must be ({C}, {H}, {W}, 3), got {self.backgrounds.shape}")
         self.backend = backend
-        self.colors = template.colors.astype(np.float32)
+        self.colors = (template.colors if colors is None else np.asarray(colors)).astype(np.float32)
+        if self.colors.shape != (len(template.vertices), 3):
+            raise ValueError(f"colors must be ({len(template.vertices)}, 3), got {self.colors.shape}")
         self.cull = can_cull(template)
         self._gl = None
 
@@ -82,7 +86,7 @@ class ParticleRenderer:
         _, H, W = self.shape
         bg = None
         if composite:
-            src = self._bg8 if uint8 else self.backgrounds
+            src = np.clip(np.rint(self.backgrounds), 0, 255).astype(np.uint8) if uint8 else self.backgrounds
             bg = np.broadcast_to(src[None], (P,) + src.shape).reshape(P * C, H, W, 3)
         r = rasterize_projected(uv.reshape(P * C, -1, 2), z.reshape(P * C, -1), self.template.faces,
                                 self.colors, H, W, background=bg, cull_back_faces=self.cull, texture=self.texture)
