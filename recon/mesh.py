@@ -20,7 +20,8 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def decimate(template: Template, target_faces: int = 8000, *, name: str | None = None) -> Template:
     """``template`` reduced to about ``target_faces`` faces by pymeshlab's quadric edge collapse;
-    skinning weights and colours carried over by closest-point barycentrics."""
+    skinning weights and colours carried over by closest-point barycentrics, and a texture by a
+    new atlas sampled from the old one (``recon.texture.transfer_texture``)."""
     import pymeshlab
     import trimesh
 
@@ -39,6 +40,11 @@ def decimate(template: Template, target_faces: int = 8000, *, name: str | None =
     bary /= bary.sum(1, keepdims=True)
     W = np.einsum("vk,vks->vs", bary, template.weights[template.faces[tri]])
     C = np.einsum("vk,vkc->vc", bary, template.colors[template.faces[tri]].astype(float))
+    texture = None
+    if template.texture is not None:
+        from .texture import transfer_texture
+
+        texture = transfer_texture(template, v, f)
     return Template(v, f, np.clip(np.rint(C), 0, 255).astype(np.uint8), W / W.sum(1, keepdims=True),
                     template.skeleton, name=name or template.name,
-                    meta=dict(template.meta, decimated_from=len(template.faces)))
+                    meta=dict(template.meta, decimated_from=len(template.faces)), texture=texture)

@@ -31,15 +31,28 @@ def skinning_matrices(skeleton: Skeleton, poses: np.ndarray) -> np.ndarray:
     return A
 
 
-def skin(skeleton: Skeleton, rest_vertices, weights, poses) -> np.ndarray:
-    """Posed vertices (N, V, 3) mm for poses (N, 25), rest vertices (V, 3) mm, weights (V, 10)."""
+def blend_matrix(rest_vertices, weights) -> np.ndarray:
+    """(V, 10 * 4): each vertex's skin weights times its homogeneous rest position, the left
+    factor of ``skin_blended`` (computed once for a template, used for any number of poses)."""
     v = np.asarray(rest_vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3:
         raise ValueError(f"rest_vertices must be (V, 3), got {v.shape}")
     w = check_weights(weights, len(v))
-    A = skinning_matrices(skeleton, poses)                 # (N, S, 3, 4)
-    # sum_s w_vs A_s [v; 1] as one product: (V, S*4) weights x homogeneous point, times the
-    # (N, S*4, 3) stacked transforms (8x faster than blending the matrices per vertex first)
     vh = np.c_[v, np.ones(len(v))]
-    M = (w[:, :, None] * vh[:, None, :]).reshape(len(v), -1)
-    return M @ A.transpose(0, 1, 3, 2).reshape(A.shape[0], -1, 3)
+    return np.ascontiguousarray((w[:, :, None] * vh[:, None, :]).reshape(len(v), -1))
+
+
+def skin_blended(skeleton: Skeleton, blend: np.ndarray, poses) -> np.ndarray:
+    """Posed vertices (N, V, 3) mm for poses (N, 25) from a template's ``blend_matrix``:
+    sum_s w_vs A_s [v; 1] for all poses as one matrix product (V, S*4) x (S*4, N*3)."""
+    A = skinning_matrices(skeleton, poses)                 # (N, S, 3, 4)
+    N = A.shape[0]
+    if blend.ndim != 2 or blend.shape[1] != A.shape[1] * 4:
+        raise ValueError(f"blend must be (V, {A.shape[1] * 4}), got {blend.shape}")
+    out = blend @ A.transpose(1, 3, 0, 2).reshape(-1, N * 3)          # (V, N*3)
+    return np.ascontiguousarray(out.reshape(len(blend), N, 3).transpose(1, 0, 2))
+
+
+def skin(skeleton: Skeleton, rest_vertices, weights, poses) -> np.ndarray:
+    """Posed vertices (N, V, 3) mm for poses (N, 25), rest vertices (V, 3) mm, weights (V, 10)."""
+    return skin_blended(skeleton, blend_matrix(rest_vertices, weights), poses)

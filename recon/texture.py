@@ -22,7 +22,7 @@ from typing import Sequence
 import numba as nb
 import numpy as np
 
-from .template import Texture
+from .template import Template, Texture
 
 
 def make_atlas(vertices: np.ndarray, faces: np.ndarray, *, size: int = 1024, padding: int = 4) -> tuple[np.ndarray, np.ndarray]:
@@ -175,6 +175,38 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_fa
     img = fill_from_nearest(img.reshape(size, size, 3), face < 0)
     image = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     return Texture(uvs, uv_faces, image), {"texels": int(len(idx)), "seen_fraction": float(seen.mean()) if len(seen) else 0.0}
+
+
+def transfer_texture(source: Template, vertices: np.ndarray, faces: np.ndarray, *, size: int | None = None) -> Texture:
+    """A texture for another mesh of the same surface (``vertices (V, 3)``, ``faces (F, 3)``, e.g.
+    a decimation of ``source``): a new atlas (``make_atlas``, ``size`` x ``size``, default the
+    source's), each texel given the source texture's colour at the closest point of the source
+    surface (Open3D's closest points), texels off the charts the nearest chart texel's."""
+    import trimesh
+
+    if source.texture is None:
+        raise ValueError("the source template has no texture")
+    size = int(size or source.texture.image.shape[0])
+    V = np.asarray(vertices, np.float64)
+    uvs, uv_faces = make_atlas(V, faces, size=size)
+    face, bary = uv_raster(uvs, uv_faces, size, size)
+    P, _, idx = texel_points(V, faces, face, bary)
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(source.vertices.astype(np.float32)),
+                        o3d.core.Tensor(source.faces.astype(np.uint32)))
+    hit = scene.compute_closest_points(o3d.core.Tensor(P.astype(np.float32)))
+    tri = hit["primitive_ids"].numpy().astype(np.int64)
+    closest = hit["points"].numpy().astype(np.float64)
+    triangles = source.vertices[source.faces[tri]]
+    b = np.clip(trimesh.triangles.points_to_barycentric(triangles, closest), 0, None)
+    b /= np.maximum(b.sum(1, keepdims=True), 1e-12)
+    uv = np.einsum("tk,tkc->tc", b, source.texture.uvs[source.texture.uv_faces[tri]].astype(np.float64))
+    img = np.zeros((size * size, 3))
+    img[idx] = sample_texture(source.texture.image, uv)
+    img = fill_from_nearest(img.reshape(size, size, 3), face < 0)
+    return Texture(uvs, uv_faces, np.clip(np.rint(img), 0, 255).astype(np.uint8))
 
 
 def fill_from_nearest(image: np.ndarray, empty: np.ndarray) -> np.ndarray:

@@ -128,3 +128,37 @@ def test_textured_raster_matches_its_reference_and_the_chosen_pixel_kernel(templ
     assert np.abs(pts.colour[0][m] - full.image[0].reshape(-1, 3)[pix[0]][m]).max() < 1e-3
     with pytest.raises(ValueError, match="corner UVs"):
         rasterize(cam, V, template.faces, texture=(uvs[uv_faces][:10], image))
+
+
+def test_prepared_targets_and_reused_buffers_give_the_same_raster(template, rng):
+    """Chosen pixels prepared once (``point_targets``) and output buffers reused across batches
+    give what the one-off call gives; a buffer too small is refused."""
+    from recon.raster import PointRaster, point_targets, rasterize_points
+
+    cams = ring(2, width=120, height_px=90)
+    poses = np.repeat(template.skeleton.rest_pose()[None], 3, 0)
+    poses[1, 2] += 40.0
+    poses[2, 0] -= 70.0
+    V = template.posed_vertices(poses)
+    uv = np.stack([c.project(V, return_depth=True)[0] for c in cams], 1).reshape(6, -1, 2)
+    z = np.stack([c.project(V, return_depth=True)[1] for c in cams], 1).reshape(6, -1)
+    cols = template.colors.astype(np.float32)
+    pix = [np.sort(rng.choice(90 * 120, n, replace=False)) for n in (700, 2500)]
+    bg = [rng.uniform(0, 255, (len(p), 3)).astype(np.float32) for p in pix]
+    view = np.tile(np.arange(2), 3)
+    once = rasterize_points(uv, z, template.faces, cols, pix, 90, 120, view=view, background=bg, cull_back_faces=True)
+    t = point_targets(pix, 90, 120, background=bg)
+    buf = PointRaster(np.full((4, 2500, 3), -7, np.float32), np.ones((4, 2500), bool), np.zeros((4, 2500), np.float32))
+    for s in (0, 4):                                   # two batches through one buffer
+        part = rasterize_points(uv[s:s + 4], z[s:s + 4], template.faces, cols, t, view=view[s:s + 4],
+                                cull_back_faces=True, out=buf)
+        for b in range(len(part.mask)):
+            k = len(pix[view[s + b]])
+            assert np.array_equal(part.mask[b, :k], once.mask[s + b, :k])
+            assert np.array_equal(part.colour[b, :k], once.colour[s + b, :k])
+            assert np.array_equal(part.depth[b, :k], once.depth[s + b, :k])
+    assert once.mask[:, :700].sum() > 40                    # the bodies are drawn
+    with pytest.raises(ValueError, match="at least"):
+        rasterize_points(uv, z, template.faces, cols, t, view=view, out=buf)
+    with pytest.raises(ValueError, match="point_targets"):
+        rasterize_points(uv, z, template.faces, cols, t, view=view, background=bg)

@@ -36,3 +36,19 @@ def test_batch_of_poses(template, rng):
     before = template.vertices.copy()
     template.posed_vertices(P)
     assert np.array_equal(before, template.vertices)  # inputs untouched
+
+
+def test_skinning_equals_blending_each_segment_transform_per_vertex(template, rng):
+    """The one-product skinning (``skin_blended``) equals the textbook form: each vertex carried
+    by every segment's affine map, the results mixed by its weights."""
+    from recon.skinning import blend_matrix, skin_blended, skinning_matrices
+
+    P = template.skeleton.rest_pose()[None] + rng.normal(0, 0.3, (4, 25))
+    A = skinning_matrices(template.skeleton, P)                          # (N, S, 3, 4)
+    idx = rng.choice(template.n_vertices, 300, replace=False)
+    vh = np.c_[template.vertices[idx], np.ones(len(idx))]
+    ref = np.einsum("vs,nsab,vb->nva", template.weights[idx], A, vh)
+    fast = skin_blended(template.skeleton, blend_matrix(template.vertices, template.weights), P)
+    assert fast.shape == (4, template.n_vertices, 3) and fast.flags["C_CONTIGUOUS"]
+    assert np.abs(fast[:, idx] - ref).max() < 1e-9
+    assert np.abs(fast[:, idx] - template.vertices[idx]).max() > 50      # the poses moved them

@@ -424,6 +424,53 @@ def test_group_means_kernel_equals_numpy():
         group_means(rgb, mask, np.r_[0, 0, first[1:]])
 
 
+def test_lab_distance_sums_kernel_equals_numpy():
+    from track.energy import lab_distance_sums
+
+    rng = np.random.default_rng(2)
+    lab = rng.normal(0, 30, (7, 500, 3)).astype(np.float32)
+    obs = rng.normal(0, 30, (500, 3)).astype(np.float32)
+    ref = np.linalg.norm(lab - obs[None], axis=2).sum(0)
+    assert np.allclose(lab_distance_sums(lab, obs), ref, rtol=1e-5)
+    with pytest.raises(ValueError):
+        lab_distance_sums(lab, obs[:10])
+
+
+def test_rgb_to_lab_is_per_pixel_whatever_the_shape():
+    """One row of pixels for OpenCV (fast) gives each pixel's own Lab, as converting pixels one at
+    a time does; an empty input gives an empty output."""
+    rng = np.random.default_rng(4)
+    rgb = rng.uniform(0, 255, (3, 50, 3))
+    lab = to_lab(rgb)
+    one = np.stack([to_lab(p) for p in rgb.reshape(-1, 3)]).reshape(lab.shape)
+    assert lab.shape == (3, 50, 3) and np.allclose(lab, one, atol=1e-4)
+    assert np.allclose(to_lab(np.array([255.0, 255.0, 255.0])), [100, 0, 0], atol=0.05)
+    assert to_lab(np.zeros((0, 3))).shape == (0, 3)
+
+
+def test_a_decimated_template_keeps_its_outline_and_texture(synth_seq, built):
+    """``decimate`` halves the faces and gives the new mesh a texture sampled from the old one:
+    drawn in a view, the same outline and the same colours (a texture transferred to the wrong
+    places would change them by tens of Delta E)."""
+    from recon.mesh import decimate
+    from recon.raster import rasterize
+
+    template, _ = built
+    root, _ = synth_seq
+    cam = open_sequence(root).cameras[0].scaled(0.5)
+    small = decimate(template, len(template.faces) // 2)
+    assert len(small.faces) <= 0.55 * len(template.faces) and small.texture is not None
+    pose = _true_pose(open_sequence(root), template)
+    draws = [rasterize(cam, t.posed_vertices(pose[None])[0], t.faces,
+                       texture=(t.texture.uvs[t.texture.uv_faces], t.texture.image.astype(np.float32)))
+             for t in (template, small)]
+    a, b = draws
+    both = a.mask[0] & b.mask[0]
+    assert both.sum() / (a.mask[0] | b.mask[0]).sum() > 0.97
+    de = np.linalg.norm(to_lab(a.image[0][both]) - to_lab(b.image[0][both]), axis=1)
+    assert np.median(de) < 2.0 and de.mean() < 4.0, (np.median(de), de.mean())
+
+
 def test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles(synth_seq, built):
     from track.annealing import weighted_mean
 

@@ -64,7 +64,7 @@ class APFConfig:
     min_view_pixels: int = 600         # floor per view
     scale: float = 0.5                 # working image level (0.5: 328x245 for HumanEva's 656x490)
     chunk: int = 25                    # particles rendered at once (bounds memory)
-    render_faces: int = 0              # decimate the template to this many faces for rendering (0: as is)
+    render_faces: int = 0              # decimate the template to this many faces for rendering, texture re-sampled (0: as is)
     appearance: str = "auto"           # "auto" (the texture if the template has one), "texture" or "vertex" colours
     covariance: str = "spread"         # "spread" (surviving particles' spread) or "schedule" (P_m = P_{m-1} alpha)
     spread_factor: float = 0.7         # spread covariance: noise std = factor x particles' std
@@ -133,8 +133,6 @@ def appearance_problem(template: Template, config: APFConfig) -> str | None:
     """Why ``template`` cannot be drawn as ``config`` asks, or None."""
     if template.texture is None and config.appearance == "texture":
         return "appearance 'texture' needs a textured template (recon build --texture-size)"
-    if template.texture is not None and config.render_faces and config.appearance != "vertex":
-        return "render_faces decimates the template and its texture's UVs: give render_faces 0 or appearance 'vertex'"
     return None
 
 

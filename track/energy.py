@@ -40,6 +40,7 @@ import numpy as np
 from recon.camera import Camera, project_all
 from recon.colour import rgb_to_lab
 from recon.raster import PointRaster, PointTargets, point_targets, rasterize_points
+from recon.skinning import blend_matrix, skin_blended
 from recon.template import Template
 
 from .likelihood import Observation
@@ -241,6 +242,7 @@ class ParticleEnergy:
             raise ValueError(f"backgrounds must be (C, H, W, 3) for {len(cameras)} cameras, got {bgs.shape}")
         self.scale, self.chunk, self.path = scale, chunk, path
         self.template = template
+        self.blend = blend_matrix(template.vertices, template.weights)     # skinning's fixed factor, once
         self.colors = template.colors.astype(np.float32)
         self.cull = can_cull(template)
         self.cameras = [c.scaled(scale) for c in cameras]
@@ -311,7 +313,12 @@ class ParticleEnergy:
 
     def project(self, poses: np.ndarray) -> np.ndarray:
         """(P, C, V, 2) pixel positions of the posed template's vertices at the working level."""
-        return project_all(self.cameras, self.template.posed_vertices(np.atleast_2d(poses)))[0]
+        return project_all(self.cameras, self.posed_vertices(poses))[0]
+
+    def posed_vertices(self, poses: np.ndarray) -> np.ndarray:
+        """(P, V, 3) the template skinned to ``poses (P, 25)`` (``Template.posed_vertices``, with
+        the blend matrix computed once)."""
+        return skin_blended(self.template.skeleton, self.blend, np.atleast_2d(poses))
 
     def all_pixels(self) -> list[np.ndarray]:
         C, H, W = self.shape
@@ -378,7 +385,7 @@ class ParticleEnergy:
         pixels of ``targets``: only those pixels rasterised (into ``out``)."""
         C, H, W = self.shape
         with self.clock("skinning"):
-            V = self.template.posed_vertices(poses)                            # (n, Vn, 3)
+            V = self.posed_vertices(poses)                                     # (n, Vn, 3)
         n = len(V)
         with self.clock("projection"):
             uv, z = project_all(self.cameras, V)                               # (n, C, Vn, 2), (n, C, Vn)
