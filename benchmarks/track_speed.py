@@ -15,10 +15,11 @@ pose, for every seed, in this process:
 
 ``--variant NAME=JSON`` adds others (e.g. ``'norefine={"refine_iterations": 0}'``).
 
-``--old-commit COMMIT`` (default bb5c728, the tracker before the search redesign; ``""`` for none)
-also times that commit's own ``track run`` on the same sequence, template, frames and seeds, in a
-git worktree under --work (made once), one subprocess per seed, from its per-frame ``seconds``;
-the speed-ups are then against it as well (``speedup_vs_old``).
+``--old-commit COMMIT ...`` (default bb5c728, the tracker before the search redesign; none with
+an empty list) also times each commit's own ``track run`` on the same sequence, template, frames
+and seeds (from the ground-truth start), in a git worktree under --work (made once), one
+subprocess per seed, from its per-frame ``seconds``, and its mean joint error; the speed-ups are
+then against the first of them as well (``speedup_vs_old``).
 
 Printed: median seconds a frame per variant (over frames and seeds), its ratio to the baseline
 timed in the same run, microseconds per particle per layer per camera, the median seconds per
@@ -92,7 +93,7 @@ def main() -> int:
     ap.add_argument("--work", default="/tmp/track-speed")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
                     help="another variant: APF settings over the defaults, e.g. 'fine={\"blur_first\": 0}'")
-    ap.add_argument("--old-commit", default="bb5c728", help="also time this commit's track run ('' for none)")
+    ap.add_argument("--old-commit", nargs="*", default=["bb5c728"], help="also time these commits' track run")
     ap.add_argument("--only", nargs="+", help="run only these variants (the baseline is still needed for ratios)")
     a = ap.parse_args()
     variants = dict(VARIANTS)
@@ -142,15 +143,15 @@ def main() -> int:
         results[name] = {"s_per_frame": float(np.median(secs)), "mean_mm": float(np.mean(errs)),
                          "us_per_particle_layer_camera": 1e6 * float(np.median(secs)) / (a.particles * a.layers * C),
                          "stages": {k: round(float(np.median([s.get(k, 0.0) for s in stages])), 3) for k in keys}}
-    if a.old_commit:
-        results[f"commit {a.old_commit}"] = time_old_commit(a.old_commit, Path(a.work), seq_path, tpl_path, frames, a.seeds,
-                                                            seq.gt_joints, a.particles, a.layers, C)
+    for commit in a.old_commit:
+        results[f"commit {commit}"] = time_old_commit(commit, Path(a.work), seq_path, tpl_path, frames, a.seeds,
+                                                      seq.gt_joints, a.particles, a.layers, C)
     if "images+blur" in results:
         base = results["images+blur"]["s_per_frame"]
         for r in results.values():
             r["speedup"] = round(base / r["s_per_frame"], 2)
     if a.old_commit:
-        old = results[f"commit {a.old_commit}"]["s_per_frame"]
+        old = results[f"commit {a.old_commit[0]}"]["s_per_frame"]
         for r in results.values():
             r["speedup_vs_old"] = round(old / r["s_per_frame"], 2)
     print(json.dumps({"sequence": str(seq_path), "frames": len(frames), "seeds": a.seeds, "particles": a.particles,

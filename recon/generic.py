@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .mesh import decimate
+from .decimate import decimate
 from .skeleton import JOINTS, JOINT_INDEX, SEGMENT_INDEX, SEGMENTS, Skeleton
 from .template import Template, save
 

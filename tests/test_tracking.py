@@ -452,7 +452,7 @@ def test_a_decimated_template_keeps_its_outline_and_texture(synth_seq, built):
     """``decimate`` halves the faces and gives the new mesh a texture sampled from the old one:
     drawn in a view, the same outline and the same colours (a texture transferred to the wrong
     places would change them by tens of Delta E)."""
-    from recon.mesh import decimate
+    from recon.decimate import decimate
     from recon.raster import rasterize
 
     template, _ = built

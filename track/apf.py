@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from recon.camera import Camera
-from recon.mesh import decimate
+from recon.decimate import decimate
 from recon.skeleton import DOF_GROUPS, DOF_NAMES, NDOF
 from recon.template import Template
 
