@@ -19,7 +19,9 @@ pose, for every seed, in this process:
 an empty list) also times each commit's own ``track run`` on the same sequence, template, frames
 and seeds (from the ground-truth start), in a git worktree under --work (made once), one
 subprocess per seed, from its per-frame ``seconds``, and its mean joint error; the speed-ups are
-then against the first of them as well (``speedup_vs_old``).
+then against each of them as well (``speedup_vs_<commit>``, the median over seeds of the ratio of
+medians; the machine's speed drifts, so the in-process variants take turns frame by frame and the
+old commits run between the seeds).
 
 Printed: median seconds a frame per variant (over frames and seeds), its ratio to the baseline
 timed in the same run, microseconds per particle per layer per camera, the median seconds per
@@ -39,6 +41,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+# the environment as the user gave it, before recon sets its thread defaults: the old commits run
+# as they would have run
+USER_ENV = dict(os.environ)
 sys.path.insert(0, str(ROOT))
 VARIANTS = {"images+blur": {"resolution": "blur", "refine_iterations": 0},
             "sampled+pyramid": {"resolution": "pyramid"}}
@@ -56,30 +61,23 @@ def make_sequence(work: Path):
     return seq, tpl
 
 
-def time_old_commit(commit: str, work: Path, seq_path: Path, tpl_path: Path, frames: list[int], seeds: list[int],
-                    gt_joints: np.ndarray, particles: int, layers: int, cameras: int) -> dict:
-    """Seconds a frame and mean joint error of ``commit``'s own ``track run`` (a worktree in ``work``)."""
+def old_commit_seed(commit: str, work: Path, seq_path: Path, tpl_path: Path, frames: list[int], seed: int,
+                    gt_joints: np.ndarray, particles: int, layers: int) -> tuple[list[float], list[float]]:
+    """Per-frame seconds and joint errors (mm) of ``commit``'s own ``track run`` for one seed (a
+    git worktree in ``work``, made once; a finished run is read back, not repeated)."""
     tree = work / f"old-{commit}"
     if not (tree / "track" / "cli.py").is_file():
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), commit], check=True,
                        stdout=subprocess.DEVNULL)
-    secs, errs = [], []
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    for seed in seeds:
-        out = work / f"old-{commit}-run-seed{seed}-{len(frames)}f-{particles}x{layers}"
-        if not (out / "frames" / f"{frames[-1]:06d}.json").is_file():
-            cmd = [sys.executable, "-m", "track.cli", "run", str(seq_path.resolve()), "--template", str(tpl_path.resolve()),
-                   "-o", str(out), "--frames", str(len(frames)), "--seed", str(seed), "--particles", str(particles),
-                   "--layers", str(layers), "--quiet"] + (["--resume"] if out.exists() else [])
-            subprocess.run(cmd, check=True, cwd=tree, env=env)
-        recs = [json.loads((out / "frames" / f"{f:06d}.json").read_text()) for f in frames]
-        s = [r["seconds"] for r in recs]
-        e = [float(np.linalg.norm(np.array(r["joints"]) - gt_joints[r["frame"]], axis=1).mean()) for r in recs]
-        print(f"{commit} seed {seed}: {np.median(s):.2f} s/frame, {np.mean(e):.1f} mm", flush=True)
-        secs += s
-        errs += e
-    return {"s_per_frame": float(np.median(secs)), "mean_mm": float(np.mean(errs)),
-            "us_per_particle_layer_camera": 1e6 * float(np.median(secs)) / (particles * layers * cameras)}
+    out = work / f"old-{commit}-run-seed{seed}-{len(frames)}f-{particles}x{layers}"
+    if not (out / "frames" / f"{frames[-1]:06d}.json").is_file():
+        cmd = [sys.executable, "-m", "track.cli", "run", str(seq_path.resolve()), "--template", str(tpl_path.resolve()),
+               "-o", str(out), "--frames", str(len(frames)), "--seed", str(seed), "--particles", str(particles),
+               "--layers", str(layers), "--quiet"] + (["--resume"] if out.exists() else [])
+        subprocess.run(cmd, check=True, cwd=tree, env=dict(USER_ENV, PYTHONPATH=str(tree)))
+    recs = [json.loads((out / "frames" / f"{f:06d}.json").read_text()) for f in frames]
+    return ([r["seconds"] for r in recs],
+            [float(np.linalg.norm(np.array(r["joints"]) - gt_joints[r["frame"]], axis=1).mean()) for r in recs])
 
 
 def main() -> int:
@@ -121,39 +119,58 @@ def main() -> int:
     bgs = np.stack([seq.background(i) for i in range(len(seq.cameras))])
     images = {f: np.stack([seq.image(i, f) for i in range(len(seq.cameras))]) for f in frames}
     C = len(seq.cameras)
-    results = {}
+    trackers = {}
     for name, over in variants.items():
-        cfg = APFConfig(particles=a.particles, layers=a.layers, **over)
-        tracker = Tracker(template, seq.cameras, bgs, make_likelihood("mi"), cfg)
-        tracker.track_frame(images[frames[0]], gt[frames[0]], np.random.default_rng(99))   # compile, warm caches
-        secs, stages, errs = [], [], []
-        for seed in a.seeds:
-            pose, prev = gt[frames[0]], None
-            for f in frames:
+        trackers[name] = Tracker(template, seq.cameras, bgs, make_likelihood("mi"),
+                                 APFConfig(particles=a.particles, layers=a.layers, **over))
+        trackers[name].track_frame(images[frames[0]], gt[frames[0]], np.random.default_rng(99))   # compile, warm caches
+    names = list(variants) + [f"commit {c}" for c in a.old_commit]
+    secs = {n: {} for n in names}
+    errs = {n: [] for n in names}
+    stages = {n: [] for n in variants}
+    # this machine's speed drifts by tens of per cent over minutes: the variants take turns frame
+    # by frame, the old commits seed by seed, and ratios are taken per seed before the median
+    for seed in a.seeds:
+        state = {n: (gt[frames[0]], None) for n in variants}
+        for n in variants:
+            secs[n][seed] = []
+        for f in frames:
+            for n, tracker in trackers.items():
+                pose, prev = state[n]
                 t0 = time.perf_counter()
                 r = tracker.track_frame(images[f], pose, np.random.default_rng([seed, f]), previous=prev)
-                secs.append(time.perf_counter() - t0)
-                stages.append(r.stages)
-                pose, prev = r.pose, r.particles
-                J = template.skeleton.joint_centres(pose[None])[0]
-                errs.append(float(np.linalg.norm(J - seq.gt_joints[f], axis=1).mean()))
-            print(f"{name} seed {seed}: {np.median(secs[-len(frames):]):.2f} s/frame, "
-                  f"{np.mean(errs[-len(frames):]):.1f} mm", flush=True)
-        keys = sorted({k for s in stages for k in s})
-        results[name] = {"s_per_frame": float(np.median(secs)), "mean_mm": float(np.mean(errs)),
-                         "us_per_particle_layer_camera": 1e6 * float(np.median(secs)) / (a.particles * a.layers * C),
-                         "stages": {k: round(float(np.median([s.get(k, 0.0) for s in stages])), 3) for k in keys}}
-    for commit in a.old_commit:
-        results[f"commit {commit}"] = time_old_commit(commit, Path(a.work), seq_path, tpl_path, frames, a.seeds,
-                                                      seq.gt_joints, a.particles, a.layers, C)
+                secs[n][seed].append(time.perf_counter() - t0)
+                stages[n].append(r.stages)
+                state[n] = (r.pose, r.particles)
+                J = template.skeleton.joint_centres(r.pose[None])[0]
+                errs[n].append(float(np.linalg.norm(J - seq.gt_joints[f], axis=1).mean()))
+        for commit in a.old_commit:
+            n = f"commit {commit}"
+            secs[n][seed], e = old_commit_seed(commit, Path(a.work), seq_path, tpl_path, frames, seed, seq.gt_joints,
+                                               a.particles, a.layers)
+            errs[n] += e
+        for n in names:
+            print(f"{n} seed {seed}: {np.median(secs[n][seed]):.2f} s/frame, {np.mean(errs[n][-len(frames):]):.1f} mm",
+                  flush=True)
+    results = {}
+    for n in names:
+        med = float(np.median([t for s in secs[n].values() for t in s]))
+        results[n] = {"s_per_frame": med, "s_per_frame_by_seed": [round(float(np.median(secs[n][s])), 3) for s in a.seeds],
+                      "mean_mm": float(np.mean(errs[n])),
+                      "us_per_particle_layer_camera": 1e6 * med / (a.particles * a.layers * C)}
+        if n in stages:
+            keys = sorted({k for st in stages[n] for k in st})
+            results[n]["stages"] = {k: round(float(np.median([st.get(k, 0.0) for st in stages[n]])), 3) for k in keys}
+
+    def ratios(base: str) -> None:
+        for n, r in results.items():
+            r[f"speedup_vs_{base.split()[-1]}"] = round(float(np.median(
+                [np.median(secs[base][s]) / np.median(secs[n][s]) for s in a.seeds])), 2)
+
     if "images+blur" in results:
-        base = results["images+blur"]["s_per_frame"]
-        for r in results.values():
-            r["speedup"] = round(base / r["s_per_frame"], 2)
-    if a.old_commit:
-        old = results[f"commit {a.old_commit[0]}"]["s_per_frame"]
-        for r in results.values():
-            r["speedup_vs_old"] = round(old / r["s_per_frame"], 2)
+        ratios("images+blur")
+    for commit in a.old_commit:
+        ratios(f"commit {commit}")
     print(json.dumps({"sequence": str(seq_path), "frames": len(frames), "seeds": a.seeds, "particles": a.particles,
                       "layers": a.layers, "cameras": C, "variants": results}, indent=1))
     return 0

@@ -206,6 +206,15 @@ class Tracker:
     def track_frame(self, images: np.ndarray, estimate: np.ndarray, rng: np.random.Generator, *,
                     previous: ParticleSet | None = None, velocity: np.ndarray | None = None) -> FrameResult:
         """Track one frame ``images (C, H, W, 3)`` from the last frame's ``estimate (25,)``."""
+        from threadpoolctl import threadpool_limits
+
+        # the numba kernels use both cores; BLAS (the skinning's product) on its own threads would
+        # fight them for the cores after each call (measured: rasterising 4.2 s a frame against 2.5)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._track_frame(images, estimate, rng, previous=previous, velocity=velocity)
+
+    def _track_frame(self, images: np.ndarray, estimate: np.ndarray, rng: np.random.Generator, *,
+                     previous: ParticleSet | None = None, velocity: np.ndarray | None = None) -> FrameResult:
         cfg = self.config
         estimate = np.asarray(estimate, float)
         if estimate.shape != (NDOF,):

@@ -111,14 +111,15 @@ def _group_means(rgb, mask, first, out_rgb, out_mask):
 
 @nb.njit(parallel=True, cache=True)
 def _distance_sums(lab, obs, out):
-    for k in nb.prange(lab.shape[1]):
-        acc = 0.0
+    K = lab.shape[1]
+    for blk in nb.prange((K + 511) // 512):        # blocks of pixels, each particle's row in order
+        a, b = blk * 512, min(blk * 512 + 512, K)
         for p in range(lab.shape[0]):
-            d0 = lab[p, k, 0] - obs[k, 0]
-            d1 = lab[p, k, 1] - obs[k, 1]
-            d2 = lab[p, k, 2] - obs[k, 2]
-            acc += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        out[k] = acc
+            for k in range(a, b):
+                d0 = lab[p, k, 0] - obs[k, 0]
+                d1 = lab[p, k, 1] - obs[k, 1]
+                d2 = lab[p, k, 2] - obs[k, 2]
+                out[k] += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
 def lab_distance_sums(lab: np.ndarray, observed: np.ndarray) -> np.ndarray:

@@ -98,12 +98,50 @@ def _observed_cells(obs, lo, h, n, cell, frac):
             cell[k, ch], frac[k, ch] = _spread(obs[k, ch], lo[ch], h[ch], n[ch])
 
 
+@nb.njit(cache=True, inline="always")
+def _add_sample(hst, i, fi, x, lo, ih, top):
+    """Spread one (observed cell ``i`` + ``fi``, synthesised value ``x``) pair onto ``hst``."""
+    t = min(max((x - lo) * ih, 0.0), top)
+    j = int(t)
+    fj = t - j
+    hst[i, j] += (1.0 - fi) * (1.0 - fj)
+    hst[i + 1, j] += fi * (1.0 - fj)
+    hst[i, j + 1] += (1.0 - fi) * fj
+    hst[i + 1, j + 1] += fi * fj
+
+
+@nb.njit(cache=True)
+def _shared_histograms(cell, frac, syn, lo_s, h_s, n_o, n_s, varying, base, base_rows):
+    """Pixels where every particle's synthesised value is the first's (the background where no
+    particle covers it, most of a pixel set) spread once onto ``base (3, G0, G1)`` (rows used in
+    ``base_rows``); the others listed in ``varying``, their count returned."""
+    P, K = syn.shape[0], syn.shape[1]
+    m = 0
+    for k in range(K):
+        same = True
+        for p in range(1, P):
+            if syn[p, k, 0] != syn[0, k, 0] or syn[p, k, 1] != syn[0, k, 1] or syn[p, k, 2] != syn[0, k, 2]:
+                same = False
+                break
+        if not same:
+            varying[m] = k
+            m += 1
+            continue
+        for ch in range(3):
+            i = cell[k, ch]
+            _add_sample(base[ch], i, frac[k, ch], syn[0, k, ch], lo_s[ch], 1.0 / h_s[ch], n_s[ch] - 1.000001)
+            base_rows[ch, i] = True
+            base_rows[ch, i + 1] = True
+    return m
+
+
 @nb.njit(parallel=True, cache=True)
-def _mi_kernel(cell, frac, syn, lo_s, h_s, n_o, n_s, k_o, R_o, k_s, R_s, out):
+def _mi_kernel(cell, frac, syn, varying, base, base_rows, lo_s, h_s, n_o, n_s, k_o, R_o, k_s, R_s, out):
     """Observed cells ``cell, frac (K, 3)`` and synthesised ``syn (P, K, 3)`` Lab -> out (P, 3) MI
     in nats per channel (binned Parzen: linear spreading onto the grid, the grid smoothed by the
-    kernels along each axis, zero outside)."""
-    P, K = syn.shape[0], syn.shape[1]
+    kernels along each axis, zero outside), each particle's histogram the shared pixels' ``base``
+    plus its own ``varying`` pixels."""
+    P = syn.shape[0]
     G0, G1 = n_o.max(), n_s.max()
     Co, Cs = (k_o.shape[1] - 1) // 2, (k_s.shape[1] - 1) // 2
     for p in nb.prange(P):
@@ -115,18 +153,11 @@ def _mi_kernel(cell, frac, syn, lo_s, h_s, n_o, n_s, k_o, R_o, k_s, R_s, out):
         for ch in range(3):
             a, b = n_o[ch], n_s[ch]
             lo, ih, top = lo_s[ch], 1.0 / h_s[ch], b - 1.000001
-            hst[:a, :b] = 0.0
-            rows[:a] = False
-            for k in range(K):
-                i, fi = cell[k, ch], frac[k, ch]
-                t = (syn[p, k, ch] - lo) * ih
-                t = min(max(t, 0.0), top)
-                j = int(t)
-                fj = t - j
-                hst[i, j] += (1.0 - fi) * (1.0 - fj)
-                hst[i + 1, j] += fi * (1.0 - fj)
-                hst[i, j + 1] += (1.0 - fi) * fj
-                hst[i + 1, j + 1] += fi * fj
+            hst[:a, :b] = base[ch, :a, :b]
+            rows[:a] = base_rows[ch, :a]
+            for k in varying:
+                i = cell[k, ch]
+                _add_sample(hst, i, frac[k, ch], syn[p, k, ch], lo, ih, top)
                 rows[i] = True
                 rows[i + 1] = True
             # along the observed axis, whole rows at a time (only rows that hold samples spread)
@@ -197,7 +228,11 @@ def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma
         return out
     cell, frac = np.empty((len(o), 3), np.int64), np.empty((len(o), 3))
     _observed_cells(o, grid_obs.lo, grid_obs.h, grid_obs.n, cell, frac)
-    _mi_kernel(cell, frac, s, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, k_o, R_o, k_s, R_s, out)
+    G0, G1 = int(grid_obs.n.max()), int(grid_syn.n.max())
+    base, base_rows, varying = np.zeros((3, G0, G1)), np.zeros((3, G0), np.bool_), np.empty(len(o), np.int64)
+    m = _shared_histograms(cell, frac, s, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, varying, base, base_rows)
+    _mi_kernel(cell, frac, s, varying[:m], base, base_rows, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n,
+               k_o, R_o, k_s, R_s, out)
     return out
 
 
