@@ -49,8 +49,10 @@ def _fs_open(path: Path):
         raise InputError(path, "is empty")
     try:
         fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except cv2.error as e:
-        raise InputError(path, f"not an OpenCV FileStorage file ({e.msg.strip() if hasattr(e, 'msg') else e})") from None
+    except (cv2.error, SystemError) as e:      # a parse error in memory mode surfaces as SystemError
+        cause = e.__cause__ if isinstance(e, SystemError) and e.__cause__ is not None else e
+        detail = cause.msg.strip() if hasattr(cause, "msg") else str(cause).strip().splitlines()[-1]
+        raise InputError(path, f"not an OpenCV FileStorage file ({detail})") from None
     if not fs.isOpened():
         raise InputError(path, "cannot be opened as an OpenCV FileStorage file")
     return fs

@@ -103,6 +103,9 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
         bgs = [root / "background" / f"{c.name}.png" for c in cams]
         if all(b.is_file() for b in bgs):
             backgrounds = [read_image(b) for b in bgs]
+        elif any(b.is_file() for b in bgs):     # some views subtracted, others thresholded: refuse
+            missing = next(b for b in bgs if not b.is_file())
+            raise InputError(missing, "this camera's background image is missing (the others have one)")
         if frame is not None:
             if frame < 0:
                 raise InputError(root, f"--frame must be >= 0, got {frame}")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -84,13 +85,19 @@ def _cmd_build(a) -> int:
 def _cmd_hull(a) -> int:
     from .build import reconstruct_hull
     from .capture import load_capture
-    from .fileio import atomic_path, write_text
+    from .fileio import atomic_path, check_writable_path, write_text
     from .voxels import export_voxels_ply
 
+    out = Path(a.out)
+    if not (math.isfinite(a.voxel_mm) and 1.0 <= a.voxel_mm <= 100.0):
+        raise InputError(out, f"voxel size must be 1 to 100 mm, got {a.voxel_mm}")
+    if a.min_views < 1:
+        raise InputError(out, f"--min-views must be at least 1, got {a.min_views}")
+    for name in ("voxels.ply", "hull.ply", "hull.json"):
+        check_writable_path(out / name)
     cap = load_capture(a.capture, threshold=a.threshold)
     hull, mesh = reconstruct_hull(cap, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
                                   min_views=a.min_views, quiet=a.quiet)
-    out = Path(a.out)
     export_voxels_ply(hull, out / "voxels.ply")
     with atomic_path(out / "hull.ply") as tmp:
         mesh.export(tmp, file_type="ply")
@@ -270,6 +277,10 @@ def run(argv, parser, prog: str) -> int:
         return 2
     except (ValueError, FileNotFoundError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:     # a path that is a file or a folder where the other is needed, no permission, a full disk
+        where = e.filename2 if e.filename2 is not None else e.filename
+        print(f"{prog}: error: {where}: cannot write or read here ({e.strerror or e})", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; completed outputs are kept, partial ones were not written", file=sys.stderr)

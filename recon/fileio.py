@@ -13,6 +13,36 @@ from typing import Iterator
 import numpy as np
 
 
+def check_writable_path(path: str | Path) -> None:
+    """InputError unless ``path`` can become a file: not a folder, and no file where one of its
+    folders should be (the folders that are missing are made when it is written)."""
+    from .errors import InputError
+
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a folder; give a file name")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(parent, "is a file, so nothing can be written inside it")
+            break
+
+
+def check_writable_folder(path: str | Path) -> None:
+    """InputError unless ``path`` can be (or is) a folder: not a file, and no file where one of
+    the folders above it should be."""
+    from .errors import InputError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(path, "is a file; give a folder")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(parent, "is a file, so nothing can be written inside it")
+            break
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, *, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
@@ -22,6 +52,7 @@ def atomic_path(path: str | Path, *, suffix: str | None = None) -> Iterator[Path
     On an exception the temporary file is removed and ``path`` is left untouched.
     """
     path = Path(path)
+    check_writable_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix or path.suffix, dir=path.parent)
     os.close(fd)

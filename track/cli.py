@@ -159,19 +159,27 @@ def _cmd_retarget(a) -> int:
     from . import bvh, posefile
     from .motion import place, retarget
 
+    from recon.fileio import check_writable_path
+
     skel = (default_template() if a.template == "default" else load(a.template)).skeleton
-    bar = tqdm(desc="retarget", unit="frame", disable=a.quiet)
+    out = Path(a.out)
+    check_writable_path(out)
+    check_writable_path(out.with_suffix(".poses.csv"))
+    bars = []      # the bar starts with the first frame, after the file has been read and checked
 
     def progress(done, total):
-        bar.total = total
-        bar.n = done
-        bar.refresh()
+        if not bars:
+            bars.append(tqdm(desc="retarget", unit="frame", total=total, disable=a.quiet))
+        bars[0].n = done
+        bars[0].refresh()
 
-    poses, fps, rms = retarget(a.bvh, skel, fps=a.fps, start=a.start, n_frames=a.frames, progress=progress)
-    bar.close()
+    try:
+        poses, fps, rms = retarget(a.bvh, skel, fps=a.fps, start=a.start, n_frames=a.frames, progress=progress)
+    finally:
+        for b in bars:
+            b.close()
     if a.centre:
         poses = place(poses, skel)
-    out = Path(a.out)
     bvh.write_poses(out, skel, poses, fps=fps)
     posefile.write_poses(out.with_suffix(".poses.csv"), range(len(poses)), poses)
     print(json.dumps({"frames": len(poses), "fps": round(fps, 3), "rms_mm_mean": float(np.mean(rms)),
@@ -214,6 +222,9 @@ def _cmd_run(a) -> int:
         cfg.check()
     except ValueError as e:
         raise InputError(a.config, f"bad tracker setting: {e}") from None
+    from recon.fileio import check_writable_folder
+
+    check_writable_folder(a.out)
     seq = open_sequence(a.sequence)
     if not 0 <= a.start < seq.n_frames:
         raise InputError(seq.root, f"--start {a.start} is outside the sequence's frames 0..{seq.n_frames - 1}")

@@ -70,6 +70,9 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
     missing = [f for f in expected if f not in have]          # a stopped run: frames never tracked
     if fr.max() >= seq.n_frames:
         raise InputError(out, f"tracked frame {fr.max()} is beyond the sequence's {seq.n_frames} frames")
+    unknown = [f for f in (frames or []) if f not in set(fr.tolist())]
+    if unknown:     # before anything is written
+        raise InputError(out, f"frame(s) {unknown} given to --frames were not tracked in this run")
     poses = np.array([r["pose"] for r in tracked])
     J = template.skeleton.joint_centres(poses)
     E = joint_errors(J, seq.gt_joints[fr])

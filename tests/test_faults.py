@@ -1,0 +1,589 @@
+"""The fault suite: kinds of bad input a user can hand either tool, one test each.
+
+Every case copies a good workspace (a synthetic sequence, its template, a finished one-frame run),
+breaks one thing the way a typo, a broken disk or another tool would, runs one command and asserts:
+exit status 2, a message ``<tool>: error: <the file at fault>: ...`` on stderr that names that file, no
+traceback, and nothing in the workspace created, changed or deleted (the snapshot of every file's
+size, modification time and bytes is the same before and after).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from recon.cli import main as recon_main
+from track.cli import main as track_main
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory, synth_seq, built):
+    """A good workspace: seq/ (4 frames, 4 cameras), subject.npz, run/ (one frame tracked)."""
+    root = tmp_path_factory.mktemp("faults-pristine")
+    shutil.copytree(synth_seq[0], root / "seq")
+    shutil.copy(built[1], root / "subject.npz")
+    (root / "quick.json").write_text(json.dumps({"refine_iterations": 0}))
+    assert track_main(["run", str(root / "seq"), "--template", str(root / "subject.npz"), "-o", str(root / "run"),
+                       "--particles", "20", "--layers", "2", "--frames", "1", "--config", str(root / "quick.json"),
+                       "--quiet"]) == 0
+    return root
+
+
+def snapshot(root: Path) -> dict:
+    out = {}
+    for dirpath, dirnames, files in os.walk(root):
+        for d in dirnames:
+            out[os.path.relpath(os.path.join(dirpath, d), root) + "/"] = None
+        for f in files:
+            p = os.path.join(dirpath, f)
+            st = os.stat(p)
+            out[os.path.relpath(p, root)] = (st.st_size, st.st_mtime_ns, hashlib.sha1(Path(p).read_bytes()).hexdigest())
+    return out
+
+
+def truncate(path: Path, keep: float = 0.5) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+def edit_json(path: Path, **changes) -> None:
+    d = json.loads(path.read_text())
+    d.update(changes)
+    path.write_text(json.dumps(d))
+
+
+def first_image(ws: Path) -> Path:
+    return sorted((ws / "seq" / "images" / "cam1").iterdir())[0]
+
+
+# each case: (id, setup(ws) -> (tool, argv, the file the message must name, or for a bad option
+# on the command line the setting's name))
+def _seq(ws):
+    return str(ws / "seq")
+
+
+def _tpl(ws):
+    return str(ws / "subject.npz")
+
+
+def _run_args(ws, *extra, out="out"):
+    return ("track", ["run", _seq(ws), "--template", _tpl(ws), "-o", str(ws / out), "--frames", "1", "--particles", "20",
+                      "--layers", "2", "--quiet", *extra])
+
+
+def _bad_config(ws, content, name="apf.json"):
+    (ws / name).write_text(content)
+    tool, argv = _run_args(ws, "--config", str(ws / name))
+    return tool, argv, ws / name
+
+
+def c_template_missing(ws):
+    return "recon", ["info", str(ws / "nope.npz")], ws / "nope.npz"
+
+
+def c_template_garbage(ws):
+    (ws / "junk.npz").write_bytes(b"not a zip at all" * 10)
+    return "recon", ["info", str(ws / "junk.npz")], ws / "junk.npz"
+
+
+def c_template_other_npz(ws):
+    import numpy as np
+
+    np.savez(ws / "other.npz", a=np.zeros(3))
+    return "recon", ["info", str(ws / "other.npz")], ws / "other.npz"
+
+
+def c_template_truncated(ws):
+    shutil.copy(ws / "subject.npz", ws / "half.npz")
+    truncate(ws / "half.npz")
+    return "recon", ["info", str(ws / "half.npz")], ws / "half.npz"
+
+
+def c_export_missing_template(ws):
+    return "recon", ["export", str(ws / "nope.npz"), "--ply", str(ws / "t.ply")], ws / "nope.npz"
+
+
+def c_export_parent_is_a_file(ws):
+    (ws / "afile").write_text("x")
+    return "recon", ["export", _tpl(ws), "--ply", str(ws / "afile" / "t.ply")], ws / "afile"
+
+
+def c_export_glb_parent_is_a_file(ws):
+    (ws / "afile").write_text("x")
+    return "recon", ["export", _tpl(ws), "--glb", str(ws / "afile" / "deeper" / "t.glb")], ws / "afile"
+
+
+def c_export_onto_a_folder(ws):
+    (ws / "adir.ply").mkdir()
+    return "recon", ["export", _tpl(ws), "--ply", str(ws / "adir.ply")], ws / "adir.ply"
+
+
+def c_calib_missing_source(ws):
+    return "recon", ["calib", str(ws / "nothing"), "-o", str(ws / "calib")], ws / "nothing"
+
+
+def c_calib_garbage_intri(ws):
+    src = ws / "mycalib"
+    src.mkdir()
+    (src / "intri.yml").write_text("%YAML:1.0\n---\nthis: [is, not\n")
+    shutil.copy(ws / "seq" / "extri.yml", src / "extri.yml")
+    return "recon", ["calib", str(src), "-o", str(ws / "calib")], src / "intri.yml"
+
+
+def c_calib_camera_without_extrinsics(ws):
+    src = ws / "mycalib"
+    src.mkdir()
+    shutil.copy(ws / "seq" / "intri.yml", src / "intri.yml")
+    text = (ws / "seq" / "extri.yml").read_text()
+    (src / "extri.yml").write_text(text.replace("R_cam2", "R_camX").replace("T_cam2", "T_camX"))
+    return "recon", ["calib", str(src), "-o", str(ws / "calib")], src / "extri.yml"
+
+
+def c_build_missing_capture(ws):
+    return "recon", ["build", str(ws / "nocapture"), "-o", str(ws / "t.npz")], ws / "nocapture"
+
+
+def c_build_voxel_zero(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--voxel-mm", "0"], "voxel size"
+
+
+def c_build_voxel_negative(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--voxel-mm", "-5"], "voxel size"
+
+
+def c_build_texture_size_tiny(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--texture-size", "7"], "texture size"
+
+
+def c_build_truncated_tpose_image(ws):
+    img = sorted((ws / "seq" / "tpose").iterdir())[0]
+    truncate(img)
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz")], img
+
+
+def c_build_garbage_intri(ws):
+    (ws / "seq" / "intri.yml").write_text("garbage: [\n")
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz")], ws / "seq" / "intri.yml"
+
+
+def c_build_output_is_a_folder(ws):
+    (ws / "t.npz").mkdir()
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz")], ws / "t.npz"
+
+
+def c_build_output_parent_is_a_file(ws):
+    (ws / "afile").write_text("x")
+    return "recon", ["build", _seq(ws), "-o", str(ws / "afile" / "t.npz")], ws / "afile"
+
+
+def c_build_frame_past_the_end(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--frame", "99"], ws / "seq"
+
+
+def c_build_missing_background(ws):
+    bg = sorted((ws / "seq" / "background").iterdir())[1]
+    bg.unlink()
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz")], bg
+
+
+def c_hull_voxel_zero(ws):
+    return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--voxel-mm", "0"], "voxel size"
+
+
+def c_check_missing_template(ws):
+    return "recon", ["check", str(ws / "nope.npz")], ws / "nope.npz"
+
+
+def c_check_empty_baseline(ws):
+    (ws / "base.json").write_text("{}")
+    return "recon", ["check", _tpl(ws), "--baseline", str(ws / "base.json")], ws / "base.json"
+
+
+def c_check_garbage_baseline(ws):
+    (ws / "base.json").write_text("{not json")
+    return "recon", ["check", _tpl(ws), "--baseline", str(ws / "base.json")], ws / "base.json"
+
+
+def c_check_unrelated_baseline(ws):
+    (ws / "base.json").write_text(json.dumps({"colour": "blue", "size": 3}))
+    return "recon", ["check", _tpl(ws), "--baseline", str(ws / "base.json")], ws / "base.json"
+
+
+def c_check_missing_reference(ws):
+    return "recon", ["check", _tpl(ws), "--reference", str(ws / "ref.ply")], ws / "ref.ply"
+
+
+def c_check_garbage_reference(ws):
+    (ws / "ref.ply").write_bytes(b"ply\nformat nonsense\n")
+    return "recon", ["check", _tpl(ws), "--reference", str(ws / "ref.ply")], ws / "ref.ply"
+
+
+def c_info_missing_sequence(ws):
+    return "track", ["info", str(ws / "noseq")], ws / "noseq"
+
+
+def c_info_garbage_meta(ws):
+    (ws / "seq" / "meta.json").write_text("{ broken")
+    return "track", ["info", _seq(ws)], ws / "seq" / "meta.json"
+
+
+def c_info_nan_fps(ws):
+    text = (ws / "seq" / "meta.json").read_text().replace('"fps": 60.0', '"fps": NaN')
+    (ws / "seq" / "meta.json").write_text(text)
+    return "track", ["info", _seq(ws)], ws / "seq" / "meta.json"
+
+
+def c_info_negative_fps(ws):
+    edit_json(ws / "seq" / "meta.json", fps=-30)
+    return "track", ["info", _seq(ws)], ws / "seq" / "meta.json"
+
+
+def c_info_duplicate_cameras(ws):
+    d = json.loads((ws / "seq" / "meta.json").read_text())
+    edit_json(ws / "seq" / "meta.json", cameras=[d["cameras"][0]] * len(d["cameras"]))
+    return "track", ["info", _seq(ws)], ws / "seq" / "meta.json"
+
+
+def c_info_zero_byte_image(ws):
+    img = first_image(ws)
+    img.write_bytes(b"")
+    return "track", ["info", _seq(ws)], img
+
+
+def c_info_truncated_image(ws):
+    img = first_image(ws)
+    truncate(img)
+    return "track", ["info", _seq(ws)], img
+
+
+def c_info_image_of_another_size(ws):
+    import cv2
+    import numpy as np
+
+    img = first_image(ws)
+    cv2.imwrite(str(img), np.zeros((100, 120, 3), np.uint8))
+    return "track", ["info", _seq(ws)], img
+
+
+def c_info_three_distortion_values(ws):
+    import re
+
+    path = ws / "seq" / "intri.yml"
+    text = path.read_text()
+    # the first camera's dist matrix: 5 values -> 3
+    m = re.search(r"(dist_cam1: !!opencv-matrix\s+rows: )(\d+)(\s+cols: )(\d+)(\s+dt: d\s+data: \[)([^\]]*)\]", text)
+    assert m, "the test's calibration has no dist_cam1 matrix"
+    vals = [v.strip() for v in m.group(6).split(",")][:3]
+    rows, cols = (1, 3) if m.group(2) == "1" else (3, 1)
+    new = f"{m.group(1)}{rows}{m.group(3)}{cols}{m.group(5)}{', '.join(vals)}]"
+    path.write_text(text[:m.start()] + new + text[m.end():])
+    return "track", ["info", _seq(ws)], path
+
+
+def c_info_missing_camera_folder(ws):
+    shutil.rmtree(ws / "seq" / "images" / "cam3")
+    return "track", ["info", _seq(ws)], ws / "seq" / "images" / "cam3"
+
+
+def c_run_missing_template(ws):
+    tool, argv = _run_args(ws)
+    argv[argv.index("--template") + 1] = str(ws / "nope.npz")
+    return tool, argv, ws / "nope.npz"
+
+
+def c_run_garbage_template(ws):
+    (ws / "subject.npz").write_bytes(b"\x00" * 100)
+    tool, argv = _run_args(ws)
+    return tool, argv, ws / "subject.npz"
+
+
+def c_run_zero_frames(ws):
+    tool, argv = _run_args(ws)
+    argv[argv.index("--frames") + 1] = "0"
+    return tool, argv, ws / "seq"
+
+
+def c_run_start_past_the_end(ws):
+    tool, argv = _run_args(ws, "--start", "99")
+    return tool, argv, ws / "seq"
+
+
+def c_run_missing_config(ws):
+    tool, argv = _run_args(ws, "--config", str(ws / "nope.json"))
+    return tool, argv, ws / "nope.json"
+
+
+def c_run_config_not_json(ws):
+    return _bad_config(ws, "{particles: 10")
+
+
+def c_run_config_a_list(ws):
+    return _bad_config(ws, "[1, 2, 3]")
+
+
+def c_run_config_string_for_number(ws):
+    return _bad_config(ws, json.dumps({"alpha": "half"}))
+
+
+def c_run_config_unknown_setting(ws):
+    return _bad_config(ws, json.dumps({"partciles": 100}))
+
+
+def c_run_config_alpha_out_of_range(ws):
+    return _bad_config(ws, json.dumps({"alpha": 1.5}))
+
+
+def c_run_config_bad_partition(ws):
+    return _bad_config(ws, json.dumps({"partitions": "torso,wings"}))
+
+
+def c_run_config_negative_refine(ws):
+    return _bad_config(ws, json.dumps({"refine_iterations": -3}))
+
+
+def c_run_unknown_camera(ws):
+    tool, argv = _run_args(ws, "--cameras", "cam1,cam9")
+    return tool, argv, ws / "seq"
+
+
+def c_run_missing_init(ws):
+    tool, argv = _run_args(ws, "--init", str(ws / "nope.csv"))
+    return tool, argv, ws / "nope.csv"
+
+
+def c_run_nan_init(ws):
+    rows = (ws / "run" / "poses.csv").read_text().splitlines()
+    head, first = rows[0], rows[1].split(",")
+    first[3] = "nan"
+    (ws / "init.csv").write_text(head + "\n" + ",".join(first) + "\n")
+    tool, argv = _run_args(ws, "--init", str(ws / "init.csv"))
+    return tool, argv, ws / "init.csv"
+
+
+def c_run_garbage_init(ws):
+    (ws / "init.csv").write_text("frame,a,b\n0,x,y\n")
+    tool, argv = _run_args(ws, "--init", str(ws / "init.csv"))
+    return tool, argv, ws / "init.csv"
+
+
+def c_run_output_is_a_file(ws):
+    (ws / "out").write_text("mine")
+    tool, argv = _run_args(ws)
+    return tool, argv, ws / "out"
+
+
+def c_run_output_not_empty(ws):
+    (ws / "out").mkdir()
+    (ws / "out" / "notes.txt").write_text("mine")
+    tool, argv = _run_args(ws)
+    return tool, argv, ws / "out"
+
+
+def c_run_one_particle(ws):
+    tool, argv = _run_args(ws)
+    argv[argv.index("--particles") + 1] = "1"
+    return tool, argv, "particles"
+
+
+def c_run_scale_zero(ws):
+    tool, argv = _run_args(ws, "--scale", "0")
+    return tool, argv, "scale"
+
+
+def c_run_resume_other_settings(ws):
+    tool, argv = _run_args(ws, "--resume", "--seed", "5", out="run")
+    return tool, argv, ws / "run" / "run.json"
+
+
+def c_run_resume_broken_run_json(ws):
+    (ws / "run" / "run.json").write_text("{")
+    tool, argv = _run_args(ws, "--resume", out="run")
+    return tool, argv, ws / "run" / "run.json"
+
+
+def c_eval_missing_run(ws):
+    return "track", ["eval", str(ws / "norun"), "--gt", _seq(ws)], ws / "norun"
+
+
+def c_eval_missing_sequence(ws):
+    return "track", ["eval", str(ws / "run"), "--gt", str(ws / "noseq")], ws / "noseq"
+
+
+def c_eval_broken_run_json(ws):
+    (ws / "run" / "run.json").write_text("[]")
+    return "track", ["eval", str(ws / "run"), "--gt", _seq(ws)], ws / "run" / "run.json"
+
+
+def c_eval_no_ground_truth(ws):
+    shutil.rmtree(ws / "seq" / "gt")
+    return "track", ["eval", str(ws / "run"), "--gt", _seq(ws)], ws / "seq"
+
+
+def c_eval_frame_not_tracked(ws):
+    return "track", ["eval", str(ws / "run"), "--gt", _seq(ws), "--frames", "0,3"], ws / "run"
+
+
+def c_export_run_missing(ws):
+    return "track", ["export", str(ws / "norun"), "--bvh", str(ws / "m.bvh")], ws / "norun"
+
+
+def c_export_run_onto_a_folder(ws):
+    (ws / "m.trc").mkdir()
+    return "track", ["export", str(ws / "run"), "--trc", str(ws / "m.trc")], ws / "m.trc"
+
+
+def c_export_run_broken_record(ws):
+    rec = sorted((ws / "run" / "frames").glob("*.json"))[0]
+    rec.write_text("{")
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "m.bvh")], rec
+
+
+def c_overlay_missing_run(ws):
+    return "track", ["overlay", str(ws / "norun")], ws / "norun"
+
+
+def c_overview_missing_sequence(ws):
+    return "track", ["overview", str(ws / "noseq")], ws / "noseq"
+
+
+def c_synth_missing_motion(ws):
+    return "track", ["synth", "-o", str(ws / "new"), "--motion", str(ws / "nope.bvh"), "--quiet"], ws / "nope.bvh"
+
+
+def c_synth_garbage_motion(ws):
+    (ws / "bad.bvh").write_text("HIERARCHY\nROOT x {\n")
+    return "track", ["synth", "-o", str(ws / "new"), "--motion", str(ws / "bad.bvh"), "--quiet"], ws / "bad.bvh"
+
+
+def c_synth_negative_fps(ws):
+    return "track", ["synth", "-o", str(ws / "new"), "--fps", "-30", "--quiet"], "fps"
+
+
+def c_synth_fov_180(ws):
+    return "track", ["synth", "-o", str(ws / "new"), "--fov", "180", "--quiet"], "fov"
+
+
+def c_synth_zero_frames(ws):
+    return "track", ["synth", "-o", str(ws / "new"), "--frames", "0", "--quiet"], "frames"
+
+
+def c_synth_overwrite_a_foreign_folder(ws):
+    (ws / "mine").mkdir()
+    (ws / "mine" / "thesis.tex").write_text("years of work")
+    return "track", ["synth", "-o", str(ws / "mine"), "--overwrite", "--frames", "2", "--quiet"], ws / "mine"
+
+
+def c_synth_output_is_a_file(ws):
+    (ws / "new").write_text("x")
+    return "track", ["synth", "-o", str(ws / "new"), "--frames", "2", "--quiet"], ws / "new"
+
+
+def c_synth_bad_body(ws):
+    return "track", ["synth", "-o", str(ws / "new"), "--body", "centaur", "--quiet"], "body"
+
+
+def c_synth_overwrite_with_bad_motion_keeps_the_old(ws):
+    (ws / "bad.bvh").write_text("not a bvh")
+    return "track", ["synth", "-o", _seq(ws), "--overwrite", "--motion", str(ws / "bad.bvh"), "--quiet"], ws / "bad.bvh"
+
+
+def c_import_missing_source(ws):
+    return "track", ["import", str(ws / "nosrc"), "-o", str(ws / "imp")], ws / "nosrc"
+
+
+def c_import_no_calibration(ws):
+    src = ws / "src"
+    shutil.copytree(ws / "seq" / "images", src / "images")
+    return "track", ["import", str(src), "-o", str(ws / "imp"), "--quiet"], src
+
+
+def c_import_into_a_non_empty_folder(ws):
+    (ws / "imp").mkdir()
+    (ws / "imp" / "keep.txt").write_text("mine")
+    return "track", ["import", _seq(ws), "-o", str(ws / "imp"), "--quiet"], ws / "imp"
+
+
+def c_import_bad_offsets(ws):
+    return "track", ["import", _seq(ws), "-o", str(ws / "imp"), "--offsets", "cam1=x", "--quiet"], "--offsets"
+
+
+def c_import_truncated_frame(ws):
+    src = ws / "src"
+    shutil.copytree(ws / "seq" / "images", src / "images")
+    for f in ("intri.yml", "extri.yml"):
+        shutil.copy(ws / "seq" / f, src / f)
+    img = sorted((src / "images" / "cam2").iterdir())[1]
+    truncate(img)
+    return "track", ["import", str(src), "-o", str(ws / "imp"), "--quiet"], img
+
+
+def c_retarget_missing_bvh(ws):
+    return "track", ["retarget", str(ws / "nope.bvh"), "-o", str(ws / "r")], ws / "nope.bvh"
+
+
+def c_retarget_garbage_bvh(ws):
+    (ws / "bad.bvh").write_bytes(b"\xff\xfe garbage")
+    return "track", ["retarget", str(ws / "bad.bvh"), "-o", str(ws / "r")], ws / "bad.bvh"
+
+
+def c_run_template_is_a_folder(ws):
+    (ws / "tdir.npz").mkdir()
+    tool, argv = _run_args(ws)
+    argv[argv.index("--template") + 1] = str(ws / "tdir.npz")
+    return tool, argv, ws / "tdir.npz"
+
+
+def c_run_missing_background(ws):
+    bg = sorted((ws / "seq" / "background").iterdir())[2]
+    bg.unlink()
+    tool, argv = _run_args(ws)
+    return tool, argv, bg
+
+
+def c_run_no_camera_given(ws):
+    tool, argv = _run_args(ws, "--cameras", ",")
+    return tool, argv, ws / "seq"
+
+
+def c_export_run_without_frames(ws):
+    for rec in (ws / "run" / "frames").iterdir():
+        rec.unlink()
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "m.bvh")], ws / "run"
+
+
+def c_synth_zero_size(ws):
+    return "track", ["synth", "-o", str(ws / "new"), "--size", "0x0", "--quiet"], "size"
+
+
+def c_build_output_not_npz(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.txt")], ws / "t.txt"
+
+
+CASES = {name[2:]: f for name, f in sorted(globals().items()) if name.startswith("c_") and callable(f)}
+
+
+def test_the_suite_has_sixty_kinds_of_fault():
+    assert len(CASES) >= 60, len(CASES)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_a_fault_is_refused_naming_its_file_and_nothing_changes(case, pristine, tmp_path, capsys):
+    ws = tmp_path / "ws"
+    shutil.copytree(pristine, ws, symlinks=True)
+    tool, argv, named = CASES[case](ws)
+    before = snapshot(ws)
+    capsys.readouterr()
+    code = (recon_main if tool == "recon" else track_main)(argv)
+    err = capsys.readouterr().err
+    assert code == 2, (case, code, err[-2000:])
+    assert "Traceback" not in err, err[-2000:]
+    line = next((ln for ln in err.splitlines() if ln.startswith((f"{tool}: error: ", "error: "))), None)
+    assert line is not None, err[-2000:]
+    assert Path(named).name in line, (case, line)
+    after = snapshot(ws)
+    assert after == before, {k: (before.get(k), after.get(k)) for k in set(before) | set(after)
+                             if before.get(k) != after.get(k)}
