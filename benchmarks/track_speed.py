@@ -69,7 +69,10 @@ def old_commit_seed(commit: str, work: Path, seq_path: Path, tpl_path: Path, fra
     if not (tree / "track" / "cli.py").is_file():
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), commit], check=True,
                        stdout=subprocess.DEVNULL)
-    out = work / f"old-{commit}-run-seed{seed}-{len(frames)}f-{particles}x{layers}"
+    import hashlib
+
+    which = hashlib.sha1(f"{seq_path.resolve()}|{tpl_path.resolve()}".encode()).hexdigest()[:8]   # per sequence and template
+    out = work / f"old-{commit}-{which}-run-seed{seed}-{len(frames)}f-{particles}x{layers}"
     if not (out / "frames" / f"{frames[-1]:06d}.json").is_file():
         cmd = [sys.executable, "-m", "track.cli", "run", str(seq_path.resolve()), "--template", str(tpl_path.resolve()),
                "-o", str(out), "--frames", str(len(frames)), "--seed", str(seed), "--particles", str(particles),

@@ -101,10 +101,11 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
                                                  f"images/{c.name}.png or {c.name}.png)")
             paths.append(p)
         bgs = [root / "background" / f"{c.name}.png" for c in cams]
-        if all(b.is_file() for b in bgs):
-            backgrounds = [read_image(b) for b in bgs]
-        elif any(b.is_file() for b in bgs):     # some views subtracted, others thresholded: refuse
-            missing = next(b for b in bgs if not b.is_file())
+        wanted = [b for c, b in zip(cams, bgs) if views is None or c.name in set(views)]
+        if wanted and all(b.is_file() for b in wanted):
+            backgrounds = [read_image(b) if b.is_file() else None for b in bgs]   # the unused ones dropped below
+        elif any(b.is_file() for b in wanted):     # some views subtracted, others thresholded: refuse
+            missing = next(b for b in wanted if not b.is_file())
             raise InputError(missing, "this camera's background image is missing (the others have one)")
         if frame is not None:
             if frame < 0:

@@ -280,7 +280,10 @@ def run(argv, parser, prog: str) -> int:
         return 2
     except OSError as e:     # a path that is a file or a folder where the other is needed, no permission, a full disk
         where = e.filename2 if e.filename2 is not None else e.filename
-        print(f"{prog}: error: {where}: cannot write or read here ({e.strerror or e})", file=sys.stderr)
+        if where is None:   # a full disk or a broken pipe names no file
+            print(f"{prog}: error: {e.strerror or e}", file=sys.stderr)
+        else:
+            print(f"{prog}: error: {where}: cannot write or read here ({e.strerror or e})", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; completed outputs are kept, partial ones were not written", file=sys.stderr)

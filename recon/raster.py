@@ -46,13 +46,17 @@ def _triangle(uv, z, b, i0, i1, i2, cull, H, W):
     x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
     x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
     area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-    if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6 or abs(area) < 1e-12 or area * cull > 0.0:
+    # a non-finite vertex gives a non-finite area and is skipped; the box is clamped to the image
+    # in floating point before it becomes integers (no overflow for far-away vertices)
+    if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6 or not abs(area) >= 1e-12 or area * cull > 0.0:
         return False, 0, -1, 0, -1, 0.0, 0.0, 0.0, 0.0, x0, y0, x1, y1, x2, y2
-    xmin = max(int(np.ceil(min(x0, min(x1, x2)))), 0)
-    xmax = min(int(np.floor(max(x0, max(x1, x2)))), W - 1)
-    ymin = max(int(np.ceil(min(y0, min(y1, y2)))), 0)
-    ymax = min(int(np.floor(max(y0, max(y1, y2)))), H - 1)
-    return (xmin <= xmax and ymin <= ymax), xmin, xmax, ymin, ymax, 1.0 / area, 1.0 / z0, 1.0 / z1, 1.0 / z2, \
+    fx0 = max(np.ceil(min(x0, min(x1, x2))), 0.0)
+    fx1 = min(np.floor(max(x0, max(x1, x2))), W - 1.0)
+    fy0 = max(np.ceil(min(y0, min(y1, y2))), 0.0)
+    fy1 = min(np.floor(max(y0, max(y1, y2))), H - 1.0)
+    if not (fx0 <= fx1 and fy0 <= fy1):
+        return False, 0, -1, 0, -1, 0.0, 0.0, 0.0, 0.0, x0, y0, x1, y1, x2, y2
+    return True, int(fx0), int(fx1), int(fy0), int(fy1), 1.0 / area, 1.0 / z0, 1.0 / z1, 1.0 / z2, \
         x0, y0, x1, y1, x2, y2
 
 
@@ -170,7 +174,6 @@ def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors
     if col.shape != (uv.shape[1], 3):
         raise ValueError(f"colors must be (V, 3), got {col.shape}")
     B = uv.shape[0]
-    uv = np.where(np.isfinite(uv), uv, -1e9)
     depth = np.full((B, height, width), np.inf, np.float32)
     face = np.full((B, height, width), -1, np.int32)
     if background is None:
@@ -248,7 +251,7 @@ def _points_kernel():
             for f in range(F):
                 # the cheapest tests first (half the faces of a closed mesh face away), the
                 # divisions only for a triangle that covers a chosen pixel; the same triangles
-                # as ``_triangle``
+                # and boxes as ``_triangle`` (a non-finite vertex is skipped by both)
                 i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
                 x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
                 x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
@@ -333,9 +336,11 @@ def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: n
     K = int(t.sizes.max()) if C else 0
     if out is None:
         out = PointRaster(np.zeros((B, K, 3), np.float32), np.zeros((B, K), bool), np.full((B, K), np.inf, np.float32))
-    elif (len(out.colour) < B or out.colour.shape[1:] != (K, 3) or out.mask.shape[1:] != (K,)
-          or out.depth.shape[1:] != (K,) or out.colour.dtype != np.float32):
-        raise ValueError(f"out must hold at least {B} items of {K} pixels")
+    elif not (all(len(v) >= B and v.flags.c_contiguous for v in out)
+              and out.colour.shape[1:] == (K, 3) and out.mask.shape[1:] == (K,) and out.depth.shape[1:] == (K,)
+              and out.colour.dtype == np.float32 and out.depth.dtype == np.float32 and out.mask.dtype == np.bool_):
+        raise ValueError(f"out must hold at least {B} items of {K} pixels (colour float32, mask bool, depth float32, "
+                         "C-contiguous)")
     out = PointRaster(out.colour[:B], out.mask[:B], out.depth[:B])
     if B and K:
         cuv, tex, textured = _texture_args(texture, len(faces))

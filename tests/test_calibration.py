@@ -109,6 +109,12 @@ def test_anipose_toml(tmp_path, cams):
     X = np.array([[100.0, -50.0, 1200.0]])
     assert np.allclose(a.project(X), replace(c, dist=np.r_[c.dist[:4], 0]).project(X), atol=1e-3)
     assert read_any(tmp_path / "calibration.toml")[0].name == "A"
+    # the same file written in millimetres and in centimetres, read with its units
+    for units, per_m in (("mm", 1000.0), ("cm", 100.0)):
+        (tmp_path / f"{units}.toml").write_text(text.replace(f"translation = {(c.t / 1000).tolist()}",
+                                                             f"translation = {(c.t / 1000 * per_m).tolist()}"))
+        (b,) = read_toml(tmp_path / f"{units}.toml", units=units)
+        assert np.allclose(b.t, c.t, atol=1e-6), units
     (tmp_path / "broken.toml").write_text("[cam_0]\nmatrix = [[1,0,0],[0,1,0],[0,0,1]]\n")
     with pytest.raises(InputError, match="broken.toml"):
         read_toml(tmp_path / "broken.toml")

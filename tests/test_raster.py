@@ -162,3 +162,24 @@ def test_prepared_targets_and_reused_buffers_give_the_same_raster(template, rng)
         rasterize_points(uv, z, template.faces, cols, t, view=view, out=buf)
     with pytest.raises(ValueError, match="point_targets"):
         rasterize_points(uv, z, template.faces, cols, t, view=view, background=bg)
+
+
+def test_both_kernels_skip_a_triangle_with_a_non_finite_or_far_vertex():
+    """A NaN, infinite or absurdly far vertex: the whole-image and chosen-pixel kernels agree
+    (the triangle is skipped, or drawn clipped to the image without integer overflow)."""
+    from recon.raster import PointRaster, rasterize_points, rasterize_projected
+
+    faces = np.array([[0, 1, 2]])
+    pix = [np.arange(20 * 20)]
+    for bad in (np.nan, np.inf, -np.inf, 1e19, -1e200):
+        uv = np.array([[[2.0, 2.0], [17.0, 3.0], [bad, 15.0]]])
+        z = np.full((1, 3), 1000.0)
+        full = rasterize_projected(uv, z, faces, None, 20, 20)
+        pts = rasterize_points(uv, z, faces, np.zeros((3, 3), np.float32), pix, 20, 20)
+        assert np.array_equal(full.mask[0].ravel(), pts.mask[0]), bad
+        if not np.isfinite(bad):
+            assert not full.mask.any()
+    with pytest.raises(ValueError, match="at least"):
+        rasterize_points(uv, z, faces, np.zeros((3, 3), np.float32), pix, 20, 20,
+                         out=PointRaster(np.zeros((1, 400, 3), np.float32), np.zeros((0, 400), bool),
+                                         np.zeros((1, 400), np.float32)))

@@ -53,6 +53,8 @@ def test_binned_parzen_mi_agrees_with_the_exact_parzen_estimate(rng, kind):
 
 def test_mi_rejects_mismatched_inputs(rng):
     g = make_grid(np.zeros(3), np.ones(3), np.ones(3))
+    assert mutual_information(rng.normal(size=(10, 3)), np.zeros((0, 10, 3)), sigma_lab=[1, 1, 1],
+                              grid_obs=g, grid_syn=g).shape == (0, 3)          # no particles: nothing to score
     with pytest.raises(ValueError):
         mutual_information(rng.normal(size=(10, 3)), rng.normal(size=(2, 9, 3)), sigma_lab=[1, 1, 1],
                            grid_obs=g, grid_syn=g)
@@ -497,6 +499,49 @@ def test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles(sy
     level = tr.energy.level(frame)
     E = tr.energy.full(np.stack([plain.pose, refined.pose]), level).energies
     assert E[1] < E[0]                                  # lower on the full image too
+
+
+def test_the_perturbation_resamples_by_weight_then_diffuses(synth_seq, built):
+    """After a layer, the particles are drawn by their weights (all from the one that holds the
+    weight, here) and then diffused with the survivors' spread (floored): not kept in place."""
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    template, _ = built
+    tr = Tracker(template, seq.cameras, np.stack([seq.background(i) for i in range(4)]), make_likelihood("mi"),
+                 APFConfig(particles=50, layers=3))
+    rng = np.random.default_rng(0)
+    x = _true_pose(seq, template)[None] + rng.normal(0, 0.2, (50, 25)) * (np.arange(25) >= 6)
+    w = np.zeros(50)
+    w[7] = 1.0
+    out = tr._perturb(x, w, 0.5, rng, 1)
+    assert out.shape == x.shape
+    joints = np.arange(25) >= 6                                         # (the root's noise is in mm)
+    assert np.abs(out - x[7])[:, joints].max() < 0.25 * np.abs(x - x[7])[:, joints].max()   # all from particle 7
+    assert np.abs(out - x[7]).max() > 0                                 # and diffused
+
+
+def test_eval_scores_known_poses_exactly(synth_seq, tmp_path):
+    """``track eval`` on a run whose records hold the true poses of the true subject gives 0 mm,
+    and with the root moved 100 mm along x exactly 100 mm, frame by frame."""
+    from track.cli import main as track_main
+    from track.evaluate import evaluate
+
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    truth = root / "gt" / "subject.npz"
+    (tmp_path / "quick.json").write_text(json.dumps({"refine_iterations": 0}))
+    assert track_main(["run", str(root), "--template", str(truth), "-o", str(tmp_path / "run"), "--frames", "3",
+                       "--particles", "10", "--layers", "1", "--config", str(tmp_path / "quick.json"), "--quiet"]) == 0
+    for shift, want in ((0.0, 0.0), (100.0, 100.0)):
+        for rec in sorted((tmp_path / "run" / "frames").glob("*.json")):
+            r = json.loads(rec.read_text())
+            pose = seq.gt_poses[r["frame"]].copy()
+            pose[0] += shift
+            r["pose"] = pose.tolist()
+            rec.write_text(json.dumps(r))
+        s = evaluate(tmp_path / "run", seq, dest=tmp_path / f"eval{shift:.0f}")
+        per_frame = np.loadtxt(tmp_path / f"eval{shift:.0f}" / "errors_per_frame.csv", delimiter=",", skiprows=1)[:, 1]
+        assert s["frames"] == 3 and np.allclose(per_frame, want, atol=0.01), (shift, per_frame)
 
 
 def test_cameras_of_different_sizes_are_refused_before_any_output(synth_seq, built, tmp_path):

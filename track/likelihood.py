@@ -224,7 +224,7 @@ def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma
     k_o, R_o = _kernels(sig, grid_obs.h)
     k_s, R_s = _kernels(sig, grid_syn.h)
     out = np.zeros((s.shape[0], 3))
-    if o.shape[0] == 0:
+    if o.shape[0] == 0 or s.shape[0] == 0:
         return out
     cell, frac = np.empty((len(o), 3), np.int64), np.empty((len(o), 3))
     _observed_cells(o, grid_obs.lo, grid_obs.h, grid_obs.n, cell, frac)

@@ -1,0 +1,146 @@
+"""Mutation check: does the test suite catch deliberate bugs in the method?
+
+    .venv/bin/python benchmarks/mutation_check.py [--only ID ...] [--work DIR] [--list]
+
+Each mutation below is one deliberate bug of the kind issue 15 lists (a frozen tracker, no
+resampling, an unweighted estimate, gradual sampling that ignores the block errors, MI from the L
+channel alone, a silhouette energy with one term, baking without the cos^2 weight, unseen
+vertices left black, affine colour interpolation, TOML units ignored, eval against the previous
+frame's truth, resume accepting other settings, ...). The repository is copied once into --work
+(without .git, the virtual environment or outputs); for each mutation the one file is restored,
+the exact source snippet replaced (refused unless it occurs as expected), and the tests that
+should catch it run with this environment's Python against the copy (``pytest -x``). A mutation
+is *killed* when those tests fail, *survived* when they pass. Printed: one line per mutation and
+the score (killed / all); the exit status is 1 when any survived.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# (id, file, old snippet, new snippet, occurrences, tests: pytest node ids or -k expressions)
+MUTATIONS = [
+    ("frozen-tracker", "track/apf.py",
+     "        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)",
+     "        return FrameResult(estimate, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)", 1,
+     ["tests/test_tracking.py::test_tracking_follows_the_subject_and_resumes_identically"]),
+    ("no-resampling", "track/apf.py",
+     "        idx = systematic_resample(w, rng)", "        idx = np.arange(len(w))", 1,
+     ["tests/test_tracking.py::test_the_perturbation_resamples_by_weight_then_diffuses"]),
+    ("resample-best-only", "track/annealing.py",
+     "    return np.minimum(np.searchsorted(c, u, side=\"right\"), len(w) - 1)",
+     "    return np.full(n, int(np.argmax(w)))", 1,
+     ["tests/test_annealing.py"]),
+    ("unweighted-estimate", "track/apf.py",
+     "        est = reflect(weighted_mean(x, last.weights))", "        est = reflect(x.mean(0))", 1,
+     ["tests/test_tracking.py::test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles"]),
+    ("sampling-ignores-errors", "track/sampling.py",
+     "        ratio = e / e.max() if e.max() > 0 else np.ones(grid.n_blocks)",
+     "        ratio = np.ones(grid.n_blocks)", 1, ["tests/test_sampling.py"]),
+    ("sampling-where-error-lowest", "track/sampling.py",
+     "        ratio = e / e.max() if e.max() > 0 else np.ones(grid.n_blocks)",
+     "        ratio = (e.max() - e) / e.max() if e.max() > 0 else np.ones(grid.n_blocks)", 1, ["tests/test_sampling.py"]),
+    ("reversed-blur-schedule", "track/sampling.py",
+     "                self.blur_first + (self.blur_last - self.blur_first) * t)",
+     "                self.blur_last + (self.blur_first - self.blur_last) * t)", 1,
+     ["tests/test_sampling.py", "tests/test_tracking.py::test_pyramid_levels_follow_the_blur_schedule"]),
+    ("mi-L-channel-only", "track/likelihood.py",
+     "        return 1.0 / np.maximum(self.view_mi(c, syn_lab, pixels) @ self.mi.k, 1e-6)",
+     "        return 1.0 / np.maximum(self.view_mi(c, syn_lab, pixels)[:, :1] @ self.mi.k[:1], 1e-6)", 1,
+     ["tests/test_tracking.py::test_each_channel_weight_matters"]),
+    ("silhouette-miss-term-only", "track/likelihood.py",
+     "        return 0.5 * (miss + extra)", "        return 0.5 * miss", 1,
+     ["tests/test_tracking.py::test_silhouette_energy_terms_apart"]),
+    ("no-pixel-errors", "track/energy.py",
+     "    _distance_sums(lab, observed, out)\n    return out",
+     "    return out", 1, ["tests/test_tracking.py::test_lab_distance_sums_kernel_equals_numpy"]),
+    ("bake-no-cos2", "recon/bake.py",
+     "        w = cos[ok] ** 2", "        w = np.ones_like(cos[ok])", 1, ["tests/test_texture.py", "tests/test_recon_build.py"]),
+    ("bake-gains-kept", "recon/bake.py",
+     "            sample = sample / np.asarray(gains)[k]", "            sample = sample", 1,
+     ["tests/test_texture.py", "tests/test_recon_build.py"]),
+    ("bake-unseen-black", "recon/bake.py",
+     "        out[~seen] = out[seen][nn]", "        out[~seen] = 0.0", 1,
+     ["tests/test_texture.py", "tests/test_recon_build.py"]),
+    ("raster-affine-colours", "recon/raster.py",
+     "r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d,", "r, g, bl = _shade(w0, w1, w2,", 2,
+     ["tests/test_raster.py"]),
+    ("toml-units-ignored", "recon/calibration.py",
+     "    scale = _unit(units)\n    if not path.is_file():\n        raise InputError(path, \"calibration file is missing\")\n"
+     "    try:\n        doc = tomllib.loads",
+     "    scale = 1000.0\n    if not path.is_file():\n        raise InputError(path, \"calibration file is missing\")\n"
+     "    try:\n        doc = tomllib.loads", 1, ["tests/test_calibration.py"]),
+    ("eval-previous-truth", "track/evaluate.py",
+     "    E = joint_errors(J, seq.gt_joints[fr])", "    E = joint_errors(J, seq.gt_joints[np.maximum(fr - 1, 0)])", 1,
+     ["tests/test_tracking.py::test_eval_scores_known_poses_exactly"]),
+    ("resume-any-settings", "track/run.py",
+     "        if not state.is_file() or run_settings(out).get(\"digest\") != digest:",
+     "        if not state.is_file():", 1,
+     ["tests/test_tracking.py::test_run_refuses_bad_frame_ranges_and_a_changed_template_on_resume"]),
+    ("skinning-transposed", "recon/skinning.py",
+     "    out = blend @ A.transpose(1, 3, 0, 2).reshape(-1, N * 3)",
+     "    out = blend @ A.transpose(1, 2, 0, 3).reshape(-1, N * 3)", 1, ["tests/test_skinning.py"]),
+    ("mi-shared-pixels-dropped", "track/likelihood.py",
+     "            hst[:a, :b] = base[ch, :a, :b]", "            hst[:a, :b] = 0.0", 1,
+     ["tests/test_tracking.py::test_binned_parzen_mi_agrees_with_the_exact_parzen_estimate"]),
+    ("no-refinement-step", "track/refine.py",
+     "        if options[k] < e:", "        if False:", 1, ["tests/test_refine.py"]),
+]
+
+
+def copy_repo(dest: Path) -> None:
+    skip = {".git", ".venv", "demo-out", "out", ".pytest_cache", "__pycache__"}
+    shutil.copytree(ROOT, dest, ignore=lambda d, names: [n for n in names if n in skip or n.endswith(".egg-info")])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--only", nargs="+", help="mutation ids to run (default all)")
+    ap.add_argument("--work", default="/tmp/mutation-check")
+    ap.add_argument("--list", action="store_true", help="list the mutations and stop")
+    a = ap.parse_args()
+    chosen = [m for m in MUTATIONS if not a.only or m[0] in a.only]
+    if a.list:
+        for m in chosen:
+            print(f"{m[0]:28s} {m[1]}  ->  {' '.join(m[5])}")
+        return 0
+    work = Path(a.work) / "repo"
+    if work.exists():
+        shutil.rmtree(work)
+    copy_repo(work)
+    env = dict(os.environ, PYTHONPATH=str(work), PYTHONDONTWRITEBYTECODE="1")
+    killed, rows = 0, []
+    for mid, rel, old, new, count, tests in chosen:
+        target = work / rel
+        original = (ROOT / rel).read_text()
+        if original.count(old) != count:
+            raise SystemExit(f"{mid}: the snippet occurs {original.count(old)} times in {rel}, expected {count}: "
+                             "update the mutation to the code")
+        target.write_text(original.replace(old, new))
+        t0 = time.perf_counter()
+        try:
+            compiled = subprocess.run([sys.executable, "-m", "py_compile", str(target)], capture_output=True).returncode == 0
+            if not compiled:
+                raise SystemExit(f"{mid}: the mutated {rel} does not compile")
+            r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+                               cwd=work, env=env, capture_output=True, text=True)
+        finally:
+            target.write_text(original)
+        dead = r.returncode != 0
+        killed += dead
+        last = (r.stdout.strip().splitlines() or [""])[-1]
+        rows.append((mid, dead))
+        print(f"{mid:28s} {'killed' if dead else 'SURVIVED'}  ({time.perf_counter() - t0:.0f} s; {last})", flush=True)
+    print(f"score: {killed}/{len(chosen)} mutations killed")
+    return 0 if killed == len(chosen) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
