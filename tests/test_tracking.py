@@ -169,9 +169,10 @@ def test_numba_and_pyrender_backends_agree(synth_seq, built, appearance):
         assert np.abs(a.images[0, c][both] - 128).mean() > 20                       # a picture, not grey
 
 
-@pytest.mark.parametrize("name,appearance", [("mi", "texture"), ("mi", "vertex"), ("silhouette", "texture")])
+@pytest.mark.parametrize("name,appearance,space", [("mi", "texture", "lab"), ("mi", "vertex", "lab"),
+                                                  ("silhouette", "texture", "lab"), ("mi", "texture", "rgb")])
 @pytest.mark.parametrize("factor", [1.0, 1.5, 2.0])
-def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, name, appearance, factor):
+def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, name, appearance, space, factor):
     """The fast path (only the sampled pixels rasterised) gives the reference's energies and
     per-pixel errors on the same pixels, at the working level and at coarser pyramid levels,
     with the texture or the vertex colours."""
@@ -185,8 +186,10 @@ def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, 
     rng = np.random.default_rng(3)
     poses = pose[None] + rng.normal(0, 0.05, (6, 25)) * (np.arange(25) >= 3)
     like = make_likelihood(name)
-    fast = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="sampled", appearance=appearance)
-    ref = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="images", appearance=appearance)
+    fast = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="sampled", appearance=appearance,
+                          colour_space=space)
+    ref = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="images", appearance=appearance,
+                         colour_space=space)
     assert (fast.texture is None) == (appearance == "vertex") and template.texture is not None
     C, H, W = fast.shape
     pixels = [np.sort(rng.choice(H * W, 5000, replace=False)) for _ in range(C)]

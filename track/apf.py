@@ -66,6 +66,7 @@ class APFConfig:
     chunk: int = 25                    # particles rendered at once (bounds memory)
     render_faces: int = 0              # decimate the template to this many faces for rendering, texture re-sampled (0: as is)
     appearance: str = "auto"           # "auto" (the texture if the template has one), "texture" or "vertex" colours
+    colour_space: str = "lab"          # views synthesised and levels averaged in "lab", or in "rgb" and converted
     covariance: str = "spread"         # "spread" (surviving particles' spread) or "schedule" (P_m = P_{m-1} alpha)
     spread_factor: float = 0.7         # spread covariance: noise std = factor x particles' std
     spread_floor: float = 0.05         # ... but at least this fraction of sigma0
@@ -88,6 +89,8 @@ class APFConfig:
             raise ValueError("alpha (survival rate) must be in (0, 1)")
         if not 0 < self.scale <= 1:
             raise ValueError("scale must be in (0, 1]")
+        if self.colour_space not in ("lab", "rgb"):
+            raise ValueError(f"colour_space must be 'lab' or 'rgb', got {self.colour_space!r}")
         if self.appearance not in ("auto", "texture", "vertex"):
             raise ValueError(f"appearance must be 'auto', 'texture' or 'vertex', got {self.appearance!r}")
         if self.resolution not in ("pyramid", "blur"):
@@ -176,6 +179,7 @@ class Tracker:
         self.template = template
         self.energy = ParticleEnergy(template, cameras, backgrounds, likelihood, scale=self.config.scale,
                                      chunk=self.config.chunk, backend=backend, appearance=self.config.appearance,
+                                     colour_space=self.config.colour_space,
                                      path="sampled" if self.config.resolution == "pyramid" else "images")
         C, H, W = self.energy.shape
         self.sampler = GradualSampler(self.config.sampling(), H, W, C)

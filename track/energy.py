@@ -47,6 +47,7 @@ from .likelihood import Observation
 from .render import ParticleRenderer, can_cull, scale_image
 
 PATHS = ("sampled", "images")
+COLOUR_SPACES = ("lab", "rgb")
 
 
 class EnergyResult(NamedTuple):
@@ -231,13 +232,15 @@ class ParticleEnergy:
 
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, likelihood, *,
                  scale: float = 0.5, chunk: int = 25, backend: str = "numba", path: str = "sampled",
-                 appearance: str = "auto"):
+                 appearance: str = "auto", colour_space: str = "lab"):
         if not 0 < scale <= 1:
             raise ValueError(f"scale must be in (0, 1], got {scale}")
         if chunk < 1:
             raise ValueError("chunk must be >= 1")
         if path not in PATHS:
             raise ValueError(f"unknown energy path {path!r} (use one of {PATHS})")
+        if colour_space not in COLOUR_SPACES:
+            raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {colour_space!r}")
         bgs = np.asarray(backgrounds)
         if bgs.ndim != 4 or len(bgs) != len(cameras):
             raise ValueError(f"backgrounds must be (C, H, W, 3) for {len(cameras)} cameras, got {bgs.shape}")
@@ -256,12 +259,18 @@ class ParticleEnergy:
         self.likelihood = likelihood.with_template(palette)
         self.backgrounds = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
         self.backgrounds_lab = rgb_to_lab(self.backgrounds)
+        # what the rasteriser interpolates and the levels average: Lab, or RGB converted per particle
+        self.colour_space = colour_space
+        lab = colour_space == "lab"
+        self.synth_colors = self.colors_lab if lab else self.colors
+        self.synth_texture = self.texture_lab if lab else self.texture
+        self.synth_backgrounds = self.backgrounds_lab if lab else self.backgrounds
         self.renderer = None
-        if path == "images":   # pyrender draws RGB (converted after compositing), the numba rasteriser Lab
-            lab = backend == "numba"
-            self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds_lab if lab else self.backgrounds,
-                                             backend=backend, texture=self.texture_lab if lab else self.texture,
-                                             colors=self.colors_lab if lab else None)
+        if path == "images":   # pyrender draws RGB (converted after compositing); numba draws either
+            draws = lab and backend == "numba"
+            self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds_lab if draws else self.backgrounds,
+                                             backend=backend, texture=self.texture_lab if draws else self.texture,
+                                             colors=self.colors_lab if draws else None)
         self._maps: dict[float, LevelMap] = {}
         self._background_levels: dict = {}
         self.clock = StageClock()
@@ -298,11 +307,18 @@ class ParticleEnergy:
         with self.clock("levels"):
             C = len(images)
             rgb = self.working_images(images)
-            obs, obs_lab = (self._at_level(v, factor, blur) for v in (rgb, rgb_to_lab(rgb)))
             key = (factor, blur)
-            if key not in self._background_levels:
-                self._background_levels[key] = tuple(self._at_level(v, factor, blur)
-                                                     for v in (self.backgrounds, self.backgrounds_lab))
+            if self.colour_space == "lab":
+                obs, obs_lab = (self._at_level(v, factor, blur) for v in (rgb, rgb_to_lab(rgb)))
+                if key not in self._background_levels:
+                    self._background_levels[key] = tuple(self._at_level(v, factor, blur)
+                                                         for v in (self.backgrounds, self.backgrounds_lab))
+            else:                       # RGB averaged, then converted
+                obs = self._at_level(rgb, factor, blur)
+                obs_lab = rgb_to_lab(obs)
+                if key not in self._background_levels:
+                    b = self._at_level(self.backgrounds, factor, blur)
+                    self._background_levels[key] = (b, rgb_to_lab(b))
             bgs, bgs_lab = self._background_levels[key]
             if factor != 1.0:
                 m = self.level_map(factor)
@@ -343,7 +359,7 @@ class ParticleEnergy:
         per_view = np.zeros((P, C))
         err = [np.zeros(len(px)) for px in lpix]
         if self.path == "sampled":
-            targets = point_targets(work, H, W, background=[self.backgrounds_lab[c].reshape(-1, 3)[px]
+            targets = point_targets(work, H, W, background=[self.synth_backgrounds[c].reshape(-1, 3)[px]
                                                              for c, px in enumerate(work)])
             K = int(targets.sizes.max()) if C else 0
             n = min(self.chunk, P) * C
@@ -367,17 +383,21 @@ class ParticleEnergy:
         by ``blur`` px), over the mean backgrounds."""
         poses = np.atleast_2d(np.asarray(poses, float))
         if self.path == "images":
-            return self._images(poses, blur, pixels)
-        C, H, W = self.shape
-        targets = point_targets(pixels, H, W, background=[self.backgrounds_lab[c].reshape(-1, 3)[np.asarray(px)]
-                                                          for c, px in enumerate(pixels)])
-        return self._sampled(poses, targets, None)
+            views = self._images(poses, blur, pixels)
+        else:
+            C, H, W = self.shape
+            targets = point_targets(pixels, H, W, background=[self.synth_backgrounds[c].reshape(-1, 3)[np.asarray(px)]
+                                                              for c, px in enumerate(pixels)])
+            views = self._sampled(poses, targets, None)
+        return views if self.colour_space == "lab" else [(rgb_to_lab(col), m) for col, m in views]
 
     def _score(self, level: Level, c: int, lab: np.ndarray, mask: np.ndarray, px: np.ndarray,
                errors: bool = True) -> tuple[np.ndarray, np.ndarray | float]:
         """(n,) energies and (K,) summed Lab errors (0 when not ``errors``) of view ``c`` from
-        synthesised CIELab ``(n, K, 3)``."""
+        synthesised colours ``(n, K, 3)`` (CIELab, or RGB in the "rgb" colour space)."""
         with self.clock("likelihood"):
+            if self.colour_space == "rgb":
+                lab = rgb_to_lab(lab)
             e = level.likelihood.view_energy(c, lab, mask, px)
             return e, (lab_distance_sums(lab, level.obs.lab[c][px]) if errors else 0.0)
 
@@ -391,9 +411,9 @@ class ParticleEnergy:
         with self.clock("projection"):
             uv, z = project_all(self.cameras, V)                               # (n, C, Vn, 2), (n, C, Vn)
         with self.clock("rasterising"):
-            r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.colors_lab,
+            r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.synth_colors,
                                  targets, view=np.tile(np.arange(C), n), cull_back_faces=self.cull,
-                                 texture=self.texture_lab, out=out)
+                                 texture=self.synth_texture, out=out)
         col, mask = r.colour.reshape(n, C, -1, 3), r.mask.reshape(n, C, -1)
         return [(col[:, c, :k], mask[:, c, :k]) for c, k in enumerate(targets.sizes)]
 
@@ -403,8 +423,9 @@ class ParticleEnergy:
         C, H, W = self.shape
         with self.clock("rendering"):
             r = self.renderer.render(poses, composite=blur > 0)
-        rgb_out = self.renderer.backend != "numba"       # pyrender draws RGB: converted here
-        bgs = self.backgrounds if rgb_out else self.backgrounds_lab
+        drawn_rgb = self.colour_space == "rgb" or self.renderer.backend != "numba"
+        rgb_out = drawn_rgb and self.colour_space == "lab"     # pyrender's RGB converted here for the Lab space
+        bgs = self.backgrounds if drawn_rgb else self.backgrounds_lab
         out = []
         for c, px in enumerate(pixels):
             ys, xs = np.divmod(px, W)
