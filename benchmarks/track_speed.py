@@ -134,17 +134,17 @@ def main() -> int:
     # this machine's speed drifts by tens of per cent over minutes: the variants take turns frame
     # by frame, the old commits seed by seed, and ratios are taken per seed before the median
     for seed in a.seeds:
-        state = {n: (gt[frames[0]], None) for n in variants}
+        state = {n: (gt[frames[0]], None, None) for n in variants}     # pose, particles, root velocity
         for n in variants:
             secs[n][seed] = []
         for f in frames:
             for n, tracker in trackers.items():
-                pose, prev = state[n]
+                pose, prev, vel = state[n]
                 t0 = time.perf_counter()
-                r = tracker.track_frame(images[f], pose, np.random.default_rng([seed, f]), previous=prev)
+                r = tracker.track_frame(images[f], pose, np.random.default_rng([seed, f]), previous=prev, velocity=vel)
                 secs[n][seed].append(time.perf_counter() - t0)
                 stages[n].append(r.stages)
-                state[n] = (r.pose, r.particles)
+                state[n] = (r.pose, r.particles, None if f == frames[0] else r.pose - pose)   # as track run does
                 J = template.skeleton.joint_centres(r.pose[None])[0]
                 errs[n].append(float(np.linalg.norm(J - seq.gt_joints[f], axis=1).mean()))
         for commit in a.old_commit:

@@ -66,7 +66,7 @@ class APFConfig:
     chunk: int = 25                    # particles rendered at once (bounds memory)
     render_faces: int = 0              # decimate the template to this many faces for rendering, texture re-sampled (0: as is)
     appearance: str = "auto"           # "auto" (the texture if the template has one), "texture" or "vertex" colours
-    colour_space: str = "lab"          # views synthesised and levels averaged in "lab", or in "rgb" and converted
+    colour_space: str = "rgb"          # views synthesised and levels averaged in "rgb" and converted, or in "lab"
     covariance: str = "spread"         # "spread" (surviving particles' spread) or "schedule" (P_m = P_{m-1} alpha)
     spread_factor: float = 0.7         # spread covariance: noise std = factor x particles' std
     spread_floor: float = 0.05         # ... but at least this fraction of sigma0

@@ -2,9 +2,11 @@
 
 ``ParticleEnergy`` holds the template, the cameras and mean backgrounds at the *working level*
 (full resolution x ``scale``), and a likelihood (``track.likelihood``). Pixels are chosen at the
-working level. Views are synthesised in CIELab: the vertex colours, the texture and the
-backgrounds are converted once, and the rasteriser interpolates Lab (no colour conversion per
-particle). A frame is compared at a ``Level``: ``level(images, factor=, blur=)`` takes the
+working level. The synthesised views are compared in CIELab: with ``colour_space="rgb"``
+(the default) the rasteriser interpolates RGB, levels average RGB and each particle's pixels are
+converted; with ``"lab"`` the vertex colours, the texture and the backgrounds are converted once
+and the rasteriser interpolates Lab (no conversion per particle, ~7 % faster, but it lost the
+tall body's left wrist on 3 seeds of 3 where RGB lost it on none: docs/tracking.md). A frame is compared at a ``Level``: ``level(images, factor=, blur=)`` takes the
 working-level images in RGB and Lab, blurred by ``blur`` px (the paper's form), and, for
 ``factor`` > 1, averages them over the pixels of a pyramid level ``factor`` times coarser
 (``LevelMap``: each level pixel is the area of the working pixels whose centres fall in it), and
@@ -232,7 +234,7 @@ class ParticleEnergy:
 
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, likelihood, *,
                  scale: float = 0.5, chunk: int = 25, backend: str = "numba", path: str = "sampled",
-                 appearance: str = "auto", colour_space: str = "lab"):
+                 appearance: str = "auto", colour_space: str = "rgb"):
         if not 0 < scale <= 1:
             raise ValueError(f"scale must be in (0, 1], got {scale}")
         if chunk < 1:
@@ -251,8 +253,8 @@ class ParticleEnergy:
         self.cull = can_cull(template)
         self.cameras = [c.scaled(scale) for c in cameras]
         self.texture, self.mip = surface_texture(template, self.cameras, appearance)
-        # the views are synthesised in CIELab: vertex colours, texture and backgrounds converted
-        # once, interpolated and averaged in Lab (no conversion per particle)
+        # Lab copies of the vertex colours, texture and backgrounds (colour_space "lab" draws
+        # them; the MI grid of the synthesised side spans the palette's Lab either way)
         self.colors_lab = rgb_to_lab(self.colors)
         self.texture_lab = None if self.texture is None else (self.texture[0], rgb_to_lab(self.texture[1]))
         palette = self.colors_lab if self.texture is None else self.texture_lab[1].reshape(-1, 3)
