@@ -76,7 +76,7 @@ def _cmd_import(a) -> int:
     from .importer import plan_import, write_import
 
     plan = plan_import(a.source, calib=a.calib, units=a.units, background=a.background, tpose=a.tpose, fps=a.fps,
-                       offsets=a.offsets, cameras=a.cameras.split(",") if a.cameras else None, up=a.up)
+                       offsets=a.offsets, cameras=_camera_list(a.cameras, a.source), up=a.up)
     say = (lambda m: print(f"track import: {m}", file=sys.stderr)) if not a.quiet else None
     summary = write_import(plan, a.out, progress=say)
     print(json.dumps({"out": str(a.out), **summary}, indent=1))
@@ -187,6 +187,18 @@ def _cmd_retarget(a) -> int:
     return 0
 
 
+def _camera_list(spec: str | None, where) -> list[str] | None:
+    """``--cameras a,b,c`` as names (None: all); an empty list is refused."""
+    from recon.errors import InputError
+
+    if spec is None:
+        return None
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    if not names:
+        raise InputError(where, f"--cameras names no camera ({spec!r}); give comma-separated names or leave it out")
+    return names
+
+
 def _cmd_run(a) -> int:
     from recon.template import load
 
@@ -236,7 +248,7 @@ def _cmd_run(a) -> int:
         raise InputError(a.template if template.texture is None else (a.config or a.template), problem)
     stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
     res = run(seq, template, a.out, config=cfg, likelihood=a.likelihood, seed=a.seed, frames=range(a.start, stop),
-              cameras=a.cameras.split(",") if a.cameras else None, init=a.init, resume=a.resume,
+              cameras=_camera_list(a.cameras, seq.root), init=a.init, resume=a.resume,
               progress=not a.quiet, template_path=str(Path(a.template).resolve()))
     print(json.dumps({"out": str(a.out), **res}))
     if a.profile:
