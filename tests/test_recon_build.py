@@ -197,3 +197,12 @@ def test_a_failed_or_killed_build_leaves_the_previous_outputs_alone(synth_seq, t
     assert recon_main(["build", str(root), "-o", str(tmp_path / "x" / "t.npz"), "--texture-size", "100"]) == 2
     assert not (tmp_path / "x").exists()
     assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == before
+
+
+def test_the_same_capture_builds_the_same_template_bytes(synth_seq, built, tmp_path):
+    """recon build is reproducible: a second build of the capture writes the same template file,
+    byte for byte (vertices, colours, texture, capture pose)."""
+    root, _ = synth_seq
+    _, first = built
+    build(root, tmp_path / "again.npz", quiet=True)
+    assert (tmp_path / "again.npz").read_bytes() == Path(first).read_bytes()
