@@ -48,6 +48,12 @@ def hull_inside(hull: Hull):
     return inside
 
 
+def check_voxel_size(where: str | Path, voxel_mm: float) -> None:
+    """InputError naming ``where`` unless the finest voxel is 1 to 100 mm (`build` and `hull`)."""
+    if not (np.isfinite(voxel_mm) and 1.0 <= voxel_mm <= 100.0):
+        raise InputError(where, f"voxel size must be 1 to 100 mm, got {voxel_mm}")
+
+
 def reconstruct_hull(cap: Capture, *, voxel_mm: float = 10.0, photo: bool = True, photo_threshold: float = 8.0,
                      min_views: int | None = None, quiet: bool = False):
     """Voxel colouring of a capture: (hull, its surface mesh); the hull's stats gain the time and
@@ -103,8 +109,7 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo
         raise InputError(out, "the template must be written to a .npz file")
     if texture_size and not 256 <= texture_size <= 4096:
         raise InputError(out, f"texture size must be 0 (none) or 256 to 4096 texels, got {texture_size}")
-    if not (np.isfinite(voxel_mm) and 1.0 <= voxel_mm <= 100.0):
-        raise InputError(out, f"voxel size must be 1 to 100 mm, got {voxel_mm}")
+    check_voxel_size(out, voxel_mm)
     _say(f"[1/5] reading the capture {capture}", quiet)
     cap = load_capture(capture, frame=frame)
     stage = _staging(out)   # the outputs are written here and moved into place at the very end

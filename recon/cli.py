@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -83,14 +82,13 @@ def _cmd_build(a) -> int:
 
 
 def _cmd_hull(a) -> int:
-    from .build import reconstruct_hull
+    from .build import check_voxel_size, reconstruct_hull
     from .capture import load_capture
     from .fileio import atomic_path, check_writable_path, write_text
     from .voxels import export_voxels_ply
 
     out = Path(a.out)
-    if not (math.isfinite(a.voxel_mm) and 1.0 <= a.voxel_mm <= 100.0):
-        raise InputError(out, f"voxel size must be 1 to 100 mm, got {a.voxel_mm}")
+    check_voxel_size(out, a.voxel_mm)
     if a.min_views < 1:
         raise InputError(out, f"--min-views must be at least 1, got {a.min_views}")
     for name in ("voxels.ply", "hull.ply", "hull.json"):

@@ -13,6 +13,17 @@ from typing import Iterator
 import numpy as np
 
 
+def _check_folders_above(path: Path) -> None:
+    """InputError when the nearest existing folder above ``path`` is a file."""
+    from .errors import InputError
+
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(parent, "is a file, so nothing can be written inside it")
+            return
+
+
 def check_writable_path(path: str | Path) -> None:
     """InputError unless ``path`` can become a file: not a folder, and no file where one of its
     folders should be (the folders that are missing are made when it is written)."""
@@ -21,11 +32,7 @@ def check_writable_path(path: str | Path) -> None:
     path = Path(path)
     if path.is_dir():
         raise InputError(path, "is a folder; give a file name")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(parent, "is a file, so nothing can be written inside it")
-            break
+    _check_folders_above(path)
 
 
 def check_writable_folder(path: str | Path) -> None:
@@ -36,11 +43,7 @@ def check_writable_folder(path: str | Path) -> None:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise InputError(path, "is a file; give a folder")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(parent, "is a file, so nothing can be written inside it")
-            break
+    _check_folders_above(path)
 
 
 @contextlib.contextmanager

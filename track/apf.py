@@ -39,7 +39,7 @@ from recon.skeleton import DOF_GROUPS, DOF_NAMES, NDOF
 from recon.template import Template
 
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
-from .energy import ParticleEnergy
+from .energy import APPEARANCES, COLOUR_SPACES, ParticleEnergy
 from .refine import pattern_search
 from .sampling import GradualSampler, SamplingConfig, body_region
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
@@ -89,10 +89,10 @@ class APFConfig:
             raise ValueError("alpha (survival rate) must be in (0, 1)")
         if not 0 < self.scale <= 1:
             raise ValueError("scale must be in (0, 1]")
-        if self.colour_space not in ("lab", "rgb"):
-            raise ValueError(f"colour_space must be 'lab' or 'rgb', got {self.colour_space!r}")
-        if self.appearance not in ("auto", "texture", "vertex"):
-            raise ValueError(f"appearance must be 'auto', 'texture' or 'vertex', got {self.appearance!r}")
+        if self.colour_space not in COLOUR_SPACES:
+            raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {self.colour_space!r}")
+        if self.appearance not in APPEARANCES:
+            raise ValueError(f"appearance must be one of {APPEARANCES}, got {self.appearance!r}")
         if self.resolution not in ("pyramid", "blur"):
             raise ValueError(f"resolution must be 'pyramid' or 'blur', got {self.resolution!r}")
         if self.covariance not in ("spread", "schedule"):
