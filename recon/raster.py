@@ -249,35 +249,19 @@ def _points_kernel():
             for k in range(K):
                 depth[b, k] = np.inf
             for f in range(F):
-                # the cheapest tests first (half the faces of a closed mesh face away), the
-                # divisions only for a triangle that covers a chosen pixel; the same triangles
-                # and boxes as ``_triangle`` (a non-finite vertex is skipped by both)
                 i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-                x0, y0 = uv[b, i0, 0], uv[b, i0, 1]
-                x1, y1 = uv[b, i1, 0], uv[b, i1, 1]
-                x2, y2 = uv[b, i2, 0], uv[b, i2, 1]
-                area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-                if not abs(area) >= 1e-12 or area * cull > 0.0:
+                ok, xmin, xmax, ymin, ymax, inv, iz0, iz1, iz2, x0, y0, x1, y1, x2, y2 = \
+                    _triangle(uv, z, b, i0, i1, i2, cull, H, W)
+                if not ok:
                     continue
-                fx0 = max(np.ceil(min(x0, min(x1, x2))), 0.0)
-                fx1 = min(np.floor(max(x0, max(x1, x2))), W - 1.0)
-                fy0 = max(np.ceil(min(y0, min(y1, y2))), 0.0)
-                fy1 = min(np.floor(max(y0, max(y1, y2))), H - 1.0)
-                if not (fx0 <= fx1 and fy0 <= fy1):
-                    continue
-                z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
-                if z0 <= 1e-6 or z1 <= 1e-6 or z2 <= 1e-6:
-                    continue
-                inv = 1.0 / area
-                for py in range(int(fy0), int(fy1) + 1):
-                    for px in range(int(fx0), int(fx1) + 1):
+                for py in range(ymin, ymax + 1):
+                    for px in range(xmin, xmax + 1):
                         k = lookup[c, py, px]
                         if k < 0:
                             continue
                         w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
                         if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
                             continue
-                        iz0, iz1, iz2 = 1.0 / z0, 1.0 / z1, 1.0 / z2
                         d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
                         if d < depth[b, k]:
                             depth[b, k] = d
