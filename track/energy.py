@@ -253,26 +253,22 @@ class ParticleEnergy:
         self.cull = can_cull(template)
         self.cameras = [c.scaled(scale) for c in cameras]
         self.texture, self.mip = surface_texture(template, self.cameras, appearance)
-        # Lab copies of the vertex colours, texture and backgrounds (colour_space "lab" draws
-        # them; the MI grid of the synthesised side spans the palette's Lab either way)
-        self.colors_lab = rgb_to_lab(self.colors)
-        self.texture_lab = None if self.texture is None else (self.texture[0], rgb_to_lab(self.texture[1]))
-        palette = self.colors_lab if self.texture is None else self.texture_lab[1].reshape(-1, 3)
-        self.likelihood = likelihood.with_template(palette)
+        palette = self.colors if self.texture is None else self.texture[1].reshape(-1, 3)
+        self.likelihood = likelihood.with_template(rgb_to_lab(palette))
         self.backgrounds = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
-        self.backgrounds_lab = rgb_to_lab(self.backgrounds)
-        # what the rasteriser interpolates and the levels average: Lab, or RGB converted per particle
+        # what the rasteriser interpolates and the levels average: RGB (converted per particle), or
+        # Lab copies of the vertex colours, the texture and the backgrounds
         self.colour_space = colour_space
         lab = colour_space == "lab"
-        self.synth_colors = self.colors_lab if lab else self.colors
-        self.synth_texture = self.texture_lab if lab else self.texture
-        self.synth_backgrounds = self.backgrounds_lab if lab else self.backgrounds
+        self.synth_colors = rgb_to_lab(self.colors) if lab else self.colors
+        self.synth_texture = (self.texture[0], rgb_to_lab(self.texture[1])) if lab and self.texture is not None else self.texture
+        self.synth_backgrounds = rgb_to_lab(self.backgrounds) if lab else self.backgrounds
         self.renderer = None
         if path == "images":   # pyrender draws RGB (converted after compositing); numba draws either
             draws = lab and backend == "numba"
-            self.renderer = ParticleRenderer(template, self.cameras, self.backgrounds_lab if draws else self.backgrounds,
-                                             backend=backend, texture=self.texture_lab if draws else self.texture,
-                                             colors=self.colors_lab if draws else None)
+            self.renderer = ParticleRenderer(template, self.cameras, self.synth_backgrounds if draws else self.backgrounds,
+                                             backend=backend, texture=self.synth_texture if draws else self.texture,
+                                             colors=self.synth_colors if draws else None)
         self._maps: dict[float, LevelMap] = {}
         self._background_levels: dict = {}
         self.clock = StageClock()
@@ -302,8 +298,9 @@ class ParticleEnergy:
 
     def level(self, images: np.ndarray, *, factor: float = 1.0, blur: float = 0.0) -> Level:
         """The ``Level`` of a full-resolution frame ``(C, H0, W0, 3)``: the working-level images
-        (RGB and CIELab) blurred by ``blur`` px and averaged over the areas of the level's pixels,
-        as the synthesised views are (in Lab), and the backgrounds alike (once per level)."""
+        blurred by ``blur`` px and averaged over the areas of the level's pixels in the colour space
+        the synthesised views are (RGB then converted to CIELab, or CIELab), and the backgrounds
+        alike (once per level)."""
         if blur > 0 and self.path != "images":
             raise ValueError("blurred levels need the images path (path='images'); the sampled path uses coarser levels")
         with self.clock("levels"):
@@ -314,7 +311,7 @@ class ParticleEnergy:
                 obs, obs_lab = (self._at_level(v, factor, blur) for v in (rgb, rgb_to_lab(rgb)))
                 if key not in self._background_levels:
                     self._background_levels[key] = tuple(self._at_level(v, factor, blur)
-                                                         for v in (self.backgrounds, self.backgrounds_lab))
+                                                         for v in (self.backgrounds, self.synth_backgrounds))
             else:                       # RGB averaged, then converted
                 obs = self._at_level(rgb, factor, blur)
                 obs_lab = rgb_to_lab(obs)
@@ -404,8 +401,9 @@ class ParticleEnergy:
             return e, (lab_distance_sums(lab, level.obs.lab[c][px]) if errors else 0.0)
 
     def _sampled(self, poses: np.ndarray, targets: PointTargets, out: PointRaster):
-        """Per view, synthesised CIELab ``(n, K_c, 3)`` and silhouette ``(n, K_c)`` at the working-level
-        pixels of ``targets``: only those pixels rasterised (into ``out``)."""
+        """Per view, synthesised colours ``(n, K_c, 3)`` (in the colour space) and silhouette
+        ``(n, K_c)`` at the working-level pixels of ``targets``: only those pixels rasterised (into
+        ``out``)."""
         C, H, W = self.shape
         with self.clock("skinning"):
             V = self.posed_vertices(poses)                                     # (n, Vn, 3)
@@ -420,14 +418,14 @@ class ParticleEnergy:
         return [(col[:, c, :k], mask[:, c, :k]) for c, k in enumerate(targets.sizes)]
 
     def _images(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
-        """The same from whole rendered images (composited and blurred by ``blur`` px when > 0;
-        in Lab, as the observation is blurred)."""
+        """The same from whole rendered images (composited and blurred by ``blur`` px when > 0, in
+        the colour space, as the observation is blurred)."""
         C, H, W = self.shape
         with self.clock("rendering"):
             r = self.renderer.render(poses, composite=blur > 0)
         drawn_rgb = self.colour_space == "rgb" or self.renderer.backend != "numba"
         rgb_out = drawn_rgb and self.colour_space == "lab"     # pyrender's RGB converted here for the Lab space
-        bgs = self.backgrounds if drawn_rgb else self.backgrounds_lab
+        bgs = self.backgrounds if drawn_rgb else self.synth_backgrounds
         out = []
         for c, px in enumerate(pixels):
             ys, xs = np.divmod(px, W)

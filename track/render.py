@@ -13,6 +13,7 @@ Cameras and backgrounds are those of one image level (``Camera.scaled``).
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple, Sequence
 
 import cv2
@@ -70,6 +71,11 @@ class ParticleRenderer:
     def shape(self) -> tuple[int, int, int]:
         return len(self.cameras), self.cameras[0].height, self.cameras[0].width
 
+    @functools.cached_property
+    def _backgrounds_uint8(self) -> np.ndarray:
+        """The backgrounds rounded to uint8, for ``render(uint8=True)`` (made on first use)."""
+        return np.clip(np.rint(self.backgrounds), 0, 255).astype(np.uint8)
+
     def render(self, poses: np.ndarray, *, composite: bool = True, uint8: bool = False) -> Rendered:
         """``composite=False`` leaves the template's colours over zeros (cheaper; the caller
         takes the background where ``masks`` is False, at the pixels it needs); ``uint8=True``
@@ -86,7 +92,7 @@ class ParticleRenderer:
         _, H, W = self.shape
         bg = None
         if composite:
-            src = np.clip(np.rint(self.backgrounds), 0, 255).astype(np.uint8) if uint8 else self.backgrounds
+            src = self._backgrounds_uint8 if uint8 else self.backgrounds
             bg = np.broadcast_to(src[None], (P,) + src.shape).reshape(P * C, H, W, 3)
         r = rasterize_projected(uv.reshape(P * C, -1, 2), z.reshape(P * C, -1), self.template.faces,
                                 self.colors, H, W, background=bg, cull_back_faces=self.cull, texture=self.texture)
