@@ -99,11 +99,10 @@ def _observed_cells(obs, lo, h, n, cell, frac):
 
 
 @nb.njit(cache=True, inline="always")
-def _add_sample(hst, i, fi, x, lo, ih, top):
-    """Spread one (observed cell ``i`` + ``fi``, synthesised value ``x``) pair onto ``hst``."""
-    t = min(max((x - lo) * ih, 0.0), top)
-    j = int(t)
-    fj = t - j
+def _add_sample(hst, i, fi, x, lo, h, n):
+    """Spread one (observed cell ``i`` + ``fi``, synthesised value ``x`` on a grid of ``n`` points
+    from ``lo`` in steps ``h``) pair onto ``hst``."""
+    j, fj = _spread(x, lo, h, n)
     hst[i, j] += (1.0 - fi) * (1.0 - fj)
     hst[i + 1, j] += fi * (1.0 - fj)
     hst[i, j + 1] += (1.0 - fi) * fj
@@ -129,7 +128,7 @@ def _shared_histograms(cell, frac, syn, lo_s, h_s, n_o, n_s, varying, base, base
             continue
         for ch in range(3):
             i = cell[k, ch]
-            _add_sample(base[ch], i, frac[k, ch], syn[0, k, ch], lo_s[ch], 1.0 / h_s[ch], n_s[ch] - 1.000001)
+            _add_sample(base[ch], i, frac[k, ch], syn[0, k, ch], lo_s[ch], h_s[ch], n_s[ch])
             base_rows[ch, i] = True
             base_rows[ch, i + 1] = True
     return m
@@ -152,12 +151,11 @@ def _mi_kernel(cell, frac, syn, varying, base, base_rows, lo_s, h_s, n_o, n_s, k
         pb = np.zeros(G1)
         for ch in range(3):
             a, b = n_o[ch], n_s[ch]
-            lo, ih, top = lo_s[ch], 1.0 / h_s[ch], b - 1.000001
             hst[:a, :b] = base[ch, :a, :b]
             rows[:a] = base_rows[ch, :a]
             for k in varying:
                 i = cell[k, ch]
-                _add_sample(hst, i, frac[k, ch], syn[p, k, ch], lo, ih, top)
+                _add_sample(hst, i, frac[k, ch], syn[p, k, ch], lo_s[ch], h_s[ch], b)
                 rows[i] = True
                 rows[i + 1] = True
             # along the observed axis, whole rows at a time (only rows that hold samples spread)
