@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .mesh import surface_barycentrics
 from .template import Template
 from .texture import transfer_texture
 
@@ -24,9 +25,7 @@ def decimate(template: Template, target_faces: int = 8000, *, name: str | None =
     v, f = m.vertex_matrix(), m.face_matrix().astype(np.int64)
     src = trimesh.Trimesh(template.vertices, template.faces, process=False)
     closest, _, tri = trimesh.proximity.closest_point(src, v)
-    bary = trimesh.triangles.points_to_barycentric(src.triangles[tri], closest)
-    bary = np.clip(bary, 0, None)
-    bary /= bary.sum(1, keepdims=True)
+    bary = surface_barycentrics(template.vertices, template.faces, tri, closest)
     W = np.einsum("vk,vks->vs", bary, template.weights[template.faces[tri]])
     C = np.einsum("vk,vkc->vc", bary, template.colors[template.faces[tri]].astype(float))
     texture = None

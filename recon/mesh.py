@@ -1,4 +1,5 @@
-"""Mesh helpers both stages use: vertex normals (decimation is ``recon.decimate``)."""
+"""Mesh helpers both stages use: vertex normals and barycentrics of surface points (decimation
+is ``recon.decimate``)."""
 from __future__ import annotations
 
 import numpy as np
@@ -14,3 +15,13 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
         raise ValueError(f"vertices must be (V, 3) and faces (F, 3), got {v.shape} and {f.shape}")
     return np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
+
+
+def surface_barycentrics(vertices: np.ndarray, faces: np.ndarray, tri: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) barycentric weights of ``points (N, 3)`` on triangles ``tri (N,)`` of the mesh (the
+    closest points a proximity query found), clipped to the triangle and summing to 1."""
+    import trimesh
+
+    V, F = np.asarray(vertices, np.float64), np.asarray(faces)
+    b = np.clip(trimesh.triangles.points_to_barycentric(V[F[tri]], np.asarray(points, np.float64)), 0, None)
+    return b / np.maximum(b.sum(1, keepdims=True), 1e-12)

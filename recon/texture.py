@@ -182,7 +182,9 @@ def transfer_texture(source: Template, vertices: np.ndarray, faces: np.ndarray, 
     a decimation of ``source``): a new atlas (``make_atlas``, ``size`` x ``size``, default the
     source's), each texel given the source texture's colour at the closest point of the source
     surface (Open3D's closest points), texels off the charts the nearest chart texel's."""
-    import trimesh
+    import open3d as o3d
+
+    from .mesh import surface_barycentrics
 
     if source.texture is None:
         raise ValueError("the source template has no texture")
@@ -191,17 +193,12 @@ def transfer_texture(source: Template, vertices: np.ndarray, faces: np.ndarray, 
     uvs, uv_faces = make_atlas(V, faces, size=size)
     face, bary = uv_raster(uvs, uv_faces, size, size)
     P, _, idx = texel_points(V, faces, face, bary)
-    import open3d as o3d
-
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(source.vertices.astype(np.float32)),
                         o3d.core.Tensor(source.faces.astype(np.uint32)))
     hit = scene.compute_closest_points(o3d.core.Tensor(P.astype(np.float32)))
     tri = hit["primitive_ids"].numpy().astype(np.int64)
-    closest = hit["points"].numpy().astype(np.float64)
-    triangles = source.vertices[source.faces[tri]]
-    b = np.clip(trimesh.triangles.points_to_barycentric(triangles, closest), 0, None)
-    b /= np.maximum(b.sum(1, keepdims=True), 1e-12)
+    b = surface_barycentrics(source.vertices, source.faces, tri, hit["points"].numpy())
     uv = np.einsum("tk,tkc->tc", b, source.texture.uvs[source.texture.uv_faces[tri]].astype(np.float64))
     img = np.zeros((size * size, 3))
     img[idx] = sample_texture(source.texture.image, uv)
