@@ -57,11 +57,11 @@ def atomic_path(path: str | Path, *, suffix: str | None = None) -> Iterator[Path
     path = Path(path)
     check_writable_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    from .errors import InputError
+
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix or path.suffix, dir=path.parent)
     except OSError as e:        # name the user's file, not the temporary one
-        from .errors import InputError
-
         raise InputError(path, f"cannot be written here ({e.strerror or e})") from None
     os.close(fd)
     tmp = Path(tmp)
@@ -71,6 +71,11 @@ def atomic_path(path: str | Path, *, suffix: str | None = None) -> Iterator[Path
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        if e.filename is None or Path(e.filename) == tmp:   # a full disk names no file, or the temporary one
+            raise InputError(path, f"cannot be written ({e.strerror or e})") from None
+        raise
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

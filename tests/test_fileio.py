@@ -33,3 +33,22 @@ def test_a_small_truncated_jpeg_is_truncated():
     assert truncated_image(b"\xff\xd8" + b"x" * 500)
     assert not truncated_image(b"\xff\xd8" + b"x" * 500 + b"\xff\xd9")
     assert truncated_image(b"\x89PNG\r\n\x1a\n" + b"x" * 30)
+
+
+def test_a_full_disk_while_writing_names_the_file_and_leaves_nothing(tmp_path):
+    """An OSError with no file name (ENOSPC) inside an atomic write becomes an error naming the
+    file being written; the temporary file is removed and an older file there is kept."""
+    import errno
+
+    from recon.fileio import atomic_path
+
+    target = tmp_path / "out.txt"
+    target.write_text("old")
+    with pytest.raises(InputError, match="out.txt: cannot be written .No space left on device"):
+        with atomic_path(target) as tmp:
+            tmp.write_text("partial")
+            raise OSError(errno.ENOSPC, "No space left on device")
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+    with pytest.raises(FileNotFoundError):          # an error about another file passes through as it was
+        with atomic_path(tmp_path / "b.txt"):
+            open(tmp_path / "missing" / "x")
