@@ -14,18 +14,26 @@ TRACKER = {"track.annealing", "track.apf", "track.energy", "track.likelihood", "
 BENCHMARK = {"track.synth", "track.demo"}
 
 
+def _module(path: Path) -> str:
+    """recon/x.py -> recon.x; track/synth/__init__.py -> track.synth."""
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
 def _imports() -> dict[str, set[str]]:
     """module -> the project modules it imports (at any depth of the file: lazy imports count)."""
     graph = {}
     for pkg in ("recon", "track"):
-        for path in sorted((ROOT / pkg).glob("*.py")):
-            mod = f"{pkg}.{path.stem}" if path.stem != "__init__" else pkg
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            mod = _module(path)
+            package = mod if path.stem == "__init__" else mod.rpartition(".")[0]
             deps = set()
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.ImportFrom):
-                    if node.level:                      # relative: from .x import y / from . import y
-                        base = pkg if node.module is None else f"{pkg}.{node.module}"
-                        names = [base] if node.module else [f"{pkg}.{a.name}" for a in node.names]
+                    if node.level:                      # relative: from .x import y / from .. import y
+                        base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                        base = f"{base}.{node.module}" if node.module else base
+                        names = [base] if node.module else [f"{base}.{a.name}" for a in node.names]
                     else:
                         names = [node.module or ""]
                     deps.update(n for n in names if n.split(".")[0] in ("recon", "track"))
@@ -33,6 +41,11 @@ def _imports() -> dict[str, set[str]]:
                     deps.update(a.name for a in node.names if a.name.split(".")[0] in ("recon", "track"))
             graph[mod] = {d for d in deps if d != mod}
     return graph
+
+
+def _in(module: str, packages) -> bool:
+    """Whether ``module`` is one of ``packages`` or inside one of them."""
+    return any(module == p or module.startswith(p + ".") for p in packages)
 
 
 def test_recon_never_imports_track():
@@ -43,7 +56,7 @@ def test_recon_never_imports_track():
 
 def test_the_tracker_does_not_import_the_benchmark():
     g = _imports()
-    bad = {m: sorted(g[m] & BENCHMARK) for m in TRACKER if m in g}
+    bad = {m: sorted(d for d in g[m] if _in(d, BENCHMARK)) for m in TRACKER if m in g}
     assert not {m: d for m, d in bad.items() if d}
     assert TRACKER <= set(g), sorted(TRACKER - set(g))
 

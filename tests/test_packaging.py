@@ -21,6 +21,8 @@ def test_the_wheel_carries_the_assets_and_runs_outside_the_checkout(tmp_path):
     names = zipfile.ZipFile(whl).namelist()
     assert "recon/assets/generic_template.npz" in names and "recon/assets/makehuman_body.npz" in names
     assert any(n.endswith(".dist-info/LICENSE") for n in names)
+    sources = {q.relative_to(ROOT).as_posix() for pkg in ("recon", "track") for q in (ROOT / pkg).rglob("*.py")}
+    assert sources <= set(names), sorted(sources - set(names))   # every module, subpackages too
     r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(tmp_path / "site"),
                         str(whl)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]

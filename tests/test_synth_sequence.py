@@ -246,7 +246,7 @@ def test_overwrite_replaces_a_synth_folder_and_leaves_nothing_beside_it(tmp_path
 
 
 def test_interrupted_overwrite_keeps_the_old_sequence_and_resumes(tmp_path, monkeypatch):
-    import track.synth as synth
+    import track.synth.sequence as synth
 
     seq = tmp_path / "seq"
     synthesize(SynthConfig(frames=2, cameras=1, width=64, height=48, seed=1), seq, progress=False)
@@ -405,7 +405,7 @@ def test_an_a_pose_capture_lowers_the_arms_and_records_the_pose(tmp_path):
 
 
 def test_loose_clothing_stands_off_the_body_and_leaves_the_skin():
-    from track.synth import _regions
+    from track.synth.subject import _regions
 
     tight, loose = make_subject(0, subdivide=False), make_subject(0, body="loose", subdivide=False)
     assert np.array_equal(tight.skeleton.rest_joints, loose.skeleton.rest_joints)
@@ -425,7 +425,7 @@ def test_loose_clothing_stands_off_the_body_and_leaves_the_skin():
 
 @pytest.mark.parametrize("outfit", ["default", "plain", "wall"])
 def test_both_legs_are_dressed_alike(outfit):
-    from track.synth import _regions
+    from track.synth.subject import _regions
 
     t = make_subject(0, outfit=outfit, subdivide=False)
     names = _regions(t)["names"]
@@ -437,7 +437,7 @@ def test_both_legs_are_dressed_alike(outfit):
 
 
 def test_new_outfits_are_flat(tmp_path):
-    from track.synth import _regions
+    from track.synth.subject import _regions
 
     for outfit in ("plain", "wall"):
         t = make_subject(0, outfit=outfit, subdivide=False)
