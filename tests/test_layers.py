@@ -9,7 +9,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-TRACKER = {"track.annealing", "track.apf", "track.energy", "track.likelihood", "track.render", "track.run",
+TRACKER = {"track.annealing", "track.apf", "track.clock", "track.energy", "track.levels", "track.likelihood",
+           "track.render", "track.run", "track.views",
            "track.records", "track.sampling", "track.temporal", "track.evaluate"}
 BENCHMARK = {"track.synth", "track.demo"}
 

@@ -148,7 +148,7 @@ def test_silhouette_energy_terms_apart():
 
 @pytest.mark.parametrize("appearance", ["vertex", "texture"])
 def test_numba_and_pyrender_backends_agree(synth_seq, built, appearance):
-    from track.energy import surface_texture
+    from track.views import surface_texture
 
     root, _ = synth_seq
     seq = open_sequence(root)
@@ -190,7 +190,7 @@ def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, 
                           colour_space=space)
     ref = ParticleEnergy(template, seq.cameras, bgs, like, chunk=4, path="images", appearance=appearance,
                          colour_space=space)
-    assert (fast.texture is None) == (appearance == "vertex") and template.texture is not None
+    assert (fast.views.texture is None) == (appearance == "vertex") and template.texture is not None
     C, H, W = fast.shape
     pixels = [np.sort(rng.choice(H * W, 5000, replace=False)) for _ in range(C)]
     frame = seq.frame(0)
@@ -219,7 +219,7 @@ def test_the_tracker_paints_the_texture_at_a_mip_level_near_one_pixel(synth_seq,
     tex = ParticleEnergy(template, seq.cameras, bgs, like, path="sampled", appearance="texture")
     vert = ParticleEnergy(template, seq.cameras, bgs, like, path="sampled", appearance="vertex")
     pixel = np.median([np.linalg.norm(c.centre) / c.K[0, 0] for c in tex.cameras])
-    texel = texel_mm(template.vertices, template.faces, chart_mask(template.texture)) * 2 ** tex.mip
+    texel = texel_mm(template.vertices, template.faces, chart_mask(template.texture)) * 2 ** tex.views.mip
     assert 0.5 < texel / pixel < 2.0
     pose = _true_pose(seq, template)
     frame = seq.frame(0)
@@ -244,7 +244,7 @@ def test_the_tracker_paints_the_texture_at_a_mip_level_near_one_pixel(synth_seq,
 
 
 def test_a_level_map_covers_the_working_pixels_once_and_averages_over_areas():
-    from track.energy import level_map
+    from track.levels import level_map
 
     m = level_map(10, 7, 2.0)
     assert (m.height, m.width) == (5, 4)
@@ -414,7 +414,7 @@ def test_run_refuses_bad_frame_ranges_and_a_changed_template_on_resume(synth_seq
 
 
 def test_group_means_kernel_equals_numpy():
-    from track.energy import group_means
+    from track.levels import group_means
 
     rng = np.random.default_rng(1)
     first = np.r_[0, np.cumsum(rng.integers(1, 5, 40))]
@@ -579,7 +579,7 @@ def test_profile_lists_the_stages_of_a_run(synth_seq, built, tmp_path):
 def test_stage_clock_counts_nested_stages_once():
     import time
 
-    from track.energy import StageClock
+    from track.clock import StageClock
 
     clock = StageClock()
     with clock("outer"):

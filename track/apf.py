@@ -39,10 +39,11 @@ from recon.skeleton import DOF_GROUPS, DOF_NAMES, NDOF
 from recon.template import Template
 
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
-from .energy import APPEARANCES, COLOUR_SPACES, ParticleEnergy
+from .energy import ParticleEnergy
 from .refine import pattern_search
 from .sampling import GradualSampler, SamplingConfig, body_region
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
+from .views import APPEARANCES, COLOUR_SPACES
 
 
 @dataclass

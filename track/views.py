@@ -1,0 +1,176 @@
+"""Synthesised views of many poses: the template skinned, projected and drawn over the mean
+backgrounds, at chosen working-level pixels.
+
+``ViewSynthesiser`` holds the template, the cameras at the working level, what the views paint
+(``surface_texture``: the texture at one mip level, or the vertex colours) and the colour space
+they are drawn in: ``"rgb"`` (the default: the rasteriser interpolates RGB and the energy
+converts each particle's pixels to CIELab) or ``"lab"`` (vertex colours, texture and backgrounds
+converted once; no conversion per particle). Two paths (``path``):
+
+* ``"sampled"`` (the tracker's): only the needed pixels are rasterised
+  (``recon.raster.rasterize_points``) after skinning all poses in one matrix product and
+  projecting them into all cameras in one kernel; no whole-image buffer per particle; no blur.
+* ``"images"`` (the slow reference, and the paper's blurred layers): whole images per particle
+  and view (``track.render``), composited, blurred like the observation around the pixels.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from recon.camera import Camera, project_all
+from recon.colour import rgb_to_lab
+from recon.raster import PointRaster, PointTargets, point_targets, rasterize_points
+from recon.skinning import blend_matrix, skin_blended
+from recon.template import Template
+
+from .clock import StageClock
+from .render import ParticleRenderer, can_cull
+
+PATHS = ("sampled", "images")
+COLOUR_SPACES = ("lab", "rgb")
+
+APPEARANCES = ("auto", "texture", "vertex")
+
+
+def surface_texture(template: Template, cameras: Sequence[Camera], appearance: str = "auto"):
+    """(texture for the rasteriser or None, mip level): what the synthesised views paint.
+    ``"vertex"``: vertex colours; ``"texture"``: the template's texture (an error without one);
+    ``"auto"``: the texture when there is one. The texture is taken at the mip level whose texels
+    are closest to one pixel of ``cameras`` (the working level) on a body at the capture volume's
+    centre (the median camera distance to the point nearest all optical axes), since the levels
+    above average working pixels."""
+    from recon.camera import view_centre
+    from recon.texture import chart_mask, mip_image, mip_level, texel_mm
+
+    if appearance not in APPEARANCES:
+        raise ValueError(f"appearance must be one of {APPEARANCES}, got {appearance!r}")
+    tex = template.texture
+    if appearance == "vertex" or (appearance == "auto" and tex is None):
+        return None, None
+    if tex is None:
+        raise ValueError("appearance 'texture' needs a template with a texture (recon build --texture-size)")
+    centre = view_centre(cameras)
+    pixel = float(np.median([np.linalg.norm(c.centre - centre) / c.K[0, 0] for c in cameras]))
+    n_levels = int(np.log2(min(tex.image.shape[:2]))) + 1
+    charts = chart_mask(tex)
+    level = mip_level(texel_mm(template.vertices, template.faces, charts), pixel, n_levels)
+    return (tex.uvs[tex.uv_faces], mip_image(tex.image, level, charts)), level
+
+
+class ViewSynthesiser:
+    """Views of poses of ``template`` seen by ``cameras`` (already at the working level) over
+    ``backgrounds (C, H, W, 3)`` (RGB, float32, working level)."""
+
+    def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, *,
+                 backend: str = "numba", path: str = "sampled", appearance: str = "auto", colour_space: str = "rgb",
+                 clock: StageClock | None = None):
+        if path not in PATHS:
+            raise ValueError(f"unknown energy path {path!r} (use one of {PATHS})")
+        if colour_space not in COLOUR_SPACES:
+            raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {colour_space!r}")
+        self.template, self.cameras, self.backgrounds, self.path = template, list(cameras), backgrounds, path
+        self.clock = clock or StageClock()
+        self.blend = blend_matrix(template.vertices, template.weights)     # skinning's fixed factor, once
+        self.colors = template.colors.astype(np.float32)
+        self.cull = can_cull(template)
+        self.texture, self.mip = surface_texture(template, self.cameras, appearance)
+        # what the rasteriser interpolates and the levels average: RGB (converted per particle), or
+        # Lab copies of the vertex colours, the texture and the backgrounds
+        self.colour_space = colour_space
+        lab = colour_space == "lab"
+        self.synth_colors = rgb_to_lab(self.colors) if lab else self.colors
+        self.synth_texture = (self.texture[0], rgb_to_lab(self.texture[1])) if lab and self.texture is not None else self.texture
+        self.synth_backgrounds = rgb_to_lab(backgrounds) if lab else backgrounds
+        self.renderer = None
+        if path == "images":   # pyrender draws RGB (converted after compositing); numba draws either
+            draws = lab and backend == "numba"
+            self.renderer = ParticleRenderer(template, self.cameras, self.synth_backgrounds if draws else backgrounds,
+                                             backend=backend, texture=self.synth_texture if draws else self.texture,
+                                             colors=self.synth_colors if draws else None)
+
+    @property
+    def palette(self) -> np.ndarray:
+        """(N, 3) RGB: every colour the views can paint on the body (texels or vertex colours)."""
+        return self.colors if self.texture is None else self.texture[1].reshape(-1, 3)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(C, H, W) at the working level."""
+        c = self.cameras[0]
+        return len(self.cameras), c.height, c.width
+
+    def project(self, poses: np.ndarray) -> np.ndarray:
+        """(P, C, V, 2) pixel positions of the posed template's vertices at the working level."""
+        return project_all(self.cameras, self.posed_vertices(poses))[0]
+
+    def posed_vertices(self, poses: np.ndarray) -> np.ndarray:
+        """(P, V, 3) the template skinned to ``poses (P, 25)`` (``Template.posed_vertices``, with
+        the blend matrix computed once)."""
+        return skin_blended(self.template.skeleton, self.blend, np.atleast_2d(poses))
+
+    def targets(self, pixels: list[np.ndarray]) -> PointTargets:
+        """The rasteriser's prepared targets for working-level ``pixels`` (one array per view),
+        over the backgrounds in the colour space."""
+        C, H, W = self.shape
+        return point_targets(pixels, H, W, background=[self.synth_backgrounds[c].reshape(-1, 3)[np.asarray(px)]
+                                                        for c, px in enumerate(pixels)])
+
+    def synthesise(self, poses: np.ndarray, pixels: list[np.ndarray], *, blur: float = 0.0) -> list:
+        """Per view, the synthesised CIELab ``(P, K_c, 3)`` and silhouette ``(P, K_c)`` of ``poses``
+        at working-level ``pixels`` (the path's way: only those pixels, or whole images blurred
+        by ``blur`` px), over the mean backgrounds."""
+        poses = np.atleast_2d(np.asarray(poses, float))
+        if self.path == "images":
+            views = self.images(poses, blur, pixels)
+        else:
+            views = self.sampled(poses, self.targets(pixels), None)
+        return views if self.colour_space == "lab" else [(rgb_to_lab(col), m) for col, m in views]
+
+    def sampled(self, poses: np.ndarray, targets: PointTargets, out: PointRaster):
+        """Per view, synthesised colours ``(n, K_c, 3)`` (in the colour space) and silhouette
+        ``(n, K_c)`` at the working-level pixels of ``targets``: only those pixels rasterised (into
+        ``out``)."""
+        C, H, W = self.shape
+        with self.clock("skinning"):
+            V = self.posed_vertices(poses)                                     # (n, Vn, 3)
+        n = len(V)
+        with self.clock("projection"):
+            uv, z = project_all(self.cameras, V)                               # (n, C, Vn, 2), (n, C, Vn)
+        with self.clock("rasterising"):
+            r = rasterize_points(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), self.template.faces, self.synth_colors,
+                                 targets, view=np.tile(np.arange(C), n), cull_back_faces=self.cull,
+                                 texture=self.synth_texture, out=out)
+        col, mask = r.colour.reshape(n, C, -1, 3), r.mask.reshape(n, C, -1)
+        return [(col[:, c, :k], mask[:, c, :k]) for c, k in enumerate(targets.sizes)]
+
+    def images(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
+        """The same from whole rendered images (composited and blurred by ``blur`` px when > 0, in
+        the colour space, as the observation is blurred)."""
+        C, H, W = self.shape
+        with self.clock("rendering"):
+            r = self.renderer.render(poses, composite=blur > 0)
+        drawn_rgb = self.colour_space == "rgb" or self.renderer.backend != "numba"
+        rgb_out = drawn_rgb and self.colour_space == "lab"     # pyrender's RGB converted here for the Lab space
+        bgs = self.backgrounds if drawn_rgb else self.synth_backgrounds
+        out = []
+        for c, px in enumerate(pixels):
+            ys, xs = np.divmod(px, W)
+            m = r.masks[:, c, ys, xs]                                           # (n, K)
+            if blur > 0 and len(px):   # blur the composited view around the chosen pixels, then take them
+                m3 = int(np.ceil(3 * blur)) + 1
+                y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
+                x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
+                with self.clock("blurring"):
+                    ims = r.images[:, c, y0:y1, x0:x1]
+                    if rgb_out:
+                        ims = rgb_to_lab(ims)
+                    col = np.stack([cv2.GaussianBlur(im, (0, 0), blur)[ys - y0, xs - x0] for im in ims])
+            else:
+                col = np.where(m[..., None], r.images[:, c, ys, xs], bgs[c][ys, xs][None])
+                if rgb_out:
+                    col = rgb_to_lab(col)
+            out.append((col.astype(np.float32), m))
+        return out
