@@ -19,13 +19,23 @@ run writes the same bytes as an uninterrupted one.
 """
 from __future__ import annotations
 
-from .config import A_POSE_DEG, BODIES, CAPTURE_POSES, OUTFITS, Body, SynthConfig, capture_pose
-from .folder import SYNTH_ENTRIES, inspect_folder
-from .room import make_props, make_room
-from .scene import SceneRenderer, wall_palette
-from .sequence import make_motion, prepare, render_sequence, synthesize
-from .subject import add_hair, dress, height_mm, loosen, make_subject
+import importlib
 
-__all__ = ["A_POSE_DEG", "BODIES", "CAPTURE_POSES", "OUTFITS", "SYNTH_ENTRIES", "Body", "SceneRenderer", "SynthConfig",
-           "add_hair", "capture_pose", "dress", "height_mm", "inspect_folder", "loosen", "make_motion", "make_props",
-           "make_room", "make_subject", "prepare", "render_sequence", "synthesize", "wall_palette"]
+# name -> the submodule that defines it; imported on first use (PEP 562), so that reading
+# SynthConfig's defaults (the CLI's parser) does not load the renderer and the body builder
+_WHERE = {
+    "config": ("A_POSE_DEG", "BODIES", "CAPTURE_POSES", "OUTFITS", "Body", "SynthConfig", "capture_pose"),
+    "folder": ("SYNTH_ENTRIES", "inspect_folder"),
+    "room": ("make_props", "make_room"),
+    "scene": ("SceneRenderer", "wall_palette"),
+    "sequence": ("make_motion", "prepare", "render_sequence", "synthesize"),
+    "subject": ("add_hair", "dress", "height_mm", "loosen", "make_subject"),
+}
+_MODULE = {name: mod for mod, names in _WHERE.items() for name in names}
+__all__ = sorted(_MODULE)
+
+
+def __getattr__(name: str):
+    if name in _MODULE:
+        return getattr(importlib.import_module(f"{__name__}.{_MODULE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -5,11 +5,14 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from recon.errors import InputError
-from recon.skeleton import Skeleton
+
+if TYPE_CHECKING:                 # the CLI's parser reads SynthConfig's defaults: keep this import light
+    from recon.skeleton import Skeleton
 
 
 @dataclass

@@ -1,0 +1,266 @@
+"""The handlers of the `track` subcommands: each takes the parsed arguments and returns the exit status."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def cmd_synth(a) -> int:
+    from .synth import SynthConfig, synthesize
+
+    cfg = SynthConfig(frames=a.frames, cameras=a.cameras, width=a.size[0], height=a.size[1], fov_deg=a.fov,
+                      radius=a.radius, camera_height=a.camera_height, fps=a.fps, motion=a.motion,
+                      motion_start=a.start, seed=a.seed, illumination_change=not a.no_illumination_change,
+                      camera_gain=not a.no_gain, noise_sigma=a.noise, jpeg_quality=0 if a.png else a.jpeg_quality,
+                      body=a.body, outfit=a.outfit, shadow=a.shadow, background_change=a.background_change,
+                      capture_pose=a.capture_pose)
+    figures = synthesize(cfg, a.out, progress=not a.quiet, overwrite=a.overwrite)
+    print(json.dumps({"out": str(a.out), **figures}))
+    return 0
+
+
+def cmd_overview(a) -> int:
+    from recon.fileio import write_image
+
+    from .overview import sequence_overview
+    from .sequence import open_sequence
+
+    seq = open_sequence(a.sequence)
+    out = Path(a.out) if a.out else Path(a.sequence) / "overview.png"
+    write_image(out, sequence_overview(seq, a.frame))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_info(a) -> int:
+    from .sequence import open_sequence
+
+    seq = open_sequence(a.sequence)
+    bad = seq.image_problems()
+    print(json.dumps({
+        "root": str(seq.root), "frames": seq.n_frames, "fps": seq.fps, "bad_images": len(bad),
+        "cameras": {c.name: {"size": [c.width, c.height], "fov_deg": [round(v, 1) for v in c.fov_deg()],
+                             "centre_mm": c.centre.round(1).tolist()} for c in seq.cameras},
+        "ground_truth": {"joints": seq.gt_joints is not None, "poses": seq.gt_poses is not None},
+        "tpose": seq.has_tpose(),
+    }, indent=1))
+    for p, why in bad[:20]:
+        print(f"track: error: {p}: {why}", file=sys.stderr)
+    if len(bad) > 20:
+        print(f"track: error: {seq.root}: {len(bad) - 20} more bad image files", file=sys.stderr)
+    return 2 if bad else 0
+
+
+def cmd_import(a) -> int:
+    from .importer import plan_import, write_import
+
+    plan = plan_import(a.source, calib=a.calib, units=a.units, background=a.background, tpose=a.tpose, fps=a.fps,
+                       offsets=a.offsets, cameras=_camera_list(a.cameras, a.source), up=a.up)
+    say = (lambda m: print(f"track import: {m}", file=sys.stderr)) if not a.quiet else None
+    summary = write_import(plan, a.out, progress=say)
+    print(json.dumps({"out": str(a.out), **summary}, indent=1))
+    for n in plan.notes:
+        print(f"track import: note: {n}", file=sys.stderr)
+    return 0
+
+
+def cmd_overlay(a) -> int:
+    from recon.errors import InputError
+    from recon.template import load
+
+    from .evaluate import overlays
+    from .records import run_settings
+    from .sequence import open_sequence
+
+    settings = run_settings(a.run)
+    try:
+        frames = [int(x) for x in a.frames.split(",")] if a.frames else None
+    except ValueError:
+        raise InputError(Path(a.run), f"--frames must be comma-separated frame numbers, got {a.frames!r}") from None
+    seq = open_sequence(a.sequence or settings["sequence"], check_all_frames=False)
+    res = overlays(a.run, seq, template=load(a.template) if a.template else None, frames=frames, dest=a.dest,
+                   video=a.video)
+    print(json.dumps(res, indent=1))
+    return 0
+
+
+def cmd_export(a) -> int:
+    import numpy as np
+
+    from recon.errors import InputError
+    from recon.skeleton import JOINTS
+    from recon.template import load
+
+    from . import bvh
+    from .records import load_frames, run_settings
+
+    run_dir = Path(a.run)
+    settings = run_settings(run_dir)
+    recs = [r for r in load_frames(run_dir) if not r.get("skipped")]
+    if not recs:
+        raise InputError(run_dir, "holds no tracked frame")
+    tpath = a.template or settings.get("template")
+    if not tpath or not Path(tpath).is_file():
+        raise InputError(Path(tpath or run_dir), "the run's template is missing: give --template")
+    if not (a.bvh or a.trc or a.glb):
+        raise InputError(run_dir, "nothing to export: give --bvh, --trc and/or --glb FILE")
+    template = load(tpath)
+    skel = template.skeleton
+    from .sequence import open_sequence
+
+    fps = a.fps or open_sequence(settings["sequence"], check_all_frames=False).fps
+    poses = np.array([r["pose"] for r in recs])
+    frames = [r["frame"] for r in recs]
+    if a.bvh:
+        bvh.write_poses(a.bvh, skel, poses, fps=fps, units=a.bvh_units)
+        print(f"wrote {a.bvh} ({len(poses)} frames, {a.bvh_units})")
+    if a.trc:
+        bvh.write_trc(a.trc, skel.joint_centres(poses), JOINTS, fps=fps, units=a.trc_units, frames=frames)
+        print(f"wrote {a.trc} ({len(poses)} frames, {len(JOINTS)} joint centres, {a.trc_units})")
+    if a.glb:
+        from recon.template import export_glb
+
+        if [f - frames[0] for f in frames] != list(range(len(frames))):
+            print(f"note: frames {frames[0]}..{frames[-1]} have gaps (skipped frames): the animation plays the "
+                  f"{len(frames)} tracked ones at {fps} fps", file=sys.stderr)
+        export_glb(template, a.glb, poses=poses, fps=fps)
+        print(f"wrote {a.glb} (the textured, skinned subject playing {len(poses)} frames)")
+    return 0
+
+
+def cmd_retarget(a) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from recon.generic import default_template
+    from recon.template import load
+
+    from . import bvh, posefile
+    from .motion import place, retarget
+
+    from recon.fileio import check_writable_path
+
+    skel = (default_template() if a.template == "default" else load(a.template)).skeleton
+    out = Path(a.out)
+    check_writable_path(out)
+    check_writable_path(out.with_suffix(".poses.csv"))
+    bars = []      # the bar starts with the first frame, after the file has been read and checked
+
+    def progress(done, total):
+        if not bars:
+            bars.append(tqdm(desc="retarget", unit="frame", total=total, disable=a.quiet))
+        bars[0].n = done
+        bars[0].refresh()
+
+    try:
+        poses, fps, rms = retarget(a.bvh, skel, fps=a.fps, start=a.start, n_frames=a.frames, progress=progress)
+    finally:
+        for b in bars:
+            b.close()
+    if a.centre:
+        poses = place(poses, skel)
+    bvh.write_poses(out, skel, poses, fps=fps)
+    posefile.write_poses(out.with_suffix(".poses.csv"), range(len(poses)), poses)
+    print(json.dumps({"frames": len(poses), "fps": round(fps, 3), "rms_mm_mean": float(np.mean(rms)),
+                      "rms_mm_max": float(np.max(rms)), "out": str(out)}))
+    return 0
+
+
+def _camera_list(spec: str | None, where) -> list[str] | None:
+    """``--cameras a,b,c`` as names (None: all); an empty list is refused."""
+    from recon.errors import InputError
+
+    if spec is None:
+        return None
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    if not names:
+        raise InputError(where, f"--cameras names no camera ({spec!r}); give comma-separated names or leave it out")
+    return names
+
+
+def cmd_run(a) -> int:
+    from recon.template import load
+
+    from .apf import APFConfig, appearance_problem
+    from .run import run
+    from .sequence import open_sequence
+
+    from recon.errors import InputError
+
+    cfg = APFConfig()
+    if a.config:
+        from recon.fileio import read_json
+
+        p = Path(a.config)
+        over = read_json(p, what="config file", expect=None)
+        if not isinstance(over, dict):
+            raise InputError(p, "must hold a JSON object of settings (see track.apf.APFConfig)")
+        for k, v in over.items():
+            if not hasattr(cfg, k):
+                raise InputError(p, f"unknown setting {k!r}")
+            want = type(getattr(cfg, k))
+            ok = isinstance(v, want) or (want is float and isinstance(v, int) and not isinstance(v, bool))
+            if not ok or (want is int and isinstance(v, bool)):
+                raise InputError(p, f"setting {k!r} must be {want.__name__}, got {v!r}")
+            setattr(cfg, k, float(v) if want is float else v)
+    cfg.particles = a.particles if a.particles is not None else cfg.particles
+    cfg.layers = a.layers if a.layers is not None else cfg.layers
+    if a.scale is not None:
+        cfg.scale = a.scale
+    if a.no_gradual_sampling:
+        cfg.gradual = False
+    try:
+        cfg.check()
+    except ValueError as e:
+        raise InputError(a.config, f"bad tracker setting: {e}") from None
+    from recon.fileio import check_writable_folder
+
+    check_writable_folder(a.out)
+    seq = open_sequence(a.sequence)
+    if not 0 <= a.start < seq.n_frames:
+        raise InputError(seq.root, f"--start {a.start} is outside the sequence's frames 0..{seq.n_frames - 1}")
+    if a.frames is not None and a.frames < 1:
+        raise InputError(seq.root, f"--frames must be at least 1, got {a.frames}")
+    template = load(a.template)
+    problem = appearance_problem(template, cfg)
+    if problem:
+        raise InputError(a.template if template.texture is None else (a.config or a.template), problem)
+    stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
+    res = run(seq, template, a.out, config=cfg, likelihood=a.likelihood, seed=a.seed, frames=range(a.start, stop),
+              cameras=_camera_list(a.cameras, seq.root), init=a.init, resume=a.resume,
+              progress=not a.quiet, template_path=str(Path(a.template).resolve()))
+    print(json.dumps({"out": str(a.out), **res}))
+    if a.profile:
+        from .run import stage_profile
+
+        prof = stage_profile(a.out)
+        total = prof.get("seconds_per_frame", 0.0) or 1.0
+        print(f"median seconds a frame over {prof.get('frames', 0)} frames: {total:.3f}", file=sys.stderr)
+        for k, v in sorted(prof.get("stages", {}).items(), key=lambda kv: -kv[1]):
+            print(f"  {k:<12} {v:8.3f} s  {100 * v / total:5.1f} %", file=sys.stderr)
+    return 0
+
+
+def cmd_eval(a) -> int:
+    from recon.template import load
+
+    from .evaluate import evaluate
+    from .sequence import open_sequence
+
+    from recon.errors import InputError
+
+    try:
+        frames = [int(x) for x in a.frames.split(",")] if a.frames else None
+    except ValueError:
+        raise InputError(a.out, f"--frames must be comma-separated frame numbers, got {a.frames!r}") from None
+    seq = open_sequence(a.gt)
+    s = evaluate(a.out, seq, template=load(a.template) if a.template else None, frames=frames, dest=a.dest)
+    print(f"mean joint error {s['mean_mm']:.1f} +- {s['std_mm']:.1f} mm over {s['frames']} frames "
+          f"(worst frame {s['worst_frame']}: {s['max_frame_mm']:.1f} mm); pictures in {s['pictures']}")
+    for key, what in (("skipped_frames", "skipped (unreadable images)"), ("missing_frames", "never tracked (the run stopped?)")):
+        if s[key]:
+            more = ", ..." if len(s[key]) > 10 else ""
+            print(f"warning: {len(s[key])} frame(s) {what}, not in the figures: "
+                  f"{', '.join(map(str, s[key][:10]))}{more}", file=sys.stderr)
+    return 0
