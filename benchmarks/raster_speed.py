@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/raster_speed.py [--particles 100] [--pixels 3000] [--repeats 7]
 
 The generic template at the rest pose, jittered per particle, in the 4-camera ring at the tracker's
-working level (328x245): ``recon.raster.rasterize_points`` on ``pixels`` random pixels per view
+working level (328x245): ``recon.raster_points.rasterize_points`` on ``pixels`` random pixels per view
 for particles x 4 views, once with vertex colours and once with a 256x256 texture over a 1024
 atlas. Prints the median milliseconds of each and the ratio.
 """
@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def main() -> int:
     from recon.camera import ring
     from recon.generic import default_template
-    from recon.raster import rasterize_points
+    from recon.raster_points import rasterize_points
     from recon.texture import make_atlas
 
     ap = argparse.ArgumentParser()

@@ -69,7 +69,8 @@ def test_back_face_culling_changes_nothing_on_a_closed_mesh(template, scene):
 def test_chosen_pixel_raster_matches_the_whole_image_raster(template, rng):
     """``rasterize_points`` gives, at the chosen pixels, exactly the whole-image raster's coverage,
     depth and colour, with the background where nothing covers them, for several views at once."""
-    from recon.raster import rasterize_points, rasterize_projected
+    from recon.raster import rasterize_projected
+    from recon.raster_points import rasterize_points
 
     cams = ring(3, width=160, height_px=120)
     poses = np.repeat(template.skeleton.rest_pose()[None], 2, 0)
@@ -105,7 +106,8 @@ def test_chosen_pixel_raster_matches_the_whole_image_raster(template, rng):
 def test_textured_raster_matches_its_reference_and_the_chosen_pixel_kernel(template, rng):
     """A texture is sampled at the perspective-correct blend of each face's corner UVs, the
     same in the numba kernels (whole image and chosen pixels) and in the NumPy reference."""
-    from recon.raster import rasterize_points, rasterize_projected, rasterize_reference
+    from recon.raster import rasterize_projected, rasterize_reference
+    from recon.raster_points import rasterize_points
     from recon.texture import make_atlas
 
     uvs, uv_faces = make_atlas(template.vertices, template.faces, size=512)
@@ -133,7 +135,7 @@ def test_textured_raster_matches_its_reference_and_the_chosen_pixel_kernel(templ
 def test_prepared_targets_and_reused_buffers_give_the_same_raster(template, rng):
     """Chosen pixels prepared once (``point_targets``) and output buffers reused across batches
     give what the one-off call gives; a buffer too small is refused."""
-    from recon.raster import PointRaster, point_targets, rasterize_points
+    from recon.raster_points import PointRaster, point_targets, rasterize_points
 
     cams = ring(2, width=120, height_px=90)
     poses = np.repeat(template.skeleton.rest_pose()[None], 3, 0)
@@ -167,7 +169,8 @@ def test_prepared_targets_and_reused_buffers_give_the_same_raster(template, rng)
 def test_both_kernels_skip_a_triangle_with_a_non_finite_or_far_vertex():
     """A NaN, infinite or absurdly far vertex: the whole-image and chosen-pixel kernels agree
     (the triangle is skipped, or drawn clipped to the image without integer overflow)."""
-    from recon.raster import PointRaster, rasterize_points, rasterize_projected
+    from recon.raster import rasterize_projected
+    from recon.raster_points import PointRaster, rasterize_points
 
     faces = np.array([[0, 1, 2]])
     pix = [np.arange(20 * 20)]

@@ -35,7 +35,7 @@ import numpy as np
 
 from recon.camera import Camera
 from recon.colour import rgb_to_lab
-from recon.raster import PointRaster
+from recon.raster_points import PointRaster
 from recon.template import Template
 
 from .clock import StageClock

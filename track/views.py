@@ -8,7 +8,7 @@ converts each particle's pixels to CIELab) or ``"lab"`` (vertex colours, texture
 converted once; no conversion per particle). Two paths (``path``):
 
 * ``"sampled"`` (the tracker's): only the needed pixels are rasterised
-  (``recon.raster.rasterize_points``) after skinning all poses in one matrix product and
+  (``recon.raster_points.rasterize_points``) after skinning all poses in one matrix product and
   projecting them into all cameras in one kernel; no whole-image buffer per particle; no blur.
 * ``"images"`` (the slow reference, and the paper's blurred layers): whole images per particle
   and view (``track.render``), composited, blurred like the observation around the pixels.
@@ -22,7 +22,7 @@ import numpy as np
 
 from recon.camera import Camera, project_all
 from recon.colour import rgb_to_lab
-from recon.raster import PointRaster, PointTargets, point_targets, rasterize_points
+from recon.raster_points import PointRaster, PointTargets, point_targets, rasterize_points
 from recon.skinning import blend_matrix, skin_blended
 from recon.template import Template
 

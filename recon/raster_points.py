@@ -1,0 +1,159 @@
+"""The rasteriser at chosen pixels only (the tracker's path): ``rasterize_points``.
+
+The same triangles, z-buffer test and shading as ``recon.raster`` (its inlined ``_triangle``,
+``_weights`` and ``_shade``), evaluated only at the pixels of each view that ``point_targets``
+prepared, so a batch of many particles needs no whole-image buffers. ``recon.raster``'s whole-image
+kernel is its reference (tests check that both draw the same pixels).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import numba as nb
+import numpy as np
+
+from .raster import _shade, _texture_args, _triangle, _weights
+
+
+class PointRaster(NamedTuple):
+    """The mesh at chosen pixels only: ``colour (B, K, 3) f4``, ``mask (B, K) bool``, ``depth (B, K) f4``
+    (``inf`` where no triangle covers the pixel; padded past each item's own pixel count)."""
+    colour: np.ndarray
+    mask: np.ndarray
+    depth: np.ndarray
+
+
+class PointTargets(NamedTuple):
+    """Chosen pixels of ``C`` views prepared once for ``rasterize_points`` (``point_targets``) and
+    reused for any number of batches: ``lookup (C, H, W)`` each pixel's index in its view's list
+    (-1: not chosen), ``starts (C + 1,)`` where each view's pixels begin in ``background
+    (sum K_c, 3)``, ``sizes (C,)``."""
+    lookup: np.ndarray
+    starts: np.ndarray
+    background: np.ndarray
+    sizes: np.ndarray
+
+
+def point_targets(pixels: Sequence[np.ndarray], height: int, width: int, *,
+                  background: Sequence[np.ndarray] | None = None) -> PointTargets:
+    """``PointTargets`` of ``pixels[c]``, flat indices ``y * width + x`` of view ``c`` (distinct);
+    ``background[c] (K_c, 3)`` fills the pixels no triangle covers (default 0)."""
+    C = len(pixels)
+    lookup = np.full((C, height, width), -1, np.int32)
+    sizes = np.array([len(p) for p in pixels], np.int64)
+    for c, p in enumerate(pixels):
+        p = np.asarray(p, np.int64)
+        if len(p) and (p.min() < 0 or p.max() >= height * width):
+            raise ValueError(f"pixels of view {c} fall outside the {width}x{height} image")
+        lookup[c].flat[p] = np.arange(len(p), dtype=np.int32)
+        if np.count_nonzero(lookup[c] >= 0) != len(p):
+            raise ValueError(f"pixels of view {c} are not distinct")
+    starts = np.r_[0, np.cumsum(sizes)].astype(np.int64)
+    if background is None:
+        bg = np.zeros((int(starts[-1]), 3), np.float32)
+    else:
+        if len(background) != C or any(np.shape(b) != (s, 3) for b, s in zip(background, sizes)):
+            raise ValueError("background must give one colour (K_c, 3) per pixel of each view")
+        bg = np.concatenate([np.asarray(b, np.float32) for b in background]) if C else np.zeros((0, 3), np.float32)
+    return PointTargets(lookup, starts, np.ascontiguousarray(bg, np.float32), sizes)
+
+
+def _points_kernel():
+    """Compile the chosen-pixel kernel on first use."""
+    global _raster_points
+    if _raster_points is not None:
+        return _raster_points
+    @nb.njit(parallel=True, cache=True, fastmath=False)
+    def raster_points(uv, z, faces, colors, corner_uv, tex, textured, view, lookup, starts, background, cull, colour,
+                      depth, mask):
+        B = uv.shape[0]
+        H, W = lookup.shape[1], lookup.shape[2]
+        F = faces.shape[0]
+        for b in nb.prange(B):
+            c = view[b]
+            K = starts[c + 1] - starts[c]
+            for k in range(K):
+                depth[b, k] = np.inf
+            for f in range(F):
+                i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+                ok, xmin, xmax, ymin, ymax, inv, iz0, iz1, iz2, x0, y0, x1, y1, x2, y2 = \
+                    _triangle(uv, z, b, i0, i1, i2, cull, H, W)
+                if not ok:
+                    continue
+                for py in range(ymin, ymax + 1):
+                    for px in range(xmin, xmax + 1):
+                        k = lookup[c, py, px]
+                        if k < 0:
+                            continue
+                        w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
+                        if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                            continue
+                        d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
+                        if d < depth[b, k]:
+                            depth[b, k] = d
+                            r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors, corner_uv,
+                                              tex, textured)
+                            colour[b, k, 0] = r
+                            colour[b, k, 1] = g
+                            colour[b, k, 2] = bl
+            for k in range(K):
+                hit = depth[b, k] < np.inf
+                mask[b, k] = hit
+                if not hit:
+                    for ch in range(3):
+                        colour[b, k, ch] = background[starts[c] + k, ch]
+
+    _raster_points = raster_points
+    return raster_points
+
+
+_raster_points = None
+
+
+def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray,
+                     pixels: Sequence[np.ndarray] | PointTargets, height: int | None = None, width: int | None = None, *,
+                     view: np.ndarray | None = None, background: Sequence[np.ndarray] | None = None,
+                     cull_back_faces: bool = False, texture=None, out: PointRaster | None = None) -> PointRaster:
+    """Rasterise already-projected vertices (``uv (B, V, 2)``, ``z (B, V)``, as ``rasterize_projected``)
+    at chosen pixels only, with no whole-image buffers: ``pixels[c]`` flat indices ``y * width + x``
+    of view ``c`` (distinct), or the ``PointTargets`` prepared from them once (``point_targets``,
+    which then holds the size and the background), ``view (B,)`` the view of each batch item
+    (default all 0). ``background[c] (K_c, 3)`` fills the pixels no triangle covers (default 0).
+    Pixel ``k`` of item ``b`` is ``pixels[view[b]][k]``; the same triangles, depths and colours
+    (``texture`` too) as ``rasterize_projected``. ``out``: a ``PointRaster`` of at least ``B``
+    items and ``max K_c`` pixels to write into (its first ``B`` items are returned), so that a
+    caller looping over batches allocates once."""
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
+        raise ValueError(f"uv must be (B, V, 2) and z (B, V), got {uv.shape} and {z.shape}")
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
+        raise ValueError("faces must be (F, 3) indices into the vertices")
+    col = np.ascontiguousarray(colors, dtype=np.float32)
+    if col.shape != (uv.shape[1], 3):
+        raise ValueError(f"colors must be (V, 3), got {col.shape}")
+    if isinstance(pixels, PointTargets):
+        if background is not None:
+            raise ValueError("prepared targets hold their background (give it to point_targets)")
+        t = pixels
+    else:
+        t = point_targets(pixels, height, width, background=background)
+    B, C = uv.shape[0], len(t.sizes)
+    view = np.zeros(B, np.int64) if view is None else np.asarray(view, np.int64)
+    if view.shape != (B,) or (B and (view.min() < 0 or view.max() >= C)):
+        raise ValueError(f"view must be ({B},) indices into the {C} pixel sets")
+    K = int(t.sizes.max()) if C else 0
+    if out is None:
+        out = PointRaster(np.zeros((B, K, 3), np.float32), np.zeros((B, K), bool), np.full((B, K), np.inf, np.float32))
+    elif not (all(len(v) >= B and v.flags.c_contiguous for v in out)
+              and out.colour.shape[1:] == (K, 3) and out.mask.shape[1:] == (K,) and out.depth.shape[1:] == (K,)
+              and out.colour.dtype == np.float32 and out.depth.dtype == np.float32 and out.mask.dtype == np.bool_):
+        raise ValueError(f"out must hold at least {B} items of {K} pixels (colour float32, mask bool, depth float32, "
+                         "C-contiguous)")
+    out = PointRaster(out.colour[:B], out.mask[:B], out.depth[:B])
+    if B and K:
+        cuv, tex, textured = _texture_args(texture, len(faces))
+        _points_kernel()(uv, z, faces, col, cuv, tex, textured, view, t.lookup, t.starts, t.background,
+                         1.0 if cull_back_faces else 0.0, out.colour, out.depth, out.mask)
+    return out
