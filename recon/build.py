@@ -26,7 +26,8 @@ from .fileio import atomic_path, staging_folder, write_image, write_text
 from .raster import rasterize
 from .quality import hull_distance, low_iou_warnings, silhouette_ious
 from .register import register
-from .template import Template, export_glb, export_obj, export_ply, save
+from .export import export_glb, export_obj, export_ply
+from .template import Template, save
 from .texture import bake_texture, make_atlas
 from .voxels import Hull, export_voxels_ply, to_mesh, voxel_colouring
 

@@ -37,7 +37,8 @@ def _cmd_info(a) -> int:
 
 def _cmd_export(a) -> int:
     from .generic import default_template
-    from .template import export_glb, export_obj, export_ply, load
+    from .export import export_glb, export_obj, export_ply
+    from .template import load
 
     t = default_template() if a.template == "default" else load(a.template)
     if not (a.ply or a.glb or a.obj):

@@ -248,7 +248,7 @@ def test_the_animated_gltf_moves_the_skeleton_through_the_poses(built, tmp_path)
     frame k (the animation's TRS down the node tree) is the skeleton's segment transform of pose k."""
     from scipy.spatial.transform import Rotation
 
-    from recon.template import _TO_GLTF, export_glb
+    from recon.export import _TO_GLTF, export_glb
 
     template, _ = built
     rng = np.random.default_rng(3)

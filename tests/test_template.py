@@ -7,7 +7,8 @@ import trimesh
 
 from recon.errors import InputError
 from recon.skeleton import JOINT_INDEX
-from recon.template import Template, export_glb, export_ply, load, save
+from recon.export import export_glb, export_ply
+from recon.template import Template, load, save
 
 from conftest import shared
 

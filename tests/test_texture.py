@@ -6,7 +6,8 @@ import trimesh
 from recon.camera import ring
 from recon.colour import rgb_to_lab
 from recon.raster import rasterize
-from recon.template import Texture, export_glb, export_obj, load, save
+from recon.export import export_glb, export_obj
+from recon.template import Texture, load, save
 from recon.texture import bake_texture, make_atlas, sample_texture, surface_samples, uv_raster, uv_raster_reference
 
 

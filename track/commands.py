@@ -119,7 +119,7 @@ def cmd_export(a) -> int:
         bvh.write_trc(a.trc, skel.joint_centres(poses), JOINTS, fps=fps, units=a.trc_units, frames=frames)
         print(f"wrote {a.trc} ({len(poses)} frames, {len(JOINTS)} joint centres, {a.trc_units})")
     if a.glb:
-        from recon.template import export_glb
+        from recon.export import export_glb
 
         if [f - frames[0] for f in frames] != list(range(len(frames))):
             print(f"note: frames {frames[0]}..{frames[-1]} have gaps (skipped frames): the animation plays the "

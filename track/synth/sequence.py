@@ -15,7 +15,8 @@ from recon.calibration import write_easymocap
 from recon.errors import InputError
 from recon.fileio import folder_lock, write_image, write_text
 from recon.skeleton import Skeleton
-from recon.template import Template, export_ply, save
+from recon.export import export_ply
+from recon.template import Template, save
 
 from .. import posefile
 from .config import SynthConfig, capture_pose
