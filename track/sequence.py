@@ -264,7 +264,7 @@ def easymocap_meta(root: Path) -> dict:
     """What meta.json would say for a plain EasyMocap folder (``intri.yml``, ``extri.yml``,
     ``images/<cam>/000000.jpg`` ...): the calibration's cameras, the frames every camera has
     (numbered from 0), their image type; the frame rate is not stored there (30 assumed)."""
-    from recon.calibration import _fs_open, _names
+    from recon.easymocap import _fs_open, _names
 
     fs = _fs_open(root / "intri.yml")
     try:

@@ -1,0 +1,38 @@
+"""Units of a calibration's translations: their factors to mm, and a check that the cameras read in them form a capture volume."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .camera import Camera
+from .errors import InputError
+
+
+UNIT_MM = {"m": 1000.0, "mm": 1.0, "cm": 10.0}
+
+
+def _unit(units: str) -> float:
+    if units not in UNIT_MM:
+        raise ValueError(f"units must be one of {sorted(UNIT_MM)}, got {units!r}")
+    return UNIT_MM[units]
+
+
+# camera centres further apart than this, or all closer than that, mean the units are wrong
+_SPREAD_MM = (100.0, 200_000.0)
+
+
+def check_units(cameras: Sequence[Camera], path: Path, units: str) -> None:
+    """Refuse a calibration whose cameras are implausibly far apart (> 200 m) or close together
+    (all within 10 cm) once read in ``units``, naming the units that would make them plausible."""
+    if len(cameras) < 2:
+        return
+    C = np.array([c.centre for c in cameras])
+    spread = float(np.max(np.linalg.norm(C[:, None] - C[None], axis=2)))
+    if _SPREAD_MM[0] <= spread <= _SPREAD_MM[1]:
+        return
+    fits = [u for u, s in UNIT_MM.items() if _SPREAD_MM[0] <= spread / UNIT_MM[units] * s <= _SPREAD_MM[1]
+            and 500.0 <= spread / UNIT_MM[units] * s <= 50_000.0]
+    hint = f"; the translations look like {fits[0]}: give --units {fits[0]}" if fits else ""
+    raise InputError(path, f"cameras read in {units} are {spread / 1000:.4g} m apart, not a capture volume{hint}")
