@@ -10,7 +10,8 @@ import pytest
 from recon.calibration import read_any, read_easymocap, read_toml
 from recon.errors import InputError
 from track.cli import main as track_main
-from track.importer import STAGING_MARK, plan_import, temporal_background, write_import
+from track.importer import STAGING_MARK, plan_import, write_import
+from track.media import temporal_background
 from track.sequence import open_sequence
 from track.user_capture import easymocap_text, strip_sequence
 
@@ -156,7 +157,7 @@ def test_temporal_background_rejects_a_moving_subject(rng):
     frames = np.clip(frames + rng.normal(0, 2, frames.shape), 0, 255).astype(np.uint8)
     bg = temporal_background(list(frames))
     assert np.abs(bg.astype(float) - scene).max() < 12 and np.abs(bg.astype(float) - scene).mean() < 2.5
-    from track.importer import median_background_problem
+    from track.media import median_background_problem
 
     assert median_background_problem(list(frames), bg) is None                  # the subject moved: fine
     still = np.repeat(frames[4:5], 9, axis=0)                                     # the subject never moves
