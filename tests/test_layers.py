@@ -9,9 +9,9 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-TRACKER = {"track.annealing", "track.apf", "track.clock", "track.energy", "track.levels", "track.likelihood",
-           "track.render", "track.run", "track.views",
-           "track.records", "track.sampling", "track.temporal", "track.evaluate"}
+TRACKER = {"track.annealing", "track.apf", "track.clock", "track.energy", "track.evaluate", "track.levels",
+           "track.likelihood", "track.mi", "track.records", "track.refine", "track.render", "track.run",
+           "track.sampling", "track.temporal", "track.views"}
 BENCHMARK = {"track.synth", "track.demo"}
 
 

@@ -8,7 +8,8 @@ import pytest
 from recon.template import load
 from recon.colour import rgb_to_lab as to_lab
 from track.apf import APFConfig, Tracker
-from track.likelihood import MutualInformation, make_grid, make_likelihood, mi_parzen_reference, mutual_information
+from track.likelihood import MutualInformation, make_likelihood
+from track.mi import make_grid, mi_parzen_reference, mutual_information
 from track.render import ParticleRenderer
 from track.sequence import open_sequence
 
