@@ -22,11 +22,12 @@ import numpy as np
 from .bake import bake_colours
 from .capture import Capture, load_capture
 from .errors import InputError
-from .fileio import atomic_path, staging_folder, write_image, write_text
-from .raster import rasterize
-from .quality import hull_distance, low_iou_warnings, silhouette_ious
-from .register import register
 from .export import export_glb, export_obj, export_ply
+from .fileio import atomic_path, staging_folder, write_image, write_text
+from .quality import hull_distance, low_iou_warnings, silhouette_ious
+from .raster import rasterize
+from .register import register
+from .settings import BUILD
 from .template import Template, save
 from .texture import bake_texture, make_atlas
 from .voxels import Hull, export_voxels_ply, to_mesh, voxel_colouring
@@ -55,7 +56,8 @@ def check_voxel_size(where: str | Path, voxel_mm: float) -> None:
         raise InputError(where, f"voxel size must be 1 to 100 mm, got {voxel_mm}")
 
 
-def reconstruct_hull(cap: Capture, *, voxel_mm: float = 10.0, photo: bool = True, photo_threshold: float = 8.0,
+def reconstruct_hull(cap: Capture, *, voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo,
+                     photo_threshold: float = BUILD.photo_threshold,
                      min_views: int | None = None, quiet: bool = False):
     """Voxel colouring of a capture: (hull, its surface mesh); the hull's stats gain the time and
     the silhouette IoU of the mesh's projection in every view."""
@@ -94,9 +96,10 @@ def contact_sheet(cap: Capture, vertices: np.ndarray, template: Template, *, sca
     return np.concatenate(rows, axis=0)
 
 
-def build(capture: str | Path, out: str | Path, *, voxel_mm: float = 10.0, photo: bool = True,
-          photo_threshold: float = 8.0, generic: Template | None = None, nonrigid: bool = True,
-          texture_size: int = 1024, quiet: bool = False, frame: int | None = None) -> dict:
+def build(capture: str | Path, out: str | Path, *, voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo,
+          photo_threshold: float = BUILD.photo_threshold, generic: Template | None = None,
+          nonrigid: bool = BUILD.nonrigid, texture_size: int = BUILD.texture_size, quiet: bool = False,
+          frame: int | None = None) -> dict:
     """Run the whole of stage one; returns the build report (also written as <stem>_build.json).
     ``texture_size`` > 0 also makes a UV atlas and bakes a texture of that size (``recon.texture``).
     ``frame``: build from that frame of a sequence instead of its T-pose capture.

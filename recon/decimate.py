@@ -4,11 +4,12 @@ from __future__ import annotations
 import numpy as np
 
 from .mesh import surface_barycentrics
+from .settings import BUILD
 from .template import Template
 from .texture import transfer_texture
 
 
-def decimate(template: Template, target_faces: int = 8000, *, name: str | None = None) -> Template:
+def decimate(template: Template, target_faces: int = BUILD.generic_faces, *, name: str | None = None) -> Template:
     """``template`` reduced to about ``target_faces`` faces by pymeshlab's quadric edge collapse;
     skinning weights and colours carried over by closest-point barycentrics, and a texture by a
     new atlas sampled from the old one (``recon.texture.transfer_texture``)."""

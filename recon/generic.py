@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
 from .decimate import decimate
+from .errors import InputError
+from .settings import BUILD
 from .skeleton import JOINTS, JOINT_INDEX, SEGMENT_INDEX, SEGMENTS, Skeleton
 from .template import Template, save
 
@@ -156,7 +157,7 @@ def _a_to_t_pose(verts, W, joints):
     return np.einsum("vs,sva->va", W, per_seg), new_joints
 
 
-def make_assets(makehuman: str | Path, out: str | Path, *, target_faces: int = 8000) -> dict:
+def make_assets(makehuman: str | Path, out: str | Path, *, target_faces: int = BUILD.generic_faces) -> dict:
     out = Path(out)
     body = load_makehuman(makehuman)
     save(body, out / "makehuman_body.npz")

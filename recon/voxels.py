@@ -27,6 +27,7 @@ import numpy as np
 
 from .camera import Camera, view_centre
 from .errors import InputError
+from .settings import BUILD
 
 
 @dataclass
@@ -94,7 +95,7 @@ def _classify(centres: np.ndarray, half: float, cameras, dt_out, dt_in, *, final
     return cls
 
 
-def carve_silhouettes(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_mm: float = 10.0,
+def carve_silhouettes(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_mm: float = BUILD.voxel_mm,
                       names: Sequence[str] | None = None, min_views: int | None = None,
                       bounds: tuple | None = None) -> tuple[np.ndarray, float, np.ndarray]:
     """Octree carving: (origin (3,), voxel_mm, occupancy (X, Y, Z) bool).
@@ -224,7 +225,7 @@ def estimate_gains(cols: np.ndarray, seen: np.ndarray, iterations: int = 5) -> n
     return np.exp(g)
 
 
-def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: float = 8.0, measure: str = "chroma",
+def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: float = BUILD.photo_threshold, measure: str = "chroma",
                 min_views: int = 2, min_pixels: int = 2, max_iterations: int = 20, max_depth_voxels: float = 6.0,
                 gains=None, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Space carving by photo-consistency; returns (occupancy, per-voxel colour grid, stats).
@@ -287,7 +288,7 @@ def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: flo
 
 
 def voxel_colouring(cameras: Sequence[Camera], images: Sequence[np.ndarray], masks: Sequence[np.ndarray], *,
-                    voxel_mm: float = 10.0, photo: bool = True, photo_threshold: float = 8.0,
+                    voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo, photo_threshold: float = BUILD.photo_threshold,
                     photo_measure: str = "chroma", names: Sequence[str] | None = None, min_views: int | None = None,
                     bounds=None, progress=None) -> Hull:
     """The coloured visual hull of the silhouettes, photo-consistent unless ``photo=False``."""
