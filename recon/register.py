@@ -31,8 +31,8 @@ from scipy.spatial import cKDTree
 from .lsq import fit_subset
 from .mesh import vertex_normals
 from .shape import reshape
-from .silhouette_fit import (POSE_COLS, PRIOR_SCALE, PROXIMAL_COLS, ROOT_COLS, apply_shape, blended_transforms,
-                             fit_pose_and_shape, laplacian, silhouette_nonrigid, smooth_step)
+from .nonrigid import blended_transforms, laplacian, silhouette_nonrigid, smooth_step
+from .silhouette_fit import POSE_COLS, PRIOR_SCALE, PROXIMAL_COLS, ROOT_COLS, apply_shape, fit_pose_and_shape
 from .skeleton import DOF_INDEX, LOWER, NDOF, SEGMENTS, UPPER
 from .skinning import skin
 from .template import Template

@@ -9,7 +9,8 @@ from recon.lsq import fit_subset
 from recon.quality import silhouette_ious, surface_distance
 from recon.raster import rasterize
 from recon.shape import SHAPE_PARTS, reshape, reshape_points, shape_from_vector
-from recon.silhouette_fit import fit_pose_and_shape, self_intersections, silhouette_nonrigid
+from recon.nonrigid import self_intersections, silhouette_nonrigid
+from recon.silhouette_fit import fit_pose_and_shape
 
 
 def test_fit_subset_moves_only_the_chosen_columns_and_keeps_bounds():
