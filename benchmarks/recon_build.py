@@ -54,7 +54,7 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     from recon.bake import bake_colours
     from recon.build import reconstruct_hull
     from recon.capture import load_capture
-    from recon.fileio import read_image
+    from recon.images import read_image
     from recon.quality import colour_error, silhouette_ious, surface_distance
     from recon.template import load
     from recon.voxels import to_mesh, voxel_colouring

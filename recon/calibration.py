@@ -29,7 +29,7 @@ def image_sizes(folder: str | Path):
     """A function of a camera name giving ``(width, height)`` read from its first image under
     ``folder`` (``images/<cam>/``, ``<cam>/``, ``images/<cam>.*``, ``<cam>.*``, ``tpose/<cam>.*``,
     ``background/<cam>.*``) or its video (``videos/<cam>.*``, ``<cam>.*``), or None when none is there."""
-    from .fileio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, media_size
+    from .images import IMAGE_SUFFIXES, VIDEO_SUFFIXES, media_size
 
     folder = Path(folder)
 
@@ -137,7 +137,7 @@ def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = No
             raise InputError(path, f"line {i} ({name}): R is not a rotation matrix")
         if image_size is None:
             img = path.parent / name
-            from .fileio import media_size
+            from .images import media_size
 
             if not img.is_file():
                 raise InputError(img, "image named in the calibration is missing or unreadable")

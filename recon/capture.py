@@ -22,7 +22,8 @@ import numpy as np
 from .calibration import image_sizes, read_easymocap, read_middlebury
 from .camera import Camera
 from .errors import InputError
-from .fileio import read_image, read_json
+from .fileio import read_json
+from .images import read_image
 from .silhouette import subtract_background, threshold_recipe
 
 
@@ -62,7 +63,7 @@ def sequence_frame(root: Path, name: str, frame: int, meta: dict) -> tuple[np.nd
     video, offset = (root / v["file"], int(v.get("offset", 0))) if isinstance(v, dict) else (root / "videos" / f"{name}.mp4", 0)
     if not video.is_file():
         raise InputError(root / "images" / name, f"camera {name!r} has no frame {frame} (no image, no video)")
-    from .fileio import cv_path
+    from .images import cv_path
 
     cap = cv2.VideoCapture(cv_path(video))
     try:

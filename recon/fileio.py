@@ -1,4 +1,5 @@
-"""Atomic file writing: every output goes to a temporary file first, then is renamed.
+"""Atomic file writing: every output goes to a temporary file first, then is renamed (reading images
+and videos is ``recon.images``).
 
 Also ``folder_lock``: one writer at a time for an output folder."""
 from __future__ import annotations
@@ -10,7 +11,6 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-import numpy as np
 
 
 def _check_folders_above(path: Path) -> None:
@@ -158,124 +158,6 @@ def write_image(path: str | Path, rgb, *, jpeg_quality: int = 95) -> None:
     if not ok:
         raise OSError(f"{path}: OpenCV could not encode the image")
     write_bytes(path, data.tobytes())
-
-
-def read_image(path: str | Path):
-    """Read an image file as RGB uint8 (H, W, 3); InputError if missing, unreadable, or a JPEG or
-    PNG whose end is missing (a truncated file decodes with a warning into a half-grey picture,
-    which must not be tracked as if it were a frame)."""
-    import cv2
-
-    from .errors import InputError
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "image file is missing")
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise InputError(path, f"cannot be read ({e.strerror or e})") from None
-    if truncated_image(data):
-        raise InputError(path, TRUNCATED)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
-    if img is None:
-        raise InputError(path, "image cannot be decoded (corrupt or not an image)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def image_file_problem(path: str | Path) -> str | None:
-    """What is wrong with an image file, from its first and last bytes only (cheap enough for
-    every frame of a sequence): missing, empty, or a truncated JPEG/PNG; None when it looks whole."""
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size == 0:
-            return "image file is empty"
-        with open(path, "rb") as f:
-            head = f.read(8)
-            f.seek(max(size - 1024, 0))
-            tail = f.read()
-    except FileNotFoundError:
-        return "image file is missing"
-    except OSError as e:
-        return f"cannot be read ({e.strerror or e})"
-    return TRUNCATED if _end_marker_missing(head, tail) else None
-
-
-TRUNCATED = "image file is truncated (its end marker is missing)"
-
-
-def _end_marker_missing(head: bytes, tail: bytes) -> bool:
-    """From a file's first 8 and last 1024 bytes: a JPEG without its end-of-image marker there,
-    or a PNG without its IEND chunk in the last 64."""
-    if head[:2] == b"\xff\xd8":
-        return b"\xff\xd9" not in tail
-    if head[:8] == b"\x89PNG\r\n\x1a\n":
-        return b"IEND" not in tail[-64:]
-    return False
-
-
-def truncated_image(data: bytes) -> bool:
-    """A JPEG without its end-of-image marker near the end, or a PNG without its IEND chunk."""
-    return _end_marker_missing(data[:8], data[-1024:])
-
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
-
-
-def cv_path(path: str | Path) -> str:
-    """``path`` as OpenCV's video I/O takes it; InputError for a path that is not UTF-8 (OpenCV
-    crashes on one)."""
-    from .errors import InputError
-
-    text = str(path)
-    try:
-        text.encode("utf-8")
-    except UnicodeEncodeError:
-        raise InputError(Path(path), "the path is not valid UTF-8, which OpenCV's video reader cannot open: "
-                                     "rename the file or folder") from None
-    return text
-
-
-def media_size(path: str | Path) -> tuple[int, int]:
-    """(width, height) of an image or video file, read from the file; InputError when it cannot be."""
-    import cv2
-
-    from .errors import InputError
-
-    path = Path(path)
-    if path.suffix.lower() in VIDEO_SUFFIXES:
-        cap = cv2.VideoCapture(cv_path(path))
-        try:
-            ok, frame = cap.read() if cap.isOpened() else (False, None)
-        finally:
-            cap.release()
-        if not ok:
-            raise InputError(path, "video cannot be opened or holds no frame")
-        return frame.shape[1], frame.shape[0]
-    img = read_image(path)
-    return img.shape[1], img.shape[0]
-
-
-def video_frames(path: str | Path) -> Iterator[np.ndarray]:
-    """The frames of a video file as RGB uint8 (H, W, 3), in order; InputError when it cannot be opened."""
-    import cv2
-
-    from .errors import InputError
-
-    cap = cv2.VideoCapture(cv_path(path))
-    if not cap.isOpened():
-        cap.release()
-        raise InputError(path, "video cannot be opened (a container or codec OpenCV cannot read?)")
-    try:
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                return
-            yield cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-    finally:
-        cap.release()
 
 
 def read_json(path: str | Path, *, what: str = "file", expect: type | None = dict):

@@ -106,7 +106,7 @@ def test_build_fits_a_child_in_an_a_pose(child_in_a_pose, tmp_path, capsys):
     from recon.build import build
     from recon.capture import load_capture
     from recon.cli import main as recon_main
-    from recon.fileio import read_image
+    from recon.images import read_image
     from recon.template import load
     from track import posefile
 

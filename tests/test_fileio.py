@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from recon.errors import InputError
-from recon.fileio import read_image
+from recon.images import read_image
 
 
 @pytest.mark.parametrize("ext", [".jpg", ".png"])
@@ -28,7 +28,7 @@ def test_truncated_and_empty_images_are_refused(tmp_path, ext):
 
 
 def test_a_small_truncated_jpeg_is_truncated():
-    from recon.fileio import truncated_image
+    from recon.images import truncated_image
 
     assert truncated_image(b"\xff\xd8" + b"x" * 500)
     assert not truncated_image(b"\xff\xd8" + b"x" * 500 + b"\xff\xd9")

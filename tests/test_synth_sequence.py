@@ -9,7 +9,8 @@ import pytest
 from recon.errors import InputError
 from recon.template import load
 from track.sequence import open_sequence
-from recon.fileio import folder_lock, read_image
+from recon.fileio import folder_lock
+from recon.images import read_image
 from track.cli import main as track_main
 from track.synth import SynthConfig, synthesize
 

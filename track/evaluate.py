@@ -168,7 +168,7 @@ def overlays(out: str | Path, seq: Sequence, *, template: Template | None = None
 
         first = overlay(seq, template, pose_of[fr[0]], fr[0], used)
         with atomic_path(video, suffix=".mp4") as tmp:
-            from recon.fileio import cv_path
+            from recon.images import cv_path
 
             w = cv2.VideoWriter(cv_path(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(seq.fps), (first.shape[1], first.shape[0]))
             if not w.isOpened():

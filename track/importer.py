@@ -33,7 +33,8 @@ import numpy as np
 from recon.calibration import find_calibration, image_sizes, read_any, write_easymocap
 from recon.camera import Camera
 from recon.errors import InputError
-from recon.fileio import image_file_problem, read_image, staging_folder, write_image
+from recon.fileio import staging_folder, write_image
+from recon.images import image_file_problem, read_image
 
 from .media import Media, read_still, find_media, mean_image, median_background_problem, take_frames, temporal_background
 from .sequence import FORMAT
@@ -174,7 +175,7 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
 def _check_media(m: Media, cam: Camera, what: str) -> None:
     """InputError naming the file when one of ``m``'s images is missing, empty or truncated, or
     its size is not the calibration's (``what``: "frames are", "background is", ...)."""
-    from recon.fileio import media_size
+    from recon.images import media_size
 
     if m.kind == "images":
         for p in m.paths:

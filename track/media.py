@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from recon.errors import InputError
-from recon.fileio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, read_image, video_frames
+from recon.images import IMAGE_SUFFIXES, VIDEO_SUFFIXES, read_image, video_frames
 
 
 @dataclass
@@ -37,7 +37,7 @@ def _images_in(folder: Path) -> list[Path]:
 def _video(path: Path) -> Media:
     import cv2
 
-    from recon.fileio import cv_path
+    from recon.images import cv_path
 
     cap = cv2.VideoCapture(cv_path(path))
     try:

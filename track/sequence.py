@@ -22,7 +22,8 @@ import numpy as np
 from recon.calibration import read_easymocap
 from recon.camera import Camera
 from recon.errors import InputError
-from recon.fileio import cv_path, read_image, read_json
+from recon.fileio import read_json
+from recon.images import cv_path, read_image
 
 from . import posefile
 
@@ -67,7 +68,7 @@ class Sequence:
     def image_problems(self) -> list[tuple[Path, str]]:
         """(file, what is wrong) for every frame image that is missing, empty or truncated, judged
         from each file's first and last bytes (videos are checked when read)."""
-        from recon.fileio import image_file_problem
+        from recon.images import image_file_problem
 
         out = []
         for c in self.camera_names:
