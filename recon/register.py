@@ -30,10 +30,11 @@ from scipy.spatial import cKDTree
 
 from .lsq import fit_subset
 from .mesh import vertex_normals
-from .shape import reshape
 from .nonrigid import blended_transforms, laplacian, silhouette_nonrigid, smooth_step
+from .proportions import lateral_axis, surface_stats, proportions
+from .shape import reshape
 from .silhouette_fit import POSE_COLS, PRIOR_SCALE, PROXIMAL_COLS, ROOT_COLS, apply_shape, fit_pose_and_shape
-from .skeleton import DOF_INDEX, LOWER, NDOF, SEGMENTS, UPPER
+from .skeleton import DOF_INDEX, LOWER, NDOF, UPPER
 from .skinning import skin
 from .template import Template
 
@@ -49,87 +50,6 @@ class Registration:
         return self.template.posed_vertices(self.pose)[0]
 
 
-def _surface_stats(verts: np.ndarray, tree: cKDTree, hull_pts: np.ndarray) -> dict:
-    d1, _ = tree.query(verts)
-    d2, _ = cKDTree(verts).query(hull_pts)
-    return {"template_to_hull_mean_mm": float(d1.mean()), "template_to_hull_rms_mm": float(np.sqrt((d1 ** 2).mean())),
-            "hull_to_template_mean_mm": float(d2.mean()), "two_sided_mean_mm": float((d1.mean() + d2.mean()) / 2)}
-
-
-# --- 1. proportions ----------------------------------------------------------------------
-def _frontal_measures(points: np.ndarray, lateral: np.ndarray, *, cell: float = 10.0) -> dict:
-    """Height, crotch height and span of a T-posed body given as points (N, 3) mm."""
-    z0 = points[:, 2].min()
-    x = (points - points.mean(0)) @ lateral
-    z = points[:, 2] - z0
-    ix = np.floor((x - x.min()) / cell).astype(int)
-    iz = np.floor(z / cell).astype(int)
-    img = np.zeros((iz.max() + 1, ix.max() + 1), bool)
-    img[iz, ix] = True
-    # the legs' gap: the column through the middle between the two feet, from the floor up
-    low = img[: max(3, int(150 / cell))]
-    cols = np.flatnonzero(low.any(0))
-    left_foot, right_foot = cols[cols < img.shape[1] / 2], cols[cols >= img.shape[1] / 2]
-    crotch = np.nan
-    if len(left_foot) and len(right_foot):
-        mid = int(round((left_foot.max() + right_foot.min()) / 2))
-        column = img[:, max(mid - 1, 0): mid + 2].any(1)
-        below = np.flatnonzero(~column[: int(0.6 * len(column))])   # empty cells of the gap
-        if len(below):
-            crotch = (below.max() + 1) * cell
-    # the arms' height: centre of the filled cells beyond 70 % of the half span (T-pose arms)
-    half = np.ptp(x) / 2
-    centre_x = (x.max() + x.min()) / 2
-    arms = np.abs(x - centre_x) > 0.7 * half
-    arm_z = float(np.median(z[arms])) if arms.any() else np.nan
-    return {"height": float(np.ptp(points[:, 2])), "crotch": float(crotch), "span": float(np.ptp(x)), "arm_height": arm_z}
-
-
-def _lateral_axis(points: np.ndarray) -> np.ndarray:
-    xy = points[:, :2] - points[:, :2].mean(0)
-    w, v = np.linalg.eigh(xy.T @ xy)
-    a = v[:, np.argmax(w)]
-    return np.array([a[0], a[1], 0.0])
-
-
-def _dense(vertices: np.ndarray, faces: np.ndarray, n: int = 200_000) -> np.ndarray:
-    import trimesh
-
-    return trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=0)
-
-
-def proportions(template: Template, hull_vertices: np.ndarray, hull_faces: np.ndarray) -> dict:
-    """Length factors per segment from the hull's height, crotch height and arm span; when the
-    hull's span is too short for a T-pose (arms lowered), one factor from the height alone."""
-    t = _frontal_measures(_dense(template.vertices, template.faces), np.array([1.0, 0, 0]))
-    hull_pts = _dense(hull_vertices, hull_faces)
-    h = _frontal_measures(hull_pts, _lateral_axis(hull_pts))
-    if h["span"] < 0.85 * h["height"] * t["span"] / t["height"]:
-        f = h["height"] / t["height"]
-        return {"measures_hull": h, "measures_template": t, "crotch_measured": False, "t_pose": False,
-                "shape": {s.name: (float(f), float(f)) for s in SEGMENTS}}
-    # the arms' height is better defined than the crown, which a hull from cameras above the
-    # head leaves as a wedge
-    overall = h["arm_height"] / t["arm_height"] if np.isfinite(h["arm_height"]) else h["height"] / t["height"]
-    leg = h["crotch"] / t["crotch"] if np.isfinite(h["crotch"]) and np.isfinite(t["crotch"]) else np.nan
-    # a hull from few views fills the gap between the legs: then the crotch cannot be measured
-    crotch_ok = np.isfinite(leg) and 0.85 < leg / overall < 1.18
-    if crotch_ok:
-        upper = (h["arm_height"] - h["crotch"]) / (t["arm_height"] - t["crotch"])
-    else:
-        leg = upper = overall
-    J = template.skeleton.rest_joints
-    from .skeleton import JOINT_INDEX as JI
-
-    shoulders = abs(J[JI["r_shoulder"], 0] - J[JI["l_shoulder"], 0])
-    arm = (h["span"] - shoulders * upper) / (t["span"] - shoulders)
-    f = {"l_thigh": leg, "r_thigh": leg, "l_shin": leg, "r_shin": leg, "torso": upper, "head": upper,
-         "l_upperarm": arm, "r_upperarm": arm, "l_forearm": arm, "r_forearm": arm}
-    girth = float(np.sqrt(leg * upper))  # keep the body's build as the generic one's, scaled with it
-    return {"measures_hull": h, "measures_template": t, "crotch_measured": bool(crotch_ok), "t_pose": True,
-            "shape": {k: (float(v), girth) for k, v in f.items()}}
-
-
 # --- 2 and 3. rigid and articulated fitting -------------------------------------------------
 def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarray,
                 start: np.ndarray | None = None, *, turn: float = 0.0) -> list[tuple[np.ndarray, float]]:
@@ -138,7 +58,7 @@ def _rigid_init(template: Template, hull_pts: np.ndarray, hull_normals: np.ndarr
     [(pose, inlier RMS mm)], best first."""
     import open3d as o3d
 
-    lateral = _lateral_axis(hull_pts)
+    lateral = lateral_axis(hull_pts)
     base = np.arctan2(lateral[1], lateral[0]) + turn  # template's lateral axis is +x
     rest = template.skeleton.rest_pose() if start is None else np.asarray(start, np.float64)
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(hull_pts, dtype=np.float64)))
@@ -326,12 +246,12 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     props["arms_start_deg"] = deg
     props["start_candidates"] = [{"arms_deg": d, "heading_deg": round(float(np.degrees(p[DOF_INDEX["root_rz"]])), 1),
                                   "iou": round(s, 4)} for s, d, p, _ in tried]
-    dists.append({"step": "scale + rigid ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+    dists.append({"step": "scale + rigid ICP", **surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
     say(dists[-1])
     prior = np.zeros(NDOF)
     prior[6:] = start[6:]
     pose = articulated_icp(t, pose, hull_pts, hull_normals, seed=seed, prior_pose=prior)
-    dists.append({"step": "articulated ICP", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+    dists.append({"step": "articulated ICP", **surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
     say(dists[-1])
     if silhouettes:
         prior[:6] = pose[:6]
@@ -341,20 +261,20 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
             pose = limb_search(pose, lambda P: -np.array([np.mean(list(silhouette_ious(
                 t.posed_vertices(p)[0], t.faces, cameras, masks).values())) for p in P]))
             prior[6:] = pose[6:]
-            dists.append({"step": "limb search", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+            dists.append({"step": "limb search", **surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
             say(dists[-1])
         pose, q = fit_pose_and_shape(t, pose, cameras, masks, shape=shape, prior_pose=prior, seed=seed)
         if shape:
             t = apply_shape(t, q)
             props["shape_fit"] = t.meta["shape_fit"]
         dists.append({"step": "pose and proportions to the silhouettes" if shape else "pose to the silhouettes",
-                      **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+                      **surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
         say(dists[-1])
         props["nonrigid"] = bool(nonrigid)
         if nonrigid:
             t, info = silhouette_nonrigid(t, pose, cameras, masks, inside_fn, hull_pts)
             props["nonrigid_figures"] = info
-            dists.append({"step": "non-rigid to the silhouettes", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+            dists.append({"step": "non-rigid to the silhouettes", **surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
             say(dists[-1])
         props["hull_to_template_volume"] = _volume_ratio(hull_mesh, t, pose)
         return Registration(t, pose, dists, props)
@@ -366,6 +286,6 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     props["nonrigid"] = bool(nonrigid and ratio <= 1.3)
     if props["nonrigid"]:
         t = nonrigid_refine(t, pose, hull_pts, hull_normals, inside_fn, outward_weight=outward_weight)
-        dists.append({"step": "non-rigid", **_surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
+        dists.append({"step": "non-rigid", **surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
         say(dists[-1])
     return Registration(t, pose, dists, props)
