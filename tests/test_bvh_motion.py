@@ -3,7 +3,7 @@ import pytest
 
 from recon.errors import InputError
 from recon.skeleton import JOINT_INDEX, within_limits
-from track import bvh
+from track import bvh, bvh_poses
 from track.motion import bvh_joint_positions, place, rechain, retarget, walk
 
 from conftest import shared
@@ -34,12 +34,12 @@ def test_retarget_fits_within_limits(skeleton):
 
 def test_bvh_round_trip(skeleton, tmp_path):
     poses, fps, _ = retarget(shared("cmu-mocap", "131_03.bvh"), skeleton, fps=30, start=1.0, n_frames=20)
-    bvh.write_poses(tmp_path / "a.bvh", skeleton, poses, fps=fps)
-    back, skel2, fps2 = bvh.read_poses(tmp_path / "a.bvh")
+    bvh_poses.write_poses(tmp_path / "a.bvh", skeleton, poses, fps=fps)
+    back, skel2, fps2 = bvh_poses.read_poses(tmp_path / "a.bvh")
     assert np.abs(back - poses).max() < 1e-6                 # rad (and mm for the root)
     assert fps2 == pytest.approx(fps, rel=1e-6)
-    bvh.write_poses(tmp_path / "b.bvh", skel2, back, fps=fps2)
-    again, _, _ = bvh.read_poses(tmp_path / "b.bvh")
+    bvh_poses.write_poses(tmp_path / "b.bvh", skel2, back, fps=fps2)
+    again, _, _ = bvh_poses.read_poses(tmp_path / "b.bvh")
     assert np.abs(again - poses).max() < 1e-6
     # the BVH's own forward kinematics agrees with ours: the file is a faithful skeleton
     b = bvh.read(tmp_path / "a.bvh")
@@ -53,8 +53,8 @@ def test_bvh_round_trip(skeleton, tmp_path):
 
 def test_own_bvh_walk_round_trip_without_shared_data(skeleton, tmp_path):
     poses = walk(skeleton, 30)
-    bvh.write_poses(tmp_path / "w.bvh", skeleton, poses, fps=60)
-    back, _, _ = bvh.read_poses(tmp_path / "w.bvh")
+    bvh_poses.write_poses(tmp_path / "w.bvh", skeleton, poses, fps=60)
+    back, _, _ = bvh_poses.read_poses(tmp_path / "w.bvh")
     assert np.abs(back - poses).max() < 1e-6
 
 

@@ -70,7 +70,7 @@ def test_track_retarget_writes_bvh(tmp_path, capsys):
                        "--start", "2", "--quiet"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["frames"] == 10 and res["rms_mm_mean"] < 15
-    from track.bvh import read_poses
+    from track.bvh_poses import read_poses
     from track.posefile import read_poses as read_csv
 
     p, _, fps = read_poses(tmp_path / "m.bvh")

@@ -92,8 +92,9 @@ def cmd_export(a) -> int:
     from recon.skeleton import JOINTS
     from recon.template import load
 
-    from . import bvh
+    from .bvh_poses import write_poses
     from .records import load_frames, run_settings
+    from .trc import write_trc
 
     run_dir = Path(a.run)
     settings = run_settings(run_dir)
@@ -113,10 +114,10 @@ def cmd_export(a) -> int:
     poses = np.array([r["pose"] for r in recs])
     frames = [r["frame"] for r in recs]
     if a.bvh:
-        bvh.write_poses(a.bvh, skel, poses, fps=fps, units=a.bvh_units)
+        write_poses(a.bvh, skel, poses, fps=fps, units=a.bvh_units)
         print(f"wrote {a.bvh} ({len(poses)} frames, {a.bvh_units})")
     if a.trc:
-        bvh.write_trc(a.trc, skel.joint_centres(poses), JOINTS, fps=fps, units=a.trc_units, frames=frames)
+        write_trc(a.trc, skel.joint_centres(poses), JOINTS, fps=fps, units=a.trc_units, frames=frames)
         print(f"wrote {a.trc} ({len(poses)} frames, {len(JOINTS)} joint centres, {a.trc_units})")
     if a.glb:
         from recon.export import export_glb
@@ -136,7 +137,8 @@ def cmd_retarget(a) -> int:
     from recon.generic import default_template
     from recon.template import load
 
-    from . import bvh, posefile
+    from . import posefile
+    from .bvh_poses import write_poses
     from .motion import place, retarget
 
     from recon.fileio import check_writable_path
@@ -160,7 +162,7 @@ def cmd_retarget(a) -> int:
             b.close()
     if a.centre:
         poses = place(poses, skel)
-    bvh.write_poses(out, skel, poses, fps=fps)
+    write_poses(out, skel, poses, fps=fps)
     posefile.write_poses(out.with_suffix(".poses.csv"), range(len(poses)), poses)
     print(json.dumps({"frames": len(poses), "fps": round(fps, 3), "rms_mm_mean": float(np.mean(rms)),
                       "rms_mm_max": float(np.max(rms)), "out": str(out)}))

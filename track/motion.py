@@ -16,7 +16,8 @@ from recon.errors import InputError
 from recon.lsq import fit_subset
 from recon.skeleton import DOF_INDEX, JOINT_INDEX, JOINTS, LOWER, NDOF, UPPER, Skeleton
 
-from .bvh import Bvh, read, read_poses, is_own_skeleton
+from .bvh import Bvh, read
+from .bvh_poses import is_own_skeleton, read_poses
 
 CMU_UNIT_MM = 56.444  # CMU FAQ: multiply by 0.056444 for metres
 

@@ -33,7 +33,8 @@ from recon.fileio import read_json, write_text
 from recon.skeleton import DOF_NAMES, JOINTS
 from recon.template import Template
 
-from . import bvh, posefile
+from . import posefile
+from .bvh_poses import write_poses
 from .apf import APFConfig, Tracker
 from .likelihood import make_likelihood
 from .records import (load_frames, read_particles, read_record, record_path, recorded_frames, run_settings,
@@ -299,7 +300,7 @@ def write_outputs(out: Path, template: Template, fps: float) -> None:
                                                       "skipped": r.get("skipped"), "layers": r.get("layers", []),
                                                       "silhouette_iou": r.get("silhouette_iou")}
                                                      for r in recs], indent=0))
-    bvh.write_poses(out / "motion.bvh", template.skeleton, poses, fps=fps)
+    write_poses(out / "motion.bvh", template.skeleton, poses, fps=fps)
 
 
 def append_outputs(out: Path, template: Template, rec: dict) -> None:
