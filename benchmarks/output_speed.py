@@ -5,8 +5,8 @@
 Writes ``--frames`` frame records as `track run` does (a pose, joint centres and ten layers of
 diagnostics each, random poses of the default template, one frame in 500 skipped) into a run
 folder, and times per frame: the frame's record (``track.records.write_record``), the rows
-appended to poses.csv and joints.csv (``track.run.append_outputs``, what the run does now), and,
-for comparison, one rewrite of every output from the records (``track.run.write_outputs``, what it
+appended to poses.csv and joints.csv (``track.outputs.append_outputs``, what the run does now), and,
+for comparison, one rewrite of every output from the records (``track.outputs.write_outputs``, what it
 did every 30 s before, timed at 1,000-frame intervals). Printed: median and 95th-percentile
 milliseconds a frame of the appends, the record writes, and the rewrite's seconds at each size
 (a 7 s frame at 10,000 frames rewriting every 30 s would spend that / 4 per frame).
@@ -32,7 +32,7 @@ def main() -> int:
     a = ap.parse_args()
     from recon.generic import default_template
     from track.records import write_record
-    from track.run import append_outputs, write_outputs
+    from track.outputs import append_outputs, write_outputs
 
     out = Path(a.work) / "run"
     if out.exists():

@@ -10,8 +10,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 TRACKER = {"track.annealing", "track.apf", "track.clock", "track.energy", "track.evaluate", "track.levels",
-           "track.likelihood", "track.mi", "track.records", "track.refine", "track.render", "track.run",
-           "track.sampling", "track.temporal", "track.views"}
+           "track.likelihood", "track.mi", "track.outputs", "track.records", "track.refine", "track.render",
+           "track.run", "track.sampling", "track.temporal", "track.views"}
 BENCHMARK = {"track.synth", "track.demo"}
 
 

@@ -564,7 +564,8 @@ def test_cameras_of_different_sizes_are_refused_before_any_output(synth_seq, bui
 
 
 def test_profile_lists_the_stages_of_a_run(synth_seq, built, tmp_path):
-    from track.run import run, stage_profile
+    from track.outputs import stage_profile
+    from track.run import run
 
     root, _ = synth_seq
     template, tpath = built
@@ -595,7 +596,7 @@ def test_stage_clock_counts_nested_stages_once():
 def test_appended_outputs_equal_the_rewrite_from_the_records(built, tmp_path):
     from track import posefile
     from track.records import write_record
-    from track.run import append_outputs, write_outputs
+    from track.outputs import append_outputs, write_outputs
 
     template, _ = built
     rest = template.skeleton.rest_pose()

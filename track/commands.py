@@ -234,7 +234,7 @@ def cmd_run(a) -> int:
               progress=not a.quiet, template_path=str(Path(a.template).resolve()))
     print(json.dumps({"out": str(a.out), **res}))
     if a.profile:
-        from .run import stage_profile
+        from .outputs import stage_profile
 
         prof = stage_profile(a.out)
         total = prof.get("seconds_per_frame", 0.0) or 1.0
