@@ -42,6 +42,13 @@ ROOT_COLS = np.arange(6)
 PROXIMAL_COLS = np.flatnonzero(~np.isin(DOF_NAMES, ("l_elbow", "r_elbow", "l_knee", "r_knee")))
 POSE_COLS = np.arange(NDOF)
 
+# Pairs of shape-vector entries (log length factors) held together: in a capture with straight
+# arms (the T- or A-pose) silhouettes show a whole arm's length but not where along it the elbow
+# is, so the split between upper arm and forearm is kept at the template's; a free split put the
+# heavy body's elbows 23 mm towards the shoulders (upper arm 207 mm against 229, forearm 244
+# against 228). The legs are left free: tied too, the tall body's thighs came out 9 mm shorter.
+LIMB_LENGTH_PAIRS = ((4, 6),)
+
 
 def signed_distance_maps(masks) -> list[np.ndarray]:
     """Per mask (H, W) float32: distance in pixels to its outline, positive outside, negative inside."""
@@ -126,7 +133,8 @@ class _Rounds:
         self.n = sum(len(s) + 2 * len(p) for s, p, _ in self.views)
 
 
-def _residual_fn(template, R: _Rounds, cameras, sdf, prior_pose, *, prior_mm_per_rad, shape_mm, match_weight):
+def _residual_fn(template, R: _Rounds, cameras, sdf, prior_pose, *, prior_mm_per_rad, shape_mm, match_weight,
+                 limb_tie_mm):
     rest_v = template.vertices[R.vertices]
     w = template.weights[R.vertices]
     free = np.arange(NDOF) >= 6
@@ -156,6 +164,8 @@ def _residual_fn(template, R: _Rounds, cameras, sdf, prior_pose, *, prior_mm_per
             parts.append((match_weight * (uv - pts[None]) * (z / cam.K[0, 0])[..., None]).reshape(len(X), -1))
         parts.append(prior_mm_per_rad * ((X[:, :NDOF] - prior_pose) * PRIOR_SCALE)[:, free] * scale)
         parts.append(shape_mm * X[:, NDOF:] * scale)
+        for a, b in LIMB_LENGTH_PAIRS:
+            parts.append(limb_tie_mm * (X[:, NDOF + a] - X[:, NDOF + b])[:, None] * scale)
         return np.concatenate(parts, axis=1)
 
     return residuals
@@ -164,10 +174,11 @@ def _residual_fn(template, R: _Rounds, cameras, sdf, prior_pose, *, prior_mm_per
 def fit_pose_and_shape(template: Template, pose: np.ndarray, cameras, masks, *, shape: bool = True,
                        prior_pose: np.ndarray | None = None, rounds: int = 6, prior_mm_per_rad: float = 150.0,
                        shape_mm: float = 60.0, match_weight: float = 0.7, per_view: int = 400,
-                       seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                       limb_tie_mm: float = 600.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(pose (25,), shape vector (12,)): the template's pose (and proportions) fitted to the
     silhouettes ``masks`` of ``cameras``; the prior holds the joint angles near ``prior_pose``
-    (default: the starting pose) and the proportions near the template's own (shape vector 0)."""
+    (default: the starting pose) and the proportions near the template's own (shape vector 0);
+    ``limb_tie_mm`` holds each limb's two length factors together (``LIMB_LENGTH_PAIRS``; 0: free)."""
     rng = np.random.default_rng(seed)
     sdf = signed_distance_maps(masks)
     x = np.r_[np.asarray(pose, np.float64), np.zeros(N_SHAPE)]
@@ -183,7 +194,7 @@ def fit_pose_and_shape(template: Template, pose: np.ndarray, cameras, masks, *, 
         if not len(R.vertices):
             break
         fn = _residual_fn(template, R, cameras, sdf, prior_pose, prior_mm_per_rad=prior_mm_per_rad,
-                          shape_mm=shape_mm, match_weight=match_weight)
+                          shape_mm=shape_mm, match_weight=match_weight, limb_tie_mm=limb_tie_mm)
         x = fit_subset(fn, x, cols, lo, hi, loss="soft_l1", f_scale=20.0, max_nfev=25)
     return x[:NDOF], x[NDOF:]
 

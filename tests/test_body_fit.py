@@ -132,3 +132,29 @@ def test_build_fits_a_child_in_an_a_pose(child_in_a_pose, tmp_path, capsys):
     capsys.readouterr()
     assert recon_main(["check", "default", "--images", str(seq)]) == 0
     assert "warning:" in capsys.readouterr().err
+
+
+HEAVY_ARMS = {"torso": (1.0, 1.45), "head": (1.0, 1.08), "upperarm": (1.0, 1.38), "forearm": (1.0, 1.22),
+              "thigh": (1.0, 1.42), "shin": (1.0, 1.22)}
+
+
+@pytest.mark.slow
+def test_thick_straight_arms_keep_the_elbow_where_it_is(template):
+    """Silhouettes of straight arms show the whole arm's length, not where the elbow is along it:
+    with the upper arm and forearm length factors free, thick upper arms (the heavy preset's
+    girths) pull the elbow 27 % of the upper arm towards the shoulder; tied (the default) the split
+    is the true one within 3 % and both lengths within 8 %."""
+    q_true = np.log(np.array([HEAVY_ARMS[p] for p in SHAPE_PARTS]).ravel())
+    truth = reshape(template, shape_from_vector(q_true))
+    cams = ring(4)
+    masks = _masks(cams, truth.posed_vertices(truth.skeleton.rest_pose())[0], truth.faces)
+    start = template.skeleton.rest_pose()
+    start[:2] += (40.0, -30.0)
+    arm = [2 * SHAPE_PARTS.index("upperarm"), 2 * SHAPE_PARTS.index("forearm")]
+    errs, split = {}, {}
+    for tie in (600.0, 0.0):
+        _, q = fit_pose_and_shape(template, start, cams, masks, shape=True, limb_tie_mm=tie)
+        errs[tie] = np.abs(np.exp(q[arm] - q_true[arm]) - 1)
+        split[tie] = abs(np.exp((q[arm[0]] - q[arm[1]]) - (q_true[arm[0]] - q_true[arm[1]])) - 1)
+    assert split[600.0] < 0.03 and errs[600.0].max() < 0.08, (split, errs)
+    assert split[0.0] > 0.2, (split, errs)          # the free split is what goes wrong
