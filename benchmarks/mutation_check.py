@@ -70,7 +70,10 @@ MUTATIONS = [
      "        out[~seen] = out[seen][nn]", "        out[~seen] = 0.0", 1,
      ["tests/test_texture.py", "tests/test_recon_build.py"]),
     ("raster-affine-colours", "recon/raster.py",
-     "r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d,", "r, g, bl = _shade(w0, w1, w2,", 2,
+     "r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d,", "r, g, bl = _shade(w0, w1, w2,", 1,
+     ["tests/test_raster.py"]),
+    ("raster-points-affine-colours", "recon/raster_points.py",
+     "r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d,", "r, g, bl = _shade(w0, w1, w2,", 1,
      ["tests/test_raster.py"]),
     ("toml-units-ignored", "recon/calibration.py",
      "    scale = _unit(units)\n    if not path.is_file():\n        raise InputError(path, \"calibration file is missing\")\n"
@@ -87,11 +90,14 @@ MUTATIONS = [
     ("skinning-transposed", "recon/skinning.py",
      "    out = blend @ A.transpose(1, 3, 0, 2).reshape(-1, N * 3)",
      "    out = blend @ A.transpose(1, 2, 0, 3).reshape(-1, N * 3)", 1, ["tests/test_skinning.py"]),
-    ("mi-shared-pixels-dropped", "track/likelihood.py",
+    ("mi-shared-pixels-dropped", "track/mi.py",
      "            hst[:a, :b] = base[ch, :a, :b]", "            hst[:a, :b] = 0.0", 1,
      ["tests/test_tracking.py::test_binned_parzen_mi_agrees_with_the_exact_parzen_estimate"]),
     ("no-refinement-step", "track/refine.py",
      "        if options[k] < e:", "        if False:", 1, ["tests/test_refine.py"]),
+    ("arm-split-free", "recon/silhouette_fit.py",
+     "LIMB_LENGTH_PAIRS = ((4, 6),)", "LIMB_LENGTH_PAIRS = ()", 1,
+     ["tests/test_body_fit.py::test_thick_straight_arms_keep_the_elbow_where_it_is"]),
 ]
 
 

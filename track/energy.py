@@ -105,6 +105,7 @@ class ParticleEnergy:
         self.level, self.level_map, self.working_images = self.levels.level, self.levels.level_map, self.levels.working_images
 
     def all_pixels(self) -> list[np.ndarray]:
+        """Every working-level pixel of every view (flat indices)."""
         C, H, W = self.shape
         return [np.arange(H * W) for _ in range(C)]
 
@@ -114,14 +115,7 @@ class ParticleEnergy:
         C, H, W = self.shape
         if len(pixels) != C:
             raise ValueError(f"need a pixel set per view ({C}), got {len(pixels)}")
-        pixels = [np.asarray(p, np.int64) for p in pixels]
-        if level.factor == 1.0:     # the level's pixels are the working pixels
-            lpix, inverse, members = pixels, [np.arange(len(p)) for p in pixels], None
-        else:
-            m = self.levels.level_map(level.factor)
-            lpix, inverse = zip(*(np.unique(m.of[p], return_inverse=True) for p in pixels), strict=True)
-            members = [m.members(lp) for lp in lpix]
-        work = pixels if members is None else [mb[0] for mb in members]
+        lpix, inverse, work, members = self.levels.pixel_groups(level.factor, pixels)
         P = len(poses)
         per_view = np.zeros((P, C))
         err = [np.zeros(len(px)) for px in lpix]

@@ -137,6 +137,19 @@ class FrameLevels:
         """Full-resolution frame ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level."""
         return np.stack([scale_image(np.asarray(im), self.scale) for im in images]).astype(np.float32)
 
+    def pixel_groups(self, factor: float, pixels: list[np.ndarray]):
+        """Working-level ``pixels`` (per view) seen at the level ``factor``: per view the level
+        pixels they fall in ``(L_c,)``, each working pixel's index among those ``(K_c,)``, the
+        working pixels those level pixels cover (grouped by level pixel), and the groups' starts
+        ``(L_c + 1,)`` (None at the working level, where each pixel is its own group)."""
+        pixels = [np.asarray(p, np.int64) for p in pixels]
+        if factor == 1.0:
+            return pixels, [np.arange(len(p)) for p in pixels], pixels, None
+        m = self.level_map(factor)
+        lpix, inverse = zip(*(np.unique(m.of[p], return_inverse=True) for p in pixels), strict=True)
+        members = [m.members(lp) for lp in lpix]
+        return list(lpix), list(inverse), [mb[0] for mb in members], members
+
     def _at_level(self, images: np.ndarray, factor: float, blur: float) -> np.ndarray:
         """Working-level ``(C, H, W, 3)`` images blurred by ``blur`` px and averaged over the
         level's pixels: ``(C, h * w, 3)``."""
