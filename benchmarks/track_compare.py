@@ -26,7 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 CLIPS = ROOT.parent / "shared" / "data" / "cmu-mocap"
-VARIANTS = {"mi-gs": ("mi", True), "sil-gs": ("silhouette", True), "mi-full": ("mi", False), "sil-full": ("silhouette", False)}
+VARIANTS = {"mi-gs": ("mi", True), "sil-gs": ("silhouette", True), "mi-full": ("mi", False), "sil-full": ("silhouette", False),
+            "misil-gs": ("mi+silhouette", True)}
 HARD = {"shadow": True, "background_change": True, "outfit": "wall"}
 
 

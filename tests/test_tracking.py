@@ -147,6 +147,33 @@ def test_silhouette_energy_terms_apart():
     assert SilhouetteOverlap().with_template(None).threshold == 14.0
 
 
+def test_mi_plus_silhouette_is_the_sum_of_its_parts(rng):
+    """Per view, the combined energy is the MI energy plus the weight times the silhouette energy
+    of the same pixels; the name gives the weight; bad names and weights are refused."""
+    from recon.colour import rgb_to_lab
+    from track.likelihood import MISilhouette, observation
+
+    H, W = 12, 16
+    bg = rng.uniform(40, 60, (1, H, W, 3)).astype(np.float32)
+    img = bg.copy()
+    img[0, 3:9, 4:12] = rng.uniform(150, 220, (6, 8, 3))         # a bright subject on a dark room
+    obs = observation(img, bg)
+    px = np.arange(H * W)
+    mask = np.zeros((3, H * W), bool)
+    mask[0] = (np.arange(H * W) // W >= 3) & (np.arange(H * W) // W < 9)   # three candidate silhouettes
+    mask[1, : H * W // 2] = True
+    syn = np.where(mask[..., None], 180.0, 50.0).astype(np.float32) + rng.normal(0, 2, (3, H * W, 3)).astype(np.float32)
+    syn_lab = rgb_to_lab(syn.reshape(-1, 3)).reshape(3, -1, 3)
+    parts = [make_likelihood(n).frame(obs).view_energy(0, syn_lab, mask, px) for n in ("mi", "silhouette")]
+    for w in (0.5, 2.0):
+        both = make_likelihood(f"mi+silhouette:{w}").frame(obs).view_energy(0, syn_lab, mask, px)
+        assert np.allclose(both, parts[0] + w * parts[1]) and np.ptp(parts[1]) > 0.1
+    assert make_likelihood("mi+silhouette").weight == 1.0 and isinstance(make_likelihood("mi+silhouette"), MISilhouette)
+    for bad in ("mi+silhouette:x", "mi+silhouette:-1", "mi+edges"):
+        with pytest.raises(ValueError):
+            make_likelihood(bad)
+
+
 @pytest.mark.parametrize("appearance", ["vertex", "texture"])
 def test_numba_and_pyrender_backends_agree(synth_seq, built, appearance):
     from track.views import surface_texture

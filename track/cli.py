@@ -26,6 +26,16 @@ def _start(text: str):
         raise argparse.ArgumentTypeError(f"start must be seconds or 'auto', got {text!r}") from None
 
 
+def _likelihood(text: str) -> str:
+    from .likelihood import make_likelihood
+
+    try:
+        make_likelihood(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def _add_synth(sub) -> None:
     from .synth.config import CAPTURE_POSES, SynthConfig
 
@@ -92,7 +102,9 @@ def _add_run(sub) -> None:
     s.add_argument("-o", "--out", required=True, help="output folder")
     s.add_argument("--particles", type=int, default=None, help="default 200")
     s.add_argument("--layers", type=int, default=None, help="default 10")
-    s.add_argument("--likelihood", choices=["mi", "silhouette"], default="mi")
+    s.add_argument("--likelihood", type=_likelihood, default="mi",
+                   help="mi (default), silhouette, or mi+silhouette[:WEIGHT] (MI plus WEIGHT, default 1, times the "
+                        "silhouette energy)")
     s.add_argument("--no-gradual-sampling", action="store_true", help="full images in every layer, no blur")
     s.add_argument("--scale", type=float, default=None, help="working image scale (default 0.5)")
     s.add_argument("--config", help="JSON file of APF settings (see track.apf.APFConfig)")

@@ -14,6 +14,8 @@ silhouette there.
   the synthesised side), two grid steps per kernel width, samples spread onto the grid by linear
   interpolation and the grid smoothed by the kernel (binned Parzen estimation, tested against the
   exact Parzen estimate; the estimator is ``track.mi``). Energy = 1 / (kL I_L + ka I_a + kb I_b).
+* ``MISilhouette`` (``"mi+silhouette[:WEIGHT]"``) — the MI energy plus ``WEIGHT`` (default 1) times
+  the silhouette energy, per view.
 * ``SilhouetteOverlap`` — the HumanEva baseline's two-way silhouette energy: observed silhouette by
   background subtraction, energy per view 0.5 (|S_o \\ S_m| / |S_o| + |S_m \\ S_o| / |S_m|).
 
@@ -135,10 +137,51 @@ class _SilhouetteFrame:
         return 0.5 * (miss + extra)
 
 
+class MISilhouette:
+    """MI plus ``weight`` times the silhouette energy, per view: the MI of a whole view barely
+    changes when a forearm is misplaced (its pixels are a small share of the body's), while the
+    silhouette's two-way overlap does (a lost wrist on the tall body: MI energy +0.2-0.4 %,
+    silhouette energy +23-40 % over the truth's)."""
+
+    def __init__(self, *, weight: float = 1.0, mi: MutualInformation | None = None,
+                 silhouette: SilhouetteOverlap | None = None):
+        if not (np.isfinite(weight) and weight >= 0):
+            raise ValueError(f"the silhouette weight must be >= 0, got {weight}")
+        self.weight = weight
+        self.mi, self.silhouette = mi or MutualInformation(), silhouette or SilhouetteOverlap()
+        self.name = f"mi+silhouette:{weight:g}"
+
+    def with_template(self, template_lab: np.ndarray) -> "MISilhouette":
+        return MISilhouette(weight=self.weight, mi=self.mi.with_template(template_lab), silhouette=self.silhouette)
+
+    def frame(self, obs: Observation) -> "_SumFrame":
+        return _SumFrame(self.mi.frame(obs), self.silhouette.frame(obs), self.weight)
+
+
+class _SumFrame:
+    def __init__(self, a, b, weight: float):
+        self.a, self.b, self.weight = a, b, weight
+
+    def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        return self.a.view_energy(c, syn_lab, syn_mask, pixels) + self.weight * self.b.view_energy(c, syn_lab, syn_mask,
+                                                                                                     pixels)
+
+
+LIKELIHOODS = ("mi", "silhouette", "mi+silhouette")
+
+
 def make_likelihood(name: str, **kw):
-    """``"mi"`` or ``"silhouette"`` with its keyword settings; ValueError for another name."""
+    """``"mi"``, ``"silhouette"`` or ``"mi+silhouette[:WEIGHT]"`` (default weight 1) with its
+    keyword settings; ValueError for another name."""
+    if name == "mi+silhouette" or name.startswith("mi+silhouette:"):
+        _, _, w = name.partition(":")
+        try:
+            weight = float(w) if w else 1.0
+        except ValueError:
+            raise ValueError(f"the silhouette weight in {name!r} must be a number") from None
+        return MISilhouette(weight=weight, **kw)
     if name == "mi":
         return MutualInformation(**kw)
     if name == "silhouette":
         return SilhouetteOverlap(**kw)
-    raise ValueError(f"unknown likelihood {name!r} (use 'mi' or 'silhouette')")
+    raise ValueError(f"unknown likelihood {name!r} (use 'mi', 'silhouette' or 'mi+silhouette[:WEIGHT]')")
