@@ -318,7 +318,8 @@ def test_paths_that_are_not_utf8_work_or_are_refused_without_a_crash(synth_seq, 
     code = f"""
 import os, numpy as np
 from recon.calibration import read_easymocap, write_easymocap
-from recon.fileio import read_image, write_image
+from recon.fileio import write_image
+from recon.images import read_image
 from track.sequence import open_sequence
 d = os.fsdecode({bad!r})
 os.makedirs(d)
