@@ -1,0 +1,70 @@
+"""Does a likelihood see what the tracker got wrong? Full-image energies of a run's estimates
+against the ground-truth poses, under several likelihoods.
+
+    .venv/bin/python benchmarks/energy_gap.py RUN --sequence SEQ --template subject.npz
+        [--frames 60,90,120] [--likelihoods mi silhouette mi+silhouette]
+
+For each frame: the estimate's mean joint error (and its worst joint), and per likelihood the
+energy (every pixel at the working level, no blur) of the estimate and of the true pose (the
+template's pose fitted to the true joints), the relative gap, and the views where the truth
+scores worse. A likelihood whose gap is a fraction of a per cent on a frame with a joint 300 mm
+off cannot steer any search to the truth.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run", help="a track run folder whose sequence has ground truth")
+    ap.add_argument("--sequence", required=True)
+    ap.add_argument("--template", required=True)
+    ap.add_argument("--frames", help="comma-separated (default: the five worst frames of the run)")
+    ap.add_argument("--likelihoods", nargs="+", default=["mi", "silhouette", "mi+silhouette"])
+    a = ap.parse_args()
+    import numpy as np
+
+    from recon.skeleton import JOINTS
+    from recon.template import load
+    from track.energy import ParticleEnergy
+    from track.likelihood import make_likelihood
+    from track.records import load_frames
+    from track.run import ground_truth_poses
+    from track.sequence import open_sequence
+
+    seq, template = open_sequence(a.sequence), load(a.template)
+    recs = {r["frame"]: r for r in load_frames(a.run) if not r.get("skipped")}
+    gt_joints = seq.gt_joints
+    if gt_joints is None:
+        raise SystemExit(f"{a.sequence}: has no ground truth")
+    if a.frames:
+        frames = [int(f) for f in a.frames.split(",")]
+    else:
+        err = {f: float(np.linalg.norm(template.skeleton.joint_centres(np.array(r["pose"])[None])[0] - gt_joints[f],
+                                       axis=1).mean()) for f, r in recs.items()}
+        frames = sorted(sorted(err, key=err.get)[-5:])
+    truth = ground_truth_poses(seq, template, frames)
+    bgs = np.stack([seq.background(i) for i in range(len(seq.cameras))])
+    energies = {n: ParticleEnergy(template, seq.cameras, bgs, make_likelihood(n)) for n in a.likelihoods}
+    for f in frames:
+        est = np.array(recs[f]["pose"])
+        J = np.linalg.norm(template.skeleton.joint_centres(est[None])[0] - gt_joints[f], axis=1)
+        line = [f"frame {f}: {J.mean():.1f} mm (worst {JOINTS[int(J.argmax())]} {J.max():.0f} mm)"]
+        images = seq.frame(f)
+        for name, en in energies.items():
+            r = en.full(np.stack([est, truth[f]]), en.level(images))
+            worse = [seq.camera_names[c] for c in range(r.per_view.shape[1]) if r.per_view[1, c] > r.per_view[0, c]]
+            line.append(f"{name}: estimate {r.energies[0]:.4f}, truth {r.energies[1]:.4f} "
+                        f"({100 * (r.energies[0] / r.energies[1] - 1):+.1f} %){', truth worse in ' + ' '.join(worse) if worse else ''}")
+        print(" | ".join(line), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
