@@ -39,8 +39,7 @@ from recon.raster_points import PointRaster
 from recon.template import Template
 
 from .clock import StageClock
-from .levels import FrameLevels, Level, group_means
-from .render import scale_image
+from .levels import FrameLevels, Level, group_means, working_images
 from .views import ViewSynthesiser
 
 
@@ -93,11 +92,11 @@ class ParticleEnergy:
             raise ValueError(f"backgrounds must be (C, H, W, 3) for {len(cameras)} cameras, got {bgs.shape}")
         self.scale, self.chunk, self.path, self.colour_space = scale, chunk, path, colour_space
         self.clock = StageClock()
-        working = np.stack([scale_image(np.asarray(b), scale) for b in bgs]).astype(np.float32)
+        working = working_images(bgs, scale)
         self.views = ViewSynthesiser(template, [c.scaled(scale) for c in cameras], working, backend=backend,
                                      path=path, appearance=appearance, colour_space=colour_space, clock=self.clock)
         self.likelihood = likelihood.with_template(rgb_to_lab(self.views.palette))
-        self.levels = FrameLevels(self.views.shape, scale, working, self.views.synth_backgrounds, self.likelihood,
+        self.levels = FrameLevels(scale, working, self.views.synth_backgrounds, self.likelihood,
                                   colour_space=colour_space, blur_ok=path == "images", clock=self.clock)
         self.template, self.cameras, self.backgrounds = template, self.views.cameras, working
         self.shape = self.views.shape                                        # (C, H, W) at the working level

@@ -111,15 +111,20 @@ def blur_images(images: np.ndarray, blur: float) -> np.ndarray:
     return np.stack([cv2.GaussianBlur(im, (0, 0), blur) for im in images])
 
 
-class FrameLevels:
-    """Frames at the working level ``scale`` of cameras ``(C, H, W)`` (working size ``shape``)
-    over ``backgrounds (C, H, W, 3)`` (RGB, working level) and ``synth_backgrounds`` (the same in
-    the colour space the synthesised views are drawn in: RGB, or CIELab), compared by ``likelihood``."""
+def working_images(images, scale: float) -> np.ndarray:
+    """Full-resolution images ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level ``scale``."""
+    return np.stack([scale_image(np.asarray(im), scale) for im in images]).astype(np.float32)
 
-    def __init__(self, shape: tuple[int, int, int], scale: float, backgrounds: np.ndarray,
-                 synth_backgrounds: np.ndarray, likelihood, *, colour_space: str = "rgb", blur_ok: bool = False,
-                 clock: StageClock | None = None):
-        self.shape, self.scale, self.likelihood, self.colour_space = shape, scale, likelihood, colour_space
+
+class FrameLevels:
+    """Frames at the working level ``scale`` over ``backgrounds (C, H, W, 3)`` (RGB, working level)
+    and ``synth_backgrounds`` (the same in the colour space the synthesised views are drawn in: RGB,
+    or CIELab), compared by ``likelihood``."""
+
+    def __init__(self, scale: float, backgrounds: np.ndarray, synth_backgrounds: np.ndarray, likelihood, *,
+                 colour_space: str = "rgb", blur_ok: bool = False, clock: StageClock | None = None):
+        self.scale, self.likelihood, self.colour_space = scale, likelihood, colour_space
+        self.shape = backgrounds.shape[:3]                  # (C, H, W) at the working level
         self.backgrounds, self.synth_backgrounds = backgrounds, synth_backgrounds
         self.blur_ok = blur_ok
         self.clock = clock or StageClock()
@@ -135,7 +140,7 @@ class FrameLevels:
 
     def working_images(self, images: np.ndarray) -> np.ndarray:
         """Full-resolution frame ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level."""
-        return np.stack([scale_image(np.asarray(im), self.scale) for im in images]).astype(np.float32)
+        return working_images(images, self.scale)
 
     def pixel_groups(self, factor: float, pixels: list[np.ndarray]):
         """Working-level ``pixels`` (per view) seen at the level ``factor``: per view the level
