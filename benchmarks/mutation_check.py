@@ -96,7 +96,8 @@ MUTATIONS = [
     ("no-refinement-step", "track/refine.py",
      "        if options[k] < e:", "        if False:", 1, ["tests/test_refine.py"]),
     ("arm-split-free", "recon/silhouette_fit.py",
-     "LIMB_LENGTH_PAIRS = ((4, 6),)", "LIMB_LENGTH_PAIRS = ()", 1,
+     'LIMB_LENGTH_PAIRS = ((2 * SHAPE_PARTS.index("upperarm"), 2 * SHAPE_PARTS.index("forearm")),)',
+     "LIMB_LENGTH_PAIRS = ()", 1,
      ["tests/test_body_fit.py::test_thick_straight_arms_keep_the_elbow_where_it_is"]),
 ]
 

@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from .lsq import fit_subset
 from .mesh import vertex_normals
-from .shape import N_SHAPE, reshape_points, shape_from_vector
+from .shape import N_SHAPE, SHAPE_PARTS, reshape_points, shape_from_vector
 from .skeleton import DOF_INDEX, DOF_NAMES, LOWER, NDOF, UPPER, Skeleton
 from .skinning import skin
 from .template import Template
@@ -47,7 +47,7 @@ POSE_COLS = np.arange(NDOF)
 # is, so the split between upper arm and forearm is kept at the template's; a free split put the
 # heavy body's elbows 23 mm towards the shoulders (upper arm 207 mm against 229, forearm 244
 # against 228). The legs are left free: tied too, the tall body's thighs came out 9 mm shorter.
-LIMB_LENGTH_PAIRS = ((4, 6),)
+LIMB_LENGTH_PAIRS = ((2 * SHAPE_PARTS.index("upperarm"), 2 * SHAPE_PARTS.index("forearm")),)
 
 
 def signed_distance_maps(masks) -> list[np.ndarray]:
