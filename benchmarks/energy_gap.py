@@ -38,8 +38,17 @@ def main() -> int:
     from track.run import ground_truth_poses
     from track.sequence import open_sequence
 
-    seq, template = open_sequence(a.sequence), load(a.template)
-    recs = {r["frame"]: r for r in load_frames(a.run) if not r.get("skipped")}
+    from recon.errors import InputError
+
+    try:
+        seq, template = open_sequence(a.sequence), load(a.template)
+        recs = {r["frame"]: r for r in load_frames(a.run) if not r.get("skipped")}
+    except InputError as e:
+        print(f"energy_gap: error: {e}", file=sys.stderr)
+        return 2
+    if not recs:
+        print(f"energy_gap: error: {a.run}: holds no tracked frame (not a track run folder?)", file=sys.stderr)
+        return 2
     gt_joints = seq.gt_joints
     if gt_joints is None:
         raise SystemExit(f"{a.sequence}: has no ground truth")
