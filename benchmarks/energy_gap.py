@@ -53,7 +53,15 @@ def main() -> int:
     if gt_joints is None:
         raise SystemExit(f"{a.sequence}: has no ground truth")
     if a.frames:
-        frames = [int(f) for f in a.frames.split(",")]
+        try:
+            frames = [int(f) for f in a.frames.split(",")]
+        except ValueError:
+            print(f"energy_gap: error: --frames must be comma-separated frame numbers, got {a.frames!r}", file=sys.stderr)
+            return 2
+        missing = [f for f in frames if f not in recs]
+        if missing:
+            print(f"energy_gap: error: {a.run}: frames {missing} were not tracked there", file=sys.stderr)
+            return 2
     else:
         err = {f: float(np.linalg.norm(template.skeleton.joint_centres(np.array(r["pose"])[None])[0] - gt_joints[f],
                                        axis=1).mean()) for f, r in recs.items()}
