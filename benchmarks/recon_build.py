@@ -2,9 +2,12 @@
 Middlebury dino, against the issue's targets.
 
     .venv/bin/python benchmarks/recon_build.py [--cameras 4 8] [--subjects default child heavy tall loose hair]
-        [--poses t a] [--seed 0] [--repeat] [--keep DIR] [--no-middlebury]
+        [--poses t a] [--scenes plain hard] [--seed 0] [--repeat] [--keep DIR] [--no-middlebury]
 
-For each synthetic capture (a `track synth` body preset in a T- or A-pose, 656x490) it prints:
+For each synthetic capture (a `track synth` body preset in a T- or A-pose, 656x490, in a plain
+room or the ``hard`` one of track.synth.config.SCENES: the subject's shadow, props that the
+background images lack, gain drift, clothes in the wall's colours) it prints:
+  * the foreground masks that background subtraction gives against the true silhouettes (IoU);
   * the silhouette-only hull and the photo-consistent hull against the true mesh
     (pymeshlab two-sided distance, and the hull volume outside / inside the true body);
   * the built template against the true mesh posed as captured: two-sided mean/RMS/max surface
@@ -46,7 +49,8 @@ def _build_child(args, queue):
 SUBJECTS = ("default", "child", "heavy", "tall", "loose", "hair")
 
 
-def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: str = "t", repeat: bool = False) -> dict:
+def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: str = "t", repeat: bool = False,
+              scene: str = "plain") -> dict:
     import numpy as np
     import open3d as o3d
     import trimesh
@@ -59,11 +63,14 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     from recon.template import load
     from recon.voxels import to_mesh, voxel_colouring
     from track import posefile
+    from recon.silhouette import iou
     from track.synth import SynthConfig, synthesize
+    from track.synth.config import SCENES
 
-    name = f"{body}-{pose}-{n_cams}"
+    name = f"{body}-{pose}-{n_cams}" + ("" if scene == "plain" else f"-{scene}")
     seq = tmp / f"synth-{name}"
-    synthesize(SynthConfig(frames=1, cameras=n_cams, seed=seed, body=body, capture_pose=pose), seq, progress=False)
+    synthesize(SynthConfig(frames=1, cameras=n_cams, seed=seed, body=body, capture_pose=pose, **SCENES[scene]), seq,
+               progress=False)
     true_t = load(seq / "gt" / "subject.npz")
     cp = seq / "gt" / "capture_pose.csv"
     true_pose = posefile.read_poses(cp)[1][0] if cp.is_file() else true_t.skeleton.rest_pose()
@@ -71,7 +78,9 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(truth.vertices.astype(np.float32)), o3d.core.Tensor(truth.faces.astype(np.uint32)))
     cap = load_capture(seq)
-    out = {"subject": body, "capture_pose": pose, "cameras": n_cams, "true_volume_l": round(truth.volume / 1e6, 2),
+    true_masks = [read_image(seq / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
+    out = {"subject": body, "capture_pose": pose, "cameras": n_cams, "scene": scene,
+           "mask_iou": {c.name: round(iou(m, g), 4) for c, m, g in zip(cap.cameras, cap.masks, true_masks, strict=True)}, "true_volume_l": round(truth.volume / 1e6, 2),
            "true_height_mm": round(float(np.ptp(truth.vertices[:, 2])), 1)}
     for hname, photo in (("silhouette_hull", False), ("photo_hull", True)):
         h = voxel_colouring(cap.cameras, cap.images, cap.masks, photo=photo)
@@ -114,7 +123,6 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
             "floor_true_mesh": colour_error(*interpolated(truth.vertices, truth.faces, fc), truth)["colour_delta_e"]}
     if t.texture is not None:
         area["texture"] = colour_error(*surface_samples(V, t.faces, t.texture), truth)["colour_delta_e"]
-    true_masks = [read_image(seq / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
     out["template"] = {k: round(v, 2) for k, v in d.items()}
     out["template"].update({"colour_delta_e": round(ce["colour_delta_e"], 2), "colour_delta_e_raw": round(ce["colour_delta_e_raw"], 2),
                             "colour_delta_e_floor_true_mesh": round(floor["colour_delta_e"], 2),
@@ -137,7 +145,8 @@ def summary_row(r: dict) -> str:
     t = r["template"]
     iou_c, iou_t = min(t["silhouette_iou_capture"].values()), min(t["silhouette_iou_true"].values())
     a = t["colour_delta_e_surface"]
-    return (f"| {r['subject']} | {r['capture_pose'].upper()} | {r['cameras']} | {t['surface_mean_mm']:.1f} | {iou_c:.3f} | "
+    return (f"| {r['subject']} | {r['capture_pose'].upper()} | {r['cameras']} | {r['scene']} | {min(r['mask_iou'].values()):.3f} | "
+            f"{t['surface_mean_mm']:.1f} | {iou_c:.3f} | "
             f"{iou_t:.3f} | {t['height_error_mm']:+.0f} | {t['colour_delta_e']:.1f} / {t['colour_delta_e_floor_true_mesh']:.1f} | "
             f"{a.get('texture', float('nan')):.1f} / {a['vertex_colours']:.1f} / {a['floor_true_mesh']:.1f} | "
             f"{r['build_seconds']:.0f} | {r['build_peak_rss_mb']} | {r.get('same_template_bytes', '')} |")
@@ -162,6 +171,7 @@ def main() -> int:
     ap.add_argument("--cameras", type=int, nargs="+", default=[4, 8])
     ap.add_argument("--subjects", nargs="+", default=list(SUBJECTS), help=f"track synth --body presets ({', '.join(SUBJECTS)})")
     ap.add_argument("--poses", nargs="+", default=["t", "a"], help="capture poses: t (T-pose), a (A-pose)")
+    ap.add_argument("--scenes", nargs="+", default=["plain"], help="plain, hard (see track.synth.config.SCENES)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", action="store_true", help="build every capture twice and compare the template bytes")
     ap.add_argument("--no-middlebury", action="store_true")
@@ -174,12 +184,13 @@ def main() -> int:
         for n in a.cameras:
             for body in a.subjects:
                 for pose in a.poses:
-                    r = synthetic(n, a.seed, Path(tmp), body, pose, repeat=a.repeat)
-                    print(json.dumps({f"{body}-{pose}-{n}": r}), flush=True)
-                    rows.append(summary_row(r))
-    print("| subject | pose | views | two-sided mm | IoU min (capture) | IoU min (true) | height err mm | "
+                    for scene in a.scenes:
+                        r = synthetic(n, a.seed, Path(tmp), body, pose, repeat=a.repeat, scene=scene)
+                        print(json.dumps({f"{body}-{pose}-{n}-{scene}": r}), flush=True)
+                        rows.append(summary_row(r))
+    print("| subject | pose | views | scene | mask IoU min | two-sided mm | IoU min (capture) | IoU min (true) | height err mm | "
           "Delta E / floor (seen vertices) | Delta E texture / vertex colours / floor (surface) | build s | peak MB | same bytes |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     if not a.no_middlebury:
         print(json.dumps({"middlebury_dino": middlebury()}, indent=1))

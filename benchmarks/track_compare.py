@@ -28,22 +28,21 @@ sys.path.insert(0, str(ROOT))
 CLIPS = ROOT.parent / "shared" / "data" / "cmu-mocap"
 VARIANTS = {"mi-gs": ("mi", True), "sil-gs": ("silhouette", True), "mi-full": ("mi", False), "sil-full": ("silhouette", False),
             "misil-gs": ("mi+silhouette", True)}
-HARD = {"shadow": True, "background_change": True, "outfit": "wall"}
 
 
 def make_case(case: str, frames: int, work: Path):
     """(sequence folder, template path) of a case, made once."""
     from recon.build import build
     from track.synth import SynthConfig, synthesize
+    from track.synth.config import SCENES
 
     body, motion, *rest = case.split(":")
     scene = rest[0] if rest else "plain"
-    if scene not in ("plain", "hard"):
-        raise SystemExit(f"scene must be 'plain' or 'hard', got {scene!r}")
+    if scene not in SCENES:
+        raise SystemExit(f"scene must be one of {', '.join(SCENES)}, got {scene!r}")
     clip = "walk" if motion == "walk" else str(CLIPS / f"{motion}.bvh")
     extra = {"body": body} if body != "default" else {}
-    if scene == "hard":
-        extra.update(HARD)
+    extra.update(SCENES[scene])
     folder = work / case.replace(":", "-")
     synthesize(SynthConfig(frames=frames, cameras=4, motion=clip, seed=0, **extra), folder / "seq", progress=True)
     tpl = folder / "template" / "subject.npz"

@@ -158,6 +158,11 @@ BODIES = {
                  hair_mm=45.0),
 }
 
+# Scenes: settings of the room and the capture that the benchmarks name. "hard": the subject's
+# shadow on the floor, props absent from / moved in the background images and camera gain drift,
+# clothing close to the wall colours.
+SCENES = {"plain": {}, "hard": {"shadow": True, "background_change": True, "outfit": "wall"}}
+
 # Outfits: every one dresses both legs alike (the default's seam stripe runs down the outer
 # side of each leg). "wall" takes its colours from the room (see wall_palette).
 OUTFITS = ("default", "plain", "wall")
