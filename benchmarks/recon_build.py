@@ -75,8 +75,8 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     cp = seq / "gt" / "capture_pose.csv"
     true_pose = posefile.read_poses(cp)[1][0] if cp.is_file() else true_t.skeleton.rest_pose()
     truth = trimesh.Trimesh(true_t.posed_vertices(true_pose)[0], true_t.faces, vertex_colors=true_t.colors, process=False)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(truth.vertices.astype(np.float32)), o3d.core.Tensor(truth.faces.astype(np.uint32)))
+    ray = o3d.t.geometry.RaycastingScene()
+    ray.add_triangles(o3d.core.Tensor(truth.vertices.astype(np.float32)), o3d.core.Tensor(truth.faces.astype(np.uint32)))
     cap = load_capture(seq)
     true_masks = [read_image(seq / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
     out = {"subject": body, "capture_pose": pose, "cameras": n_cams, "scene": scene,
@@ -85,7 +85,7 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     for hname, photo in (("silhouette_hull", False), ("photo_hull", True)):
         h = voxel_colouring(cap.cameras, cap.images, cap.masks, photo=photo)
         m = to_mesh(h)
-        inside = scene.compute_occupancy(o3d.core.Tensor(h.centres().astype(np.float32))).numpy() > 0
+        inside = ray.compute_occupancy(o3d.core.Tensor(h.centres().astype(np.float32))).numpy() > 0
         d = surface_distance(m.vertices, m.faces, truth.vertices, truth.faces)
         out[hname] = {"volume_l": round(h.volume_mm3 / 1e6, 2), "outside_body_l": round((~inside).sum() * h.voxel_mm ** 3 / 1e6, 2),
                       "inside_body_l": round(inside.sum() * h.voxel_mm ** 3 / 1e6, 2),
