@@ -9,6 +9,7 @@ leaves no template behind.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -28,6 +29,7 @@ from .quality import hull_distance, low_iou_warnings, silhouette_ious
 from .raster import rasterize
 from .register import register
 from .settings import BUILD
+from .silhouette import supported_masks
 from .template import Template, save
 from .texture import bake_texture, make_atlas
 from .voxels import Hull, export_voxels_ply, to_mesh, voxel_colouring
@@ -94,6 +96,16 @@ def contact_sheet(cap: Capture, vertices: np.ndarray, template: Template, *, sca
     w = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0))) for r in rows]
     return np.concatenate(rows, axis=0)
+
+
+def _supported(cap: Capture, mesh, hull: Hull) -> Capture:
+    """The capture with each view's mask cut to what the hull supports (recon.silhouette.supported_masks);
+    the pixels dropped per view go into the hull's stats."""
+    hull_masks = [rasterize(c, mesh.vertices, mesh.faces).mask[0] for c in cap.cameras]
+    masks = supported_masks(cap.masks, hull_masks)
+    hull.stats["unsupported_mask_pixels"] = {c.name: int(m.sum() - s.sum())
+                                             for c, m, s in zip(cap.cameras, cap.masks, masks, strict=True)}
+    return dataclasses.replace(cap, masks=masks)
 
 
 def build(capture: str | Path, out: str | Path, *, voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo,
@@ -167,8 +179,11 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
                                         f"{np.max(hi[:2] - lo[:2]):.0f} mm wide: too "
                                         f"{'small' if height < PERSON_HEIGHT_MM[0] else 'large'} for a person "
                                         "(check the calibration units, the backgrounds and the T-pose images)")
+    cap = _supported(cap, mesh, hull)
     _say(f"  hull: {hull.stats['voxels']} voxels ({hull.volume_mm3 / 1e6:.1f} L), "
-         f"{hull.stats.get('photo_carved_voxels', 0)} carved by photo-consistency, {hull.stats['seconds']} s", quiet)
+         f"{hull.stats.get('photo_carved_voxels', 0)} carved by photo-consistency, {hull.stats['seconds']} s"
+         + (f"; {hull.stats['stray_parts']} part(s) away from the subject dropped ({hull.stats['stray_voxels']} voxels)"
+            if hull.stats.get("stray_parts") else ""), quiet)
     _say("[3/5] registering the generic template (scale, rigid ICP, articulated ICP, non-rigid)", quiet)
     t0 = time.perf_counter()
     reg = register(generic or default_template(), mesh, hull_inside(hull), nonrigid=nonrigid,

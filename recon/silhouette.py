@@ -24,12 +24,27 @@ def _clean(mask: np.ndarray, *, min_area_frac: float = 0.0005, close_px: int = 2
     return m | ~np.isin(lab, border)
 
 
+NOISE_FLOOR_DE = 2.5
+
+
 def subtract_background(image: np.ndarray, background: np.ndarray, *, threshold: float = 14.0,
+                        noise_factor: float = 4.0, contrast: float = 0.4, window: int = 5,
                         min_area_frac: float = 0.0005) -> np.ndarray:
-    """(H, W) bool: pixels whose CIELab colour differs from the background by more than ``threshold`` Delta E.
+    """(H, W) bool: pixels whose CIELab colour differs from the background by more than a
+    threshold that follows the local contrast.
 
     A per-image gain between image and background (a change of exposure) is removed first,
     from the median ratio of the two, so that a brighter or darker frame is not all foreground.
+    Then a pixel is foreground when its Delta E from the background exceeds
+
+        max(noise_factor x noise, min(threshold, contrast x the largest Delta E within ``window`` px))
+
+    where noise is the median Delta E of the pixels below ``threshold`` (the room's noise; the
+    first term at least NOISE_FLOOR_DE, a just noticeable difference). Where
+    the subject stands out from the room the threshold is ``threshold`` (a strong edge's blurred
+    rim stays out); where its clothes are close to the room's colours it falls towards the noise,
+    so that grey trousers before a grey floor are not lost (``contrast=0`` gives the plain fixed
+    ``threshold``).
     """
     img = np.asarray(image, dtype=np.float32)
     bg = np.asarray(background, dtype=np.float32)
@@ -40,7 +55,24 @@ def subtract_background(image: np.ndarray, background: np.ndarray, *, threshold:
     lab_i = rgb_to_lab(img)
     lab_b = rgb_to_lab(bg)
     diff = np.linalg.norm(cv2.GaussianBlur(lab_i, (3, 3), 0) - cv2.GaussianBlur(lab_b, (3, 3), 0), axis=2)
-    return _clean(diff > threshold, min_area_frac=min_area_frac)
+    if contrast <= 0:
+        return _clean(diff > threshold, min_area_frac=min_area_frac)
+    quiet = diff[diff < threshold]
+    noise = float(np.median(quiet)) if quiet.size else 0.0
+    local = cv2.dilate(diff, np.ones((window, window), np.uint8))
+    floor = min(max(noise_factor * noise, NOISE_FLOOR_DE), threshold)
+    thr = np.maximum(floor, np.minimum(threshold, contrast * local))
+    return _clean(diff > thr, min_area_frac=min_area_frac)
+
+
+def supported_masks(masks: list[np.ndarray], hull_masks: list[np.ndarray], *, margin_px: int = 3) -> list[np.ndarray]:
+    """Each view's foreground less what the other views do not support: ``masks[k]`` kept only
+    within ``margin_px`` of ``hull_masks[k]``, the projection of the visual hull carved from all
+    the masks. A prop that the background image lacks, or the subject's shadow, is foreground in
+    one view but its cone misses the other views' silhouettes, so the hull does not hold it."""
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
+    return [np.asarray(m, bool) & (cv2.dilate(np.asarray(h, np.uint8), k) > 0)
+            for m, h in zip(masks, hull_masks, strict=True)]
 
 
 def threshold_recipe(image: np.ndarray, *, threshold: float = 0.19, dilate: int = 10, erode: int = 7) -> np.ndarray:

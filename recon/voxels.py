@@ -12,7 +12,10 @@
    brightness, which shadows and shading do not change; a voxel whose colours disagree by
    more than ``photo_threshold`` is carved. Carving uncovers voxels behind it and changes visibility,
    so this repeats until nothing more is carved.
-3. The result is a dense occupancy grid with a colour per surface voxel; ``to_mesh`` turns it
+3. **One subject.** A prop that the background images lack is foreground in every view and so
+   has a hull of its own; the hull keeps its largest connected part and whatever lies within
+   ``gap_mm`` of it (a hand the silhouettes cut off), and drops the rest (``keep_subject``).
+4. The result is a dense occupancy grid with a colour per surface voxel; ``to_mesh`` turns it
    into a surface mesh by marching cubes (scikit-image).
 
 Views that do not see a voxel (it projects outside the image) neither carve nor colour it.
@@ -151,14 +154,41 @@ def carve_silhouettes(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
     return lo, voxel_mm, occ
 
 
+def keep_subject(occ: np.ndarray, voxel_mm: float, *, gap_mm: float = 150.0) -> tuple[np.ndarray, dict]:
+    """(occupancy, stats): the largest 26-connected part of ``occ`` and every part within
+    ``gap_mm`` of it; the stats count the parts and voxels dropped."""
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    lab, n = ndimage.label(occ, structure=np.ones((3, 3, 3), bool))
+    if n <= 1:
+        return occ, {"stray_parts": 0, "stray_voxels": 0}
+    sizes = np.bincount(lab.ravel())[1:]
+    main = int(np.argmax(sizes)) + 1
+    surf = surface_mask(occ)
+    tree = cKDTree(np.argwhere(surf & (lab == main)))
+    keep = np.zeros(n + 1, bool)
+    keep[main] = True
+    idx = np.argwhere(surf & (lab != main))
+    d, _ = tree.query(idx, distance_upper_bound=gap_mm / voxel_mm + 1e-6)
+    near = np.unique(lab[tuple(idx[np.isfinite(d)].T)])
+    keep[near] = True
+    dropped = ~keep[1:]
+    return keep[lab], {"stray_parts": int(dropped.sum()), "stray_voxels": int(sizes[dropped].sum())}
+
+
 def voxel_colouring(cameras: Sequence[Camera], images: Sequence[np.ndarray], masks: Sequence[np.ndarray], *,
                     voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo, photo_threshold: float = BUILD.photo_threshold,
                     photo_measure: str = "chroma", names: Sequence[str] | None = None, min_views: int | None = None,
-                    bounds=None, progress=None) -> Hull:
-    """The coloured visual hull of the silhouettes, photo-consistent unless ``photo=False``."""
+                    bounds=None, progress=None, subject_only: bool = True) -> Hull:
+    """The coloured visual hull of the silhouettes, photo-consistent unless ``photo=False``;
+    ``subject_only``: without the parts far from the largest one (``keep_subject``)."""
     origin, vs, occ = carve_silhouettes(cameras, masks, voxel_mm=voxel_mm, names=names, min_views=min_views,
                                         bounds=bounds)
     stats = {"silhouette_voxels": int(occ.sum()), "voxel_mm": vs}
+    if subject_only:
+        occ, st = keep_subject(occ, vs)
+        stats.update(st)
     imgs = [np.asarray(i) for i in images]
     if photo:
         occ, colors, st = carve_photo(origin, vs, occ, cameras, imgs, masks, threshold=photo_threshold,
