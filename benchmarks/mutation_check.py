@@ -99,6 +99,18 @@ MUTATIONS = [
      'LIMB_LENGTH_PAIRS = ((2 * SHAPE_PARTS.index("upperarm"), 2 * SHAPE_PARTS.index("forearm")),)',
      "LIMB_LENGTH_PAIRS = ()", 1,
      ["tests/test_body_fit.py::test_thick_straight_arms_keep_the_elbow_where_it_is"]),
+    ("fixed-threshold", "recon/silhouette.py",
+     "                        noise_factor: float = 4.0, contrast: float = 0.4, window: int = 5,",
+     "                        noise_factor: float = 4.0, contrast: float = 0.0, window: int = 5,", 1,
+     ["tests/test_silhouette.py",
+      "tests/test_recon_build.py::test_a_template_from_the_hard_room_fits_the_true_silhouettes"]),
+    ("masks-not-cut-to-the-hull", "recon/build.py",
+     "    cap = _supported(cap, mesh, hull)\n", "", 1,
+     ["tests/test_recon_build.py::test_a_template_from_the_hard_room_fits_the_true_silhouettes"]),
+    ("hull-keeps-props", "recon/voxels.py",
+     "                    bounds=None, progress=None, subject_only: bool = True) -> Hull:",
+     "                    bounds=None, progress=None, subject_only: bool = False) -> Hull:", 1,
+     ["tests/test_recon_build.py::test_a_template_from_the_hard_room_fits_the_true_silhouettes"]),
 ]
 
 

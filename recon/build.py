@@ -197,16 +197,17 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
     gains = np.array(hull.stats["camera_gains"]) if "camera_gains" in hull.stats else None
     colours, seen = bake_colours(posed, reg.template.faces, cap.cameras, cap.images, cap.masks, gains=gains)
     t = reg.template
-    t.colors = colours
-    tex_figures = None
+    texture, tex_figures = None, None
     if texture_size:
         uvs, uv_faces = make_atlas(t.vertices, t.faces, size=texture_size)
-        t.texture, tex_figures = bake_texture(posed, t.faces, uvs, uv_faces, cap.cameras, cap.images, cap.masks,
-                                              size=texture_size, gains=gains)
+        texture, tex_figures = bake_texture(posed, t.faces, uvs, uv_faces, cap.cameras, cap.images, cap.masks,
+                                            size=texture_size, gains=gains)
         tex_figures.update(size=texture_size, uvs=int(len(uvs)))
     t_bake = time.perf_counter() - t0
-    t.meta = {**t.meta, "built_from": str(Path(capture).resolve()), "capture_pose": reg.pose.tolist(),
-              "seen": np.flatnonzero(seen).tolist(), "voxel_mm": voxel_mm, "photo_consistency": photo}
+    t = dataclasses.replace(t, colors=colours, texture=texture,
+                            meta={**t.meta, "built_from": str(Path(capture).resolve()), "capture_pose": reg.pose.tolist(),
+                                  "seen": np.flatnonzero(seen).tolist(), "voxel_mm": voxel_mm,
+                                  "photo_consistency": photo})
     _say("[5/5] writing", quiet)
     sil = {k: round(v, 4) for k, v in silhouette_ious(posed, t.faces, cap.cameras, cap.masks).items()}
     report = {

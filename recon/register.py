@@ -23,6 +23,7 @@ Steps, each reporting the template-to-hull distance (``distances``):
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -231,8 +232,7 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     tree = cKDTree(hull_pts)
     say = progress or (lambda *_: None)
     props = proportions(generic, hull_pts, np.asarray(hull_mesh.faces))
-    t = reshape(generic, props["shape"])
-    t.name = "subject"
+    t = dataclasses.replace(reshape(generic, props["shape"]), name="subject")
     dists = []
     silhouettes = cameras is not None and masks is not None
     tried = []

@@ -19,6 +19,8 @@ between rounds):
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -212,7 +214,7 @@ def apply_shape(template: Template, q: np.ndarray) -> Template:
     from .shape import reshape
 
     t = reshape(template, shape_from_vector(q))
-    t.meta = dict(template.meta, shape_fit={k: [round(a, 4), round(b, 4)] for k, (a, b) in shape_from_vector(q).items()})
-    return t
+    return dataclasses.replace(t, meta=dict(template.meta, shape_fit={k: [round(a, 4), round(b, 4)]
+                                                                    for k, (a, b) in shape_from_vector(q).items()}))
 
 

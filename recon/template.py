@@ -68,7 +68,7 @@ class Texture:
             raise ValueError(f"texture image must be (H, W, 3) uint8, got {self.image.shape} {self.image.dtype}")
 
 
-@dataclass
+@dataclass(frozen=True)
 class Template:
     vertices: np.ndarray   # (V, 3) mm, rest pose
     faces: np.ndarray      # (F, 3) int
@@ -80,9 +80,11 @@ class Template:
     texture: Texture | None = None   # optional UV atlas and image (recon build makes one)
 
     def __post_init__(self):
-        self.vertices = np.asarray(self.vertices, dtype=np.float64)
-        self.faces = np.asarray(self.faces, dtype=np.int64)
-        self.colors = np.asarray(self.colors, dtype=np.uint8)
+        # frozen: a changed template is a new one (dataclasses.replace), validated again
+        object.__setattr__(self, "vertices", np.asarray(self.vertices, dtype=np.float64))
+        object.__setattr__(self, "faces", np.asarray(self.faces, dtype=np.int64))
+        object.__setattr__(self, "colors", np.asarray(self.colors, dtype=np.uint8))
+        object.__setattr__(self, "meta", dict(self.meta))
         v = len(self.vertices)
         if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
             raise ValueError(f"vertices must be (V, 3), got {self.vertices.shape}")
@@ -90,7 +92,7 @@ class Template:
             raise ValueError(f"faces must be (F, 3) indices into {v} vertices")
         if self.colors.shape != (v, 3):
             raise ValueError(f"colors must be ({v}, 3) uint8, got {self.colors.shape}")
-        self.weights = check_weights(self.weights, v)
+        object.__setattr__(self, "weights", check_weights(self.weights, v))
         if self.texture is not None and self.texture.uv_faces.shape != self.faces.shape:
             raise ValueError(f"texture uv_faces {self.texture.uv_faces.shape} must match faces {self.faces.shape}")
 

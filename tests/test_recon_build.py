@@ -1,4 +1,5 @@
 """Stage one on the synthetic benchmark: voxel colouring, registration, baking, mesh quality."""
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -84,7 +85,7 @@ def test_baseline_catches_a_worse_template(capture, tmp_path):
     build(root, out, quiet=True, nonrigid=False)
     t = load(out)
     rng = np.random.default_rng(0)
-    t.vertices = t.vertices + rng.normal(0, 6.0, t.vertices.shape)   # a rougher, less accurate surface
+    t = dataclasses.replace(t, vertices=t.vertices + rng.normal(0, 6.0, t.vertices.shape))   # rougher, less accurate
     from recon.template import save
 
     save(t, tmp_path / "worse.npz")
@@ -92,7 +93,7 @@ def test_baseline_catches_a_worse_template(capture, tmp_path):
                        "--images", str(root), "--baseline", str(BASELINE)]) == 1
     # as smooth as before but 12 mm off: the surface distance alone must catch it
     shifted = load(out)
-    shifted.vertices = shifted.vertices + np.array([12.0, 0.0, 0.0])
+    shifted = dataclasses.replace(shifted, vertices=shifted.vertices + np.array([12.0, 0.0, 0.0]))
     save(shifted, tmp_path / "shifted.npz")
     m = tmp_path / "shifted.json"
     assert recon_main(["check", str(tmp_path / "shifted.npz"), "--reference", str(root / "gt" / "subject_tpose.ply"),
@@ -206,3 +207,33 @@ def test_the_same_capture_builds_the_same_template_bytes(synth_seq, built, tmp_p
     _, first = built
     build(root, tmp_path / "again.npz", quiet=True)
     assert (tmp_path / "again.npz").read_bytes() == Path(first).read_bytes()
+
+
+@pytest.fixture(scope="module")
+def hard_room(tmp_path_factory):
+    """A T-pose capture in the hard room: the subject's shadow, a box that the background
+    images lack, gain drift, clothes in the wall's and floor's colours; and its build."""
+    from track.synth import SynthConfig, synthesize
+    from track.synth.config import SCENES
+
+    root = tmp_path_factory.mktemp("hard") / "seq"
+    synthesize(SynthConfig(frames=1, cameras=4, seed=0, **SCENES["hard"]), root, progress=False)
+    out = root.parent / "tpl" / "subject.npz"
+    return root, build(root, out, quiet=True), load(out)
+
+
+def test_a_template_from_the_hard_room_fits_the_true_silhouettes(hard_room):
+    from recon.images import read_image
+    from recon.quality import silhouette_ious
+
+    root, report, t = hard_room
+    cap = load_capture(root)
+    true_masks = [read_image(root / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
+    V = t.posed_vertices(np.array(t.meta["capture_pose"]))[0]
+    ious = silhouette_ious(V, t.faces, cap.cameras, true_masks)
+    # measured (seventh session): 0.75-0.89 per view; 0.56-0.57 with the fixed threshold, 0.58-0.67 with props in the hull
+    assert min(ious.values()) > 0.7, ious
+    assert report["hull"]["stray_parts"] >= 1                      # the box has a hull of its own, dropped
+    assert sum(v > 500 for v in report["hull"]["unsupported_mask_pixels"].values()) >= 2
+    truth = trimesh.load(root / "gt" / "subject_tpose.ply", process=False)
+    assert abs(np.ptp(V[:, 2]) - np.ptp(truth.vertices[:, 2])) < 30.0

@@ -93,3 +93,15 @@ def test_generic_asset_can_be_made_again(tmp_path, template):
     assert figures["body_vertices"] == 13380   # the MakeHuman body group, no helpers
     assert again.n_vertices == template.n_vertices and len(again.faces) == len(template.faces)
     assert np.abs(again.vertices - template.vertices).max() < 0.01
+
+
+def test_a_template_is_frozen_and_a_changed_one_is_validated_again(template):
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        template.colors = np.zeros_like(template.colors)
+    grey = dataclasses.replace(template, colors=np.full_like(template.colors, 128))
+    assert (grey.colors == 128).all() and not (template.colors == 128).all()
+    assert grey.meta is not template.meta                       # its own meta: changing one leaves the other
+    with pytest.raises(ValueError, match="colors"):
+        dataclasses.replace(template, colors=np.zeros((3, 3), np.uint8))

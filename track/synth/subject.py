@@ -1,6 +1,7 @@
 """The synthetic subject: body presets (reshaped MakeHuman bodies), outfits, loose clothing, hair."""
 from __future__ import annotations
 
+from dataclasses import replace
 
 import numpy as np
 
@@ -143,15 +144,15 @@ def make_subject(seed: int = 0, *, subdivide: bool = True, body: str = "default"
     from recon.generic import default_body
 
     preset = BODIES[body]
-    body_t = reshape(default_body(), preset.shape)
-    body_t.name = "synthetic-subject" if body == "default" else f"synthetic-subject-{body}"
+    body_t = replace(reshape(default_body(), preset.shape),
+                     name="synthetic-subject" if body == "default" else f"synthetic-subject-{body}")
     if preset.height_mm is not None:
         s = preset.height_mm / height_mm(body_t)
         body_t = Template(body_t.vertices * s, body_t.faces, body_t.colors, body_t.weights,
                           Skeleton(body_t.skeleton.rest_joints * s), name=body_t.name,
                           meta=dict(body_t.meta, scale=float(s)))
     if body != "default":
-        body_t.meta = dict(body_t.meta, body=body)
+        body_t = replace(body_t, meta=dict(body_t.meta, body=body))
     if subdivide:
         import trimesh
 
@@ -163,15 +164,14 @@ def make_subject(seed: int = 0, *, subdivide: bool = True, body: str = "default"
     if outfit == "wall":
         palette = wall_palette(room if room is not None else make_room(np.random.default_rng([seed, 3])),
                                cams if cams is not None else calibration_cameras(), body_t)
-    body_t.colors = dress(body_t, np.random.default_rng([seed, 1]), outfit, palette)
+    body_t = replace(body_t, colors=dress(body_t, np.random.default_rng([seed, 1]), outfit, palette))
     if outfit != "default":
-        body_t.meta = dict(body_t.meta, outfit=outfit)
+        body_t = replace(body_t, meta=dict(body_t.meta, outfit=outfit))
     if preset.loose:
-        body_t.vertices = loosen(body_t)
-        body_t.meta = dict(body_t.meta, loose_mm=LOOSE_MM)
+        body_t = replace(body_t, vertices=loosen(body_t), meta=dict(body_t.meta, loose_mm=LOOSE_MM))
     if preset.hair_mm > 0:
-        body_t.vertices, body_t.colors = add_hair(body_t, preset.hair_mm)
-        body_t.meta = dict(body_t.meta, hair_mm=preset.hair_mm)
+        v, c = add_hair(body_t, preset.hair_mm)
+        body_t = replace(body_t, vertices=v, colors=c, meta=dict(body_t.meta, hair_mm=preset.hair_mm))
     return body_t
 
 
