@@ -68,8 +68,9 @@ def subtract_background(image: np.ndarray, background: np.ndarray, *, threshold:
 def supported_masks(masks: list[np.ndarray], hull_masks: list[np.ndarray], *, margin_px: int = 3) -> list[np.ndarray]:
     """Each view's foreground less what the other views do not support: ``masks[k]`` kept only
     within ``margin_px`` of ``hull_masks[k]``, the projection of the visual hull carved from all
-    the masks. A prop that the background image lacks, or the subject's shadow, is foreground in
-    one view but its cone misses the other views' silhouettes, so the hull does not hold it."""
+    the masks. The subject's shadow, or a prop that one view shows, is foreground there but its
+    cone misses the other views' silhouettes, so the hull does not hold it; nor does it hold a prop
+    that every view shows once ``recon.voxels.keep_subject`` has dropped that prop's own hull."""
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
     return [np.asarray(m, bool) & (cv2.dilate(np.asarray(h, np.uint8), k) > 0)
             for m, h in zip(masks, hull_masks, strict=True)]
