@@ -30,6 +30,7 @@ def main() -> int:
     a = ap.parse_args()
     import numpy as np
 
+    from recon.errors import InputError
     from recon.skeleton import JOINTS
     from recon.template import load
     from track.energy import ParticleEnergy
@@ -37,8 +38,6 @@ def main() -> int:
     from track.records import load_frames
     from track.run import ground_truth_poses
     from track.sequence import open_sequence
-
-    from recon.errors import InputError
 
     try:
         seq, template = open_sequence(a.sequence), load(a.template)
@@ -51,7 +50,8 @@ def main() -> int:
         return 2
     gt_joints = seq.gt_joints
     if gt_joints is None:
-        raise SystemExit(f"{a.sequence}: has no ground truth")
+        print(f"energy_gap: error: {a.sequence}: has no ground truth (gt/joints.csv)", file=sys.stderr)
+        return 2
     if a.frames:
         try:
             frames = [int(f) for f in a.frames.split(",")]

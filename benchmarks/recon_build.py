@@ -80,7 +80,8 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     cap = load_capture(seq)
     true_masks = [read_image(seq / "gt" / "tpose_masks" / f"{c.name}.png")[..., 0] > 127 for c in cap.cameras]
     out = {"subject": body, "capture_pose": pose, "cameras": n_cams, "scene": scene,
-           "mask_iou": {c.name: round(iou(m, g), 4) for c, m, g in zip(cap.cameras, cap.masks, true_masks, strict=True)}, "true_volume_l": round(truth.volume / 1e6, 2),
+           "mask_iou": {c.name: round(iou(m, g), 4) for c, m, g in zip(cap.cameras, cap.masks, true_masks, strict=True)},
+           "true_volume_l": round(truth.volume / 1e6, 2),
            "true_height_mm": round(float(np.ptp(truth.vertices[:, 2])), 1)}
     for hname, photo in (("silhouette_hull", False), ("photo_hull", True)):
         h = voxel_colouring(cap.cameras, cap.images, cap.masks, photo=photo)

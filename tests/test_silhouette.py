@@ -5,7 +5,7 @@ import numpy as np
 from recon.silhouette import iou, subtract_background, supported_masks
 
 
-def _room(rng, h=240, w=320):
+def _room(h=240, w=320):
     """A tiled grey floor with some colour patches and sensor noise (grey levels, sigma 2)."""
     yy, xx = np.mgrid[:h, :w]
     tiles = ((yy // 24 + xx // 24) % 2) * 18.0 + 100.0
@@ -21,7 +21,7 @@ def _noisy(img, rng):
 
 def test_low_contrast_clothes_are_found_and_strong_edges_do_not_grow():
     rng = np.random.default_rng(3)
-    room = _room(rng)
+    room = _room()
     live = room.copy()
     truth = np.zeros(room.shape[:2], bool)
     # "trousers" a few Delta E from the floor they stand before (a slightly warmer grey)

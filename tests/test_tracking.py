@@ -10,6 +10,7 @@ from recon.colour import rgb_to_lab as to_lab
 from track.apf import APFConfig, Tracker
 from track.likelihood import MutualInformation, make_likelihood
 from track.mi import make_grid, mi_parzen_reference, mutual_information
+from track.records import load_frames
 from track.render import ParticleRenderer
 from track.sequence import open_sequence
 
@@ -338,7 +339,8 @@ def test_tracking_follows_the_subject_and_resumes_identically(synth_seq, built, 
     means = [s["mean_mm"]]
     for k in (1, 2):
         assert track_main(args + ["-o", str(tmp_path / f"seed{k}"), "--seed", str(k)]) == 0
-        other = [json.loads(f.read_text()) for f in sorted((tmp_path / f"seed{k}" / "frames").glob("*.json"))]
+        other = load_frames(tmp_path / f"seed{k}")
+        assert len(other) == 3
         means.append(np.mean([r["diagnostics"]["mean_mm"]["estimate"] for r in other]))
     assert s["frames"] == 3 and np.median(means) < 0.8 * held and np.median(means) < 20.0, (means, held)
     recs = [json.loads((tmp_path / "a" / "frames" / f"{f:06d}.json").read_text()) for f in range(3)]
