@@ -29,6 +29,8 @@ from .silhouette import subtract_background, threshold_recipe
 
 @dataclass
 class Capture:
+    """A loaded capture: its ``root`` folder, and per view the camera, the image (H, W, 3) uint8, the foreground
+    mask (H, W) bool, the image file, and the background image (H, W, 3) uint8 when the capture has them."""
     root: Path
     cameras: list[Camera]
     images: list[np.ndarray]             # (H, W, 3) uint8 each
@@ -38,6 +40,7 @@ class Capture:
 
     @property
     def names(self) -> list[str]:
+        """The views' camera names, in order."""
         return [c.name for c in self.cameras]
 
 
@@ -84,6 +87,8 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
     root = Path(path)
     if not root.is_dir():
         raise InputError(root, "capture folder does not exist")
+    if frame is not None and not (root / "intri.yml").is_file():
+        raise InputError(root, "--frame needs a sequence folder (intri.yml/extri.yml and images/ or videos/)")
     pars = sorted(root.glob("*_par.txt"))
     backgrounds = None
     if (root / "intri.yml").is_file():
@@ -102,7 +107,7 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
                                                  f"images/{c.name}.png or {c.name}.png)")
             paths.append(p)
         bgs = [root / "background" / f"{c.name}.png" for c in cams]
-        wanted = [b for c, b in zip(cams, bgs) if views is None or c.name in set(views)]
+        wanted = [b for c, b in zip(cams, bgs, strict=True) if views is None or c.name in set(views)]
         if wanted and all(b.is_file() for b in wanted):
             backgrounds = [read_image(b) if b.is_file() else None for b in bgs]   # the unused ones dropped below
         elif any(b.is_file() for b in wanted):     # some views subtracted, others thresholded: refuse
@@ -132,17 +137,15 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
             backgrounds = [backgrounds[i] for i in sel]
         if frame is not None:
             frames = [frames[i] for i in sel]
-    if frame is not None and not (root / "intri.yml").is_file():
-        raise InputError(root, "--frame needs a sequence folder (intri.yml/extri.yml and images/ or videos/)")
     images = []
-    for k, (c, p) in enumerate(zip(cams, paths)):
+    for k, (c, p) in enumerate(zip(cams, paths, strict=True)):
         img = frames[k][0] if frame is not None else read_image(p)
         if img.shape[:2] != (c.height, c.width):
             raise InputError(p, f"image is {img.shape[1]}x{img.shape[0]} but the calibration of {c.name!r} "
                                 f"says {c.width}x{c.height}")
         images.append(img)
     masks = []
-    for k, (c, p, img) in enumerate(zip(cams, paths, images)):
+    for k, (c, p, img) in enumerate(zip(cams, paths, images, strict=True)):
         if backgrounds is not None and threshold is None:
             if backgrounds[k].shape != img.shape:
                 raise InputError(root / "background" / f"{c.name}.png", "background and image sizes differ")

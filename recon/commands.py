@@ -9,6 +9,8 @@ from .errors import InputError
 
 
 def cmd_make_generic(a) -> int:
+    """``recon make-generic``: write the generic template and the full-resolution MakeHuman body into ``--out`` and
+    print their sizes as JSON; returns 0."""
     from .generic import make_assets
 
     figures = make_assets(a.makehuman, a.out, target_faces=a.faces)
@@ -17,6 +19,8 @@ def cmd_make_generic(a) -> int:
 
 
 def cmd_info(a) -> int:
+    """``recon info``: print a template's summary (vertices, faces, watertight, height and bone lengths in mm, meta)
+    as JSON; returns 0."""
     import numpy as np
 
     from .generic import default_template
@@ -35,6 +39,7 @@ def cmd_info(a) -> int:
 
 
 def cmd_export(a) -> int:
+    """``recon export``: write a template as PLY, GLB and/or OBJ; returns 0 (SystemExit when no format is given)."""
     from .generic import default_template
     from .export import export_glb, export_obj, export_ply
     from .template import load
@@ -55,6 +60,8 @@ def cmd_export(a) -> int:
 
 
 def cmd_calib(a) -> int:
+    """``recon calib``: convert a calibration to intri.yml/extri.yml (turned z-up by ``--up``) and print each
+    camera; returns 0."""
     from .calibration import read_any, write_easymocap
 
     cams = read_any(a.source, units=a.units)
@@ -71,6 +78,7 @@ def cmd_calib(a) -> int:
 
 
 def cmd_build(a) -> int:
+    """``recon build``: build a subject template from a capture and print the report's summary as JSON; returns 0."""
     from .build import build
 
     report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
@@ -82,6 +90,8 @@ def cmd_build(a) -> int:
 
 
 def cmd_hull(a) -> int:
+    """``recon hull``: write a capture's coloured visual hull (voxels.ply, hull.ply, hull.json) into ``--out`` and
+    print its figures; returns 0."""
     from .build import check_voxel_size, reconstruct_hull
     from .capture import load_capture
     from .fileio import atomic_path, check_writable_path, write_text
@@ -89,7 +99,7 @@ def cmd_hull(a) -> int:
 
     out = Path(a.out)
     check_voxel_size(out, a.voxel_mm)
-    if a.min_views < 1:
+    if a.min_views is not None and a.min_views < 1:
         raise InputError(out, f"--min-views must be at least 1, got {a.min_views}")
     for name in ("voxels.ply", "hull.ply", "hull.json"):
         check_writable_path(out / name)
@@ -122,6 +132,8 @@ def _load_mesh(path: Path, what: str):
 
 
 def cmd_check(a) -> int:
+    """``recon check``: print a template's mesh-quality metrics as JSON (with ``--reference``, ``--images``,
+    ``--hull`` more of them); returns 1 on a regression against ``--baseline``, else 0."""
     import numpy as np
 
     from . import quality
@@ -175,6 +187,7 @@ def cmd_check(a) -> int:
 
 
 def cmd_dofs(a) -> int:
+    """``recon dofs``: print the 25-DOF table with joint limits (Markdown); returns 0."""
     from .skeleton import limits_table_markdown
 
     print(limits_table_markdown())

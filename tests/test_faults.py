@@ -194,6 +194,10 @@ def c_hull_voxel_zero(ws):
     return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--voxel-mm", "0"], "voxel size"
 
 
+def c_hull_min_views_zero(ws):
+    return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--min-views", "0"], "h"
+
+
 def c_check_missing_template(ws):
     return "recon", ["check", str(ws / "nope.npz")], ws / "nope.npz"
 
@@ -587,3 +591,27 @@ def test_a_fault_is_refused_naming_its_file_and_nothing_changes(case, pristine, 
     after = snapshot(ws)
     assert after == before, {k: (before.get(k), after.get(k)) for k in set(before) | set(after)
                              if before.get(k) != after.get(k)}
+
+
+def test_a_frame_of_a_folder_that_is_not_a_sequence_is_refused_by_name(tmp_path):
+    """``load_capture(..., frame=K)`` on a Middlebury folder (no sequence to take a frame from),
+    with or without a choice of views: an InputError naming the folder (it was a NameError with
+    views)."""
+    import numpy as np
+
+    from recon.capture import load_capture
+    from recon.errors import InputError
+    from recon.fileio import write_image
+
+    mb = tmp_path / "mb"
+    mb.mkdir()
+    row = ["cam0.png"] + [str(v) for v in (500, 0, 160, 0, 500, 120, 0, 0, 1, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 2)]
+    (mb / "scene_par.txt").write_text("1\n" + " ".join(row) + "\n")
+    img = np.zeros((240, 320, 3), np.uint8)
+    img[60:180, 120:200] = 200                                     # a subject on black, as Middlebury's are
+    write_image(mb / "cam0.png", img)
+    assert len(load_capture(mb).cameras) == 1                      # a good capture without a frame
+    for views in (None, ["cam0"]):
+        with pytest.raises(InputError) as e:
+            load_capture(mb, views=views, frame=0)
+        assert "--frame needs a sequence folder" in str(e.value) and "mb" in str(e.value)
