@@ -32,7 +32,7 @@ MUTATIONS = [
      "        return FrameResult(estimate, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)", 1,
      ["tests/test_tracking.py::test_tracking_follows_the_subject_and_resumes_identically"]),
     ("no-resampling", "track/apf.py",
-     "        idx = systematic_resample(w, rng)", "        idx = np.arange(len(w))", 1,
+     "    idx = systematic_resample(w, rng)", "    idx = np.arange(len(w))", 1,
      ["tests/test_tracking.py::test_the_perturbation_resamples_by_weight_then_diffuses"]),
     ("resample-best-only", "track/annealing.py",
      "    return np.minimum(np.searchsorted(c, u, side=\"right\"), len(w) - 1)",
@@ -108,8 +108,8 @@ MUTATIONS = [
      "    cap = _supported(cap, mesh, hull)\n", "", 1,
      ["tests/test_recon_build.py::test_a_template_from_the_hard_room_fits_the_true_silhouettes"]),
     ("hull-keeps-props", "recon/voxels.py",
-     "                    bounds=None, progress=None, subject_only: bool = True) -> Hull:",
-     "                    bounds=None, progress=None, subject_only: bool = False) -> Hull:", 1,
+     "                    bounds=None, say=None, subject_only: bool = True) -> Hull:",
+     "                    bounds=None, say=None, subject_only: bool = False) -> Hull:", 1,
      ["tests/test_recon_build.py::test_a_template_from_the_hard_room_fits_the_true_silhouettes"]),
 ]
 

@@ -28,7 +28,7 @@ def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camer
     P = np.asarray(points, dtype=np.float64)
     acc = np.zeros((len(P), 3))
     wsum = np.zeros(len(P))
-    for k, (cam, img, r) in enumerate(zip(cameras, images, rasters)):
+    for k, (cam, img, r) in enumerate(zip(cameras, images, rasters, strict=True)):
         vis = points_visible(cam, P, r)
         to_cam = cam.centre - P
         cos = np.einsum("ij,ij->i", normals, to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True))

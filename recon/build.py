@@ -27,6 +27,7 @@ from .export import export_glb, export_obj, export_ply
 from .fileio import atomic_path, staging_folder, write_image, write_text
 from .quality import hull_distance, low_iou_warnings, silhouette_ious
 from .raster import rasterize
+from .progress import teller
 from .register import register
 from .settings import BUILD
 from .silhouette import supported_masks
@@ -37,12 +38,9 @@ from .voxels import Hull, export_voxels_ply, to_mesh, voxel_colouring
 PERSON_HEIGHT_MM = (1000.0, 2400.0)
 
 
-def _say(msg: str, quiet: bool) -> None:
-    if not quiet:
-        print(msg, file=sys.stderr, flush=True)
-
-
 def hull_inside(hull: Hull):
+    """A function ``inside(points (N, 3) mm) -> (N,) bool``: whether each point falls in an occupied voxel of
+    ``hull`` (the nearest voxel centre; outside the grid is outside)."""
     def inside(p: np.ndarray) -> np.ndarray:
         idx = np.rint((np.asarray(p) - hull.origin) / hull.voxel_mm).astype(int)
         ok = np.all((idx >= 0) & (idx < np.array(hull.occupied.shape)), axis=1)
@@ -65,12 +63,9 @@ def reconstruct_hull(cap: Capture, *, voxel_mm: float = BUILD.voxel_mm, photo: b
     the silhouette IoU of the mesh's projection in every view."""
     t0 = time.perf_counter()
 
-    def progress(it, n, carved):
-        _say(f"  photo-consistency pass {it + 1}: {n} surface voxels, {carved} carved", quiet)
-
     hull = voxel_colouring(cap.cameras, cap.images, cap.masks, voxel_mm=voxel_mm, photo=photo,
                            photo_threshold=photo_threshold, names=[str(p) for p in cap.paths],
-                           min_views=min_views, progress=progress)
+                           min_views=min_views, say=teller(quiet=quiet))
     mesh = to_mesh(hull)
     hull.stats["seconds"] = round(time.perf_counter() - t0, 2)
     hull.stats["silhouette_iou"] = {k: round(v, 4) for k, v in
@@ -81,7 +76,7 @@ def reconstruct_hull(cap: Capture, *, voxel_mm: float = BUILD.voxel_mm, photo: b
 def contact_sheet(cap: Capture, vertices: np.ndarray, template: Template, *, scale: float = 0.5) -> np.ndarray:
     """Each view beside the baked template drawn over it, one row per view."""
     rows = []
-    for cam, img in zip(cap.cameras, cap.images):
+    for cam, img in zip(cap.cameras, cap.images, strict=True):
         r = rasterize(cam, vertices, template.faces, template.colors.astype(np.float32))
         over = img.copy()
         m = r.mask[0]
@@ -126,7 +121,7 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = BUILD.voxel
     if texture_size and not 256 <= texture_size <= 4096:
         raise InputError(out, f"texture size must be 0 (none) or 256 to 4096 texels, got {texture_size}")
     check_voxel_size(out, voxel_mm)
-    _say(f"[1/5] reading the capture {capture}", quiet)
+    teller(quiet=quiet)(f"[1/5] reading the capture {capture}")
     cap = load_capture(capture, frame=frame)
     stage = _staging(out)   # the outputs are written here and moved into place at the very end
     try:
@@ -170,7 +165,8 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
     from .generic import default_template
 
     stem = stage / out.stem
-    _say(f"[2/5] voxel colouring: {len(cap.cameras)} views, {voxel_mm:g} mm voxels", quiet)
+    say = teller(quiet=quiet)
+    say(f"[2/5] voxel colouring: {len(cap.cameras)} views, {voxel_mm:g} mm voxels")
     hull, mesh = reconstruct_hull(cap, voxel_mm=voxel_mm, photo=photo, photo_threshold=photo_threshold, quiet=quiet)
     lo, hi = hull.bounds()
     height = float(hi[2] - lo[2]) + voxel_mm
@@ -180,18 +176,17 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
                                         f"{'small' if height < PERSON_HEIGHT_MM[0] else 'large'} for a person "
                                         "(check the calibration units, the backgrounds and the T-pose images)")
     cap = _supported(cap, mesh, hull)
-    _say(f"  hull: {hull.stats['voxels']} voxels ({hull.volume_mm3 / 1e6:.1f} L), "
-         f"{hull.stats.get('photo_carved_voxels', 0)} carved by photo-consistency, {hull.stats['seconds']} s"
-         + (f"; {hull.stats['stray_parts']} part(s) away from the subject dropped ({hull.stats['stray_voxels']} voxels)"
-            if hull.stats.get("stray_parts") else ""), quiet)
-    _say("[3/5] registering the generic template (scale, rigid ICP, articulated ICP, non-rigid)", quiet)
+    say(f"  hull: {hull.stats['voxels']} voxels ({hull.volume_mm3 / 1e6:.1f} L), "
+        f"{hull.stats.get('photo_carved_voxels', 0)} carved by photo-consistency, {hull.stats['seconds']} s"
+        + (f"; {hull.stats['stray_parts']} part(s) away from the subject dropped ({hull.stats['stray_voxels']} voxels)"
+           if hull.stats.get("stray_parts") else ""))
+    say("[3/5] registering the generic template (scale, rigid ICP, articulated ICP, non-rigid)")
     t0 = time.perf_counter()
     reg = register(generic or default_template(), mesh, hull_inside(hull), nonrigid=nonrigid,
                    cameras=cap.cameras, masks=cap.masks, any_pose=frame is not None,
-                   progress=lambda d: _say(f"  {d['step']}: template-to-hull {d['template_to_hull_mean_mm']:.1f} mm, "
-                                           f"hull-to-template {d['hull_to_template_mean_mm']:.1f} mm", quiet))
+                   say=say)
     t_reg = time.perf_counter() - t0
-    _say("[4/5] baking vertex colours" + (f" and a {texture_size}x{texture_size} texture" if texture_size else ""), quiet)
+    say("[4/5] baking vertex colours" + (f" and a {texture_size}x{texture_size} texture" if texture_size else ""))
     t0 = time.perf_counter()
     posed = reg.posed_vertices()
     gains = np.array(hull.stats["camera_gains"]) if "camera_gains" in hull.stats else None
@@ -208,7 +203,7 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
                             meta={**t.meta, "built_from": str(Path(capture).resolve()), "capture_pose": reg.pose.tolist(),
                                   "seen": np.flatnonzero(seen).tolist(), "voxel_mm": voxel_mm,
                                   "photo_consistency": photo})
-    _say("[5/5] writing", quiet)
+    say("[5/5] writing")
     sil = {k: round(v, 4) for k, v in silhouette_ious(posed, t.faces, cap.cameras, cap.masks).items()}
     report = {
         "capture": str(capture), "views": cap.names, "template": str(out),
@@ -235,7 +230,6 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
     write_text(f"{stem}_build.json", json.dumps(report, indent=1, default=float))
     save(t, stage / out.name)
     _publish(stage, out)  # the template last: its presence means the build finished
-    _say(f"wrote {out} (+ .ply, .glb, .obj{' + .mtl, _texture.png' if texture_size else ''}, _voxels.ply, "
-         f"_hull.ply, _contact.png, _build.json) "
-         f"in {report['seconds']['total']:.1f} s", quiet)
+    say(f"wrote {out} (+ .ply, .glb, .obj{' + .mtl, _texture.png' if texture_size else ''}, _voxels.ply, "
+        f"_hull.ply, _contact.png, _build.json) in {report['seconds']['total']:.1f} s")
     return report

@@ -7,14 +7,20 @@ the top-left pixel, as in OpenCV.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
 
+from .arrays import checked
+
 
 @dataclass(frozen=True)
 class Camera:
+    """One calibrated camera: intrinsics ``K`` (3, 3) in pixels, world -> camera rotation ``R``
+    (3, 3), translation ``t`` (3,) mm, image size in pixels, OpenCV distortion ``dist`` (5,)
+    (k1 k2 p1 p2 k3). Frozen; the arrays are read-only; checked on construction."""
     name: str
     K: np.ndarray                    # (3, 3)
     R: np.ndarray                    # (3, 3) world -> camera rotation
@@ -24,34 +30,9 @@ class Camera:
     dist: np.ndarray = field(default_factory=lambda: np.zeros(5))  # (5,) k1 k2 p1 p2 k3
 
     def __post_init__(self):
-        K = np.asarray(self.K, dtype=np.float64).reshape(3, 3)
-        R = np.asarray(self.R, dtype=np.float64).reshape(3, 3)
-        t = np.asarray(self.t, dtype=np.float64).reshape(3)
-        d = np.zeros(5)
-        dist = np.asarray(self.dist, dtype=np.float64).ravel()
-        if dist.size in (1, 2, 3):
-            raise ValueError(f"camera {self.name}: {dist.size} distortion coefficients; give 4 or 5 "
-                             "(OpenCV's order k1 k2 p1 p2 [k3]), or none")
-        if dist.size > 5:
-            if np.any(dist[5:] != 0):
-                raise ValueError(f"camera {self.name}: only 4 or 5 distortion coefficients are supported")
-            dist = dist[:5]
-        if not np.all(np.isfinite(dist)):
-            raise ValueError(f"camera {self.name}: non-finite distortion coefficients")
-        d[: dist.size] = dist
-        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
-            raise ValueError(f"camera {self.name}: non-finite calibration values")
-        if not rotation_is_valid(R):
-            raise ValueError(f"camera {self.name}: R is not a rotation matrix (R R^T != I or det != +1)")
-        if K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1 or np.any(K[1:, 0] != 0) or K[2, 1] != 0:
-            raise ValueError(f"camera {self.name}: K must be upper-triangular with positive focal lengths and K[2,2] = 1")
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise ValueError(f"camera {self.name}: image size must be positive, got {self.width}x{self.height}")
-        for k, v in (("K", K), ("R", R), ("t", t), ("dist", d)):
-            v.setflags(write=False)
+        checked = _checked_calibration(self.name, self.K, self.R, self.t, self.dist, self.width, self.height)
+        for k, v in checked.items():
             object.__setattr__(self, k, v)
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
 
     # -- derived -------------------------------------------------------------------
     @property
@@ -66,6 +47,7 @@ class Camera:
 
     @property
     def has_distortion(self) -> bool:
+        """Whether any distortion coefficient is non-zero."""
         return bool(np.any(self.dist != 0))
 
     def fov_deg(self) -> tuple[float, float]:
@@ -85,8 +67,7 @@ class Camera:
     # -- projection ----------------------------------------------------------------
     def to_camera(self, points) -> np.ndarray:
         """World points (..., 3) mm -> camera-frame points (..., 3) mm."""
-        X = _points(points)
-        return X @ self.R.T + self.t
+        return _points(points) @ self.R.T + self.t
 
     def project(self, points, *, return_depth: bool = False):
         """World points (..., 3) mm -> pixels (..., 2) [and depth (...,) mm along the optical axis].
@@ -96,47 +77,19 @@ class Camera:
         Xc = self.to_camera(points)
         z = Xc[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            x = Xc[..., 0] / z
-            y = Xc[..., 1] / z
-        x, y = self._distort(x, y)
-        u = self.K[0, 0] * x + self.K[0, 1] * y + self.K[0, 2]
-        v = self.K[1, 1] * y + self.K[1, 2]
-        uv = np.stack([u, v], axis=-1)
+            x, y = distort(self.dist, Xc[..., 0] / z, Xc[..., 1] / z)
+        uv = np.stack([self.K[0, 0] * x + self.K[0, 1] * y + self.K[0, 2], self.K[1, 1] * y + self.K[1, 2]], axis=-1)
         uv[z <= 0] = np.nan
         return (uv, z) if return_depth else uv
 
-    def _distort(self, x, y):
-        if not self.has_distortion:
-            return x, y
-        k1, k2, p1, p2, k3 = self.dist
-        r2 = x * x + y * y
-        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return xd, yd
-
     def undistort_pixels(self, uv) -> np.ndarray:
         """Pixels (..., 2) -> normalised, undistorted image coordinates (..., 2) (OpenCV's solver)."""
-        import cv2
-
-        uv = np.asarray(uv, dtype=np.float64)
-        if uv.shape[-1] != 2:
-            raise ValueError(f"pixels must be (..., 2), got {uv.shape}")
-        flat = uv.reshape(-1, 1, 2)
-        if self.has_distortion:
-            xy = cv2.undistortPoints(flat, self.K, self.dist,
-                                     criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12))
-        else:
-            Kinv = np.linalg.inv(self.K)
-            h = np.c_[flat[:, 0], np.ones(len(flat))] @ Kinv.T
-            xy = (h[:, :2] / h[:, 2:])[:, None]
-        return xy.reshape(uv.shape)
+        return undistort(self.K, self.dist, uv)
 
     def backproject(self, uv) -> tuple[np.ndarray, np.ndarray]:
         """Rays through pixels (..., 2): origins (..., 3) mm (the centre) and unit directions (..., 3) in world."""
         xy = self.undistort_pixels(uv)
-        d_cam = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
-        d = d_cam @ self.R  # R^T d
+        d = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1) @ self.R  # R^T d
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
         return np.broadcast_to(self.centre, d.shape).copy(), d
 
@@ -144,6 +97,64 @@ class Camera:
         """(...) bool: pixel coordinates that fall inside the image."""
         uv = np.asarray(uv)
         return (uv[..., 0] >= -0.5) & (uv[..., 0] < self.width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < self.height - 0.5)
+
+
+def _checked_calibration(name, K, R, t, dist, width, height) -> dict:
+    """A camera's fields as read-only float64 arrays of the right shapes (``dist`` padded to 5),
+    or ValueError naming the camera and what is wrong."""
+    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(3)
+    d = np.zeros(5)
+    dist = np.asarray(dist, dtype=np.float64).ravel()
+    if dist.size in (1, 2, 3):
+        raise ValueError(f"camera {name}: {dist.size} distortion coefficients; give 4 or 5 "
+                         "(OpenCV's order k1 k2 p1 p2 [k3]), or none")
+    if dist.size > 5:
+        if np.any(dist[5:] != 0):
+            raise ValueError(f"camera {name}: only 4 or 5 distortion coefficients are supported")
+        dist = dist[:5]
+    if not np.all(np.isfinite(dist)):
+        raise ValueError(f"camera {name}: non-finite distortion coefficients")
+    d[: dist.size] = dist
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        raise ValueError(f"camera {name}: non-finite calibration values")
+    if not rotation_is_valid(R):
+        raise ValueError(f"camera {name}: R is not a rotation matrix (R R^T != I or det != +1)")
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1 or np.any(K[1:, 0] != 0) or K[2, 1] != 0:
+        raise ValueError(f"camera {name}: K must be upper-triangular with positive focal lengths and K[2,2] = 1")
+    if int(width) <= 0 or int(height) <= 0:
+        raise ValueError(f"camera {name}: image size must be positive, got {width}x{height}")
+    for v in (K, R, t, d):
+        v.setflags(write=False)
+    return {"K": K, "R": R, "t": t, "dist": d, "width": int(width), "height": int(height)}
+
+
+def distort(dist, x, y):
+    """OpenCV's radial-tangential distortion of normalised image coordinates ``x``, ``y`` (any
+    equal shapes) by ``dist`` (5,) = k1 k2 p1 p2 k3; unchanged when every coefficient is 0."""
+    if not np.any(dist != 0):
+        return x, y
+    k1, k2, p1, p2, k3 = dist
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+    return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+
+
+def undistort(K, dist, uv) -> np.ndarray:
+    """Pixels (..., 2) -> normalised, undistorted image coordinates (..., 2) for intrinsics ``K``
+    (3, 3) and distortion ``dist`` (5,) (OpenCV's iterative solver)."""
+    import cv2
+
+    uv = checked("pixels", uv, (..., 2), dtype=np.float64)
+    flat = uv.reshape(-1, 1, 2)
+    if np.any(dist != 0):
+        xy = cv2.undistortPoints(flat, K, dist, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12))
+    else:
+        h = np.c_[flat[:, 0], np.ones(len(flat))] @ np.linalg.inv(K).T
+        xy = (h[:, :2] / h[:, 2:])[:, None]
+    return xy.reshape(uv.shape)
 
 
 def project_all(cameras: Sequence[Camera], points) -> tuple[np.ndarray, np.ndarray]:
@@ -163,11 +174,9 @@ def project_all(cameras: Sequence[Camera], points) -> tuple[np.ndarray, np.ndarr
     return uv.reshape(lead + uv.shape[1:]), z.reshape(lead + z.shape[1:])
 
 
+@functools.cache
 def _project_kernel():
     """Compile the projection kernel on first use."""
-    global _project_batch
-    if _project_batch is not None:
-        return _project_batch
     import numba as nb
 
     @nb.njit(parallel=True, cache=True)
@@ -195,21 +204,15 @@ def _project_kernel():
                     uv[b, c, i, 0] = K[c, 0] * x + K[c, 1] * y + K[c, 2]
                     uv[b, c, i, 1] = K[c, 3] * y + K[c, 4]
 
-    _project_batch = project_batch
     return project_batch
 
 
-_project_batch = None
-
-
 def _points(points) -> np.ndarray:
-    X = np.asarray(points, dtype=np.float64)
-    if X.shape[-1] != 3:
-        raise ValueError(f"points must be (..., 3), got {X.shape}")
-    return X
+    return checked("points", points, (..., 3), dtype=np.float64)
 
 
 def rotation_is_valid(R, *, tol: float = 1e-6) -> bool:
+    """Whether ``R`` is a (3, 3) rotation: orthonormal and det +1, within ``tol``."""
     R = np.asarray(R, dtype=np.float64)
     return R.shape == (3, 3) and np.allclose(R @ R.T, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1) < tol
 

@@ -94,6 +94,8 @@ def _add_dofs(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``recon`` argument parser with its subcommands (make-generic, info, export, calib, build, hull, check,
+    dofs)."""
     from recon import __version__
 
     p = argparse.ArgumentParser(prog="recon", description=__doc__)
@@ -139,12 +141,15 @@ def run(argv, parser, prog: str) -> int:
 
 
 def threading_main() -> bool:
+    """Whether this is the main thread (the only one that may install a SIGTERM handler)."""
     import threading
 
     return threading.current_thread() is threading.main_thread()
 
 
 def main(argv=None) -> int:
+    """The ``recon`` command: parse ``argv`` (default ``sys.argv[1:]``), run the subcommand and return its exit
+    status."""
     return run(argv, build_parser(), "recon")
 
 

@@ -7,12 +7,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .arrays import checked
+
 
 def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
     """CIELab ``(..., 3)`` float32 of RGB 0..255 ``(..., 3)`` (any float or integer dtype)."""
-    a = np.asarray(rgb, np.float32)
-    if a.ndim < 1 or a.shape[-1] != 3:
-        raise ValueError(f"rgb must be (..., 3), got {a.shape}")
+    a = checked("rgb", rgb, (..., 3), dtype=np.float32)
     shp = a.shape
     if a.size == 0:
         return np.zeros(shp, np.float32)

@@ -53,15 +53,11 @@ def export_glb(template: Template, path: str | Path, *, poses: np.ndarray | None
         vi, ui, tri = split_corners(template)
     else:
         vi, ui, tri = np.arange(template.n_vertices), None, template.faces
-    V = (template.vertices[vi] @ _TO_GLTF.T).astype(np.float32)
     # glTF allows at most 4 influences per vertex in JOINTS_0/WEIGHTS_0: keep the 4 largest.
     W = template.weights[vi]
     order = np.argsort(-W, axis=1)[:, :4]
     wts = np.take_along_axis(W, order, axis=1).astype(np.float32)
     wts /= wts.sum(1, keepdims=True)
-    joints = order.astype(np.uint8)
-    faces = np.asarray(tri).astype(np.uint32).ravel()
-
     origins = template.skeleton.rest_origins @ _TO_GLTF.T
     ibm = np.zeros((len(SEGMENTS), 4, 4), np.float32)
     for s in range(len(SEGMENTS)):
@@ -69,67 +65,34 @@ def export_glb(template: Template, path: str | Path, *, poses: np.ndarray | None
         m[:3, 3] = -origins[s]
         ibm[s] = m.T  # glTF matrices are column-major
 
-    blobs: list[bytes] = []
-    views, accessors = [], []
-
-    def add(arr: np.ndarray, ctype: int, atype: str, target: int | None, minmax: bool = False):
-        data = np.ascontiguousarray(arr).tobytes()
-        offset = sum(len(b) for b in blobs)
-        blobs.append(data + b"\0" * ((-len(data)) % 4))
-        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
-        if target is not None:
-            view["target"] = target
-        views.append(view)
-        acc = {"bufferView": len(views) - 1, "componentType": ctype, "count": int(arr.shape[0]), "type": atype}
-        if minmax:
-            acc["min"] = arr.min(0).astype(float).tolist()
-            acc["max"] = arr.max(0).astype(float).tolist()
-        accessors.append(acc)
-        return len(accessors) - 1
-
-    FLOAT, UBYTE, UINT = 5126, 5121, 5125
-    a_pos = add(V, FLOAT, "VEC3", 34962, minmax=True)
-    attributes = {"POSITION": a_pos}
+    buf = _GlbBuffer()
+    attributes = {"POSITION": buf.add((template.vertices[vi] @ _TO_GLTF.T).astype(np.float32), FLOAT, "VEC3", 34962,
+                                      minmax=True)}
     if tex is None:
-        attributes["COLOR_0"] = add(template.colors[vi].astype(np.float32) / 255.0, FLOAT, "VEC3", 34962)
+        attributes["COLOR_0"] = buf.add(template.colors[vi].astype(np.float32) / 255.0, FLOAT, "VEC3", 34962)
     else:   # glTF multiplies COLOR_0 into the texture: the texture alone
-        attributes["TEXCOORD_0"] = add(tex.uvs[ui].astype(np.float32), FLOAT, "VEC2", 34962)
-    a_jnt = add(joints, UBYTE, "VEC4", 34962)
-    a_wts = add(wts, FLOAT, "VEC4", 34962)
-    a_idx = add(faces, UINT, "SCALAR", 34963)
-    a_ibm = add(ibm.reshape(len(SEGMENTS), 16), FLOAT, "MAT4", None)
+        attributes["TEXCOORD_0"] = buf.add(tex.uvs[ui].astype(np.float32), FLOAT, "VEC2", 34962)
+    a_jnt = buf.add(order.astype(np.uint8), UBYTE, "VEC4", 34962)
+    a_wts = buf.add(wts, FLOAT, "VEC4", 34962)
+    a_idx = buf.add(np.asarray(tri).astype(np.uint32).ravel(), UINT, "SCALAR", 34963)
+    a_ibm = buf.add(ibm.reshape(len(SEGMENTS), 16), FLOAT, "MAT4", None)
     attributes.update({"JOINTS_0": a_jnt, "WEIGHTS_0": a_wts})
     material = {"name": "vertex_colour", "pbrMetallicRoughness": {
         "baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0, "roughnessFactor": 1.0}}
     extra = {}
     if tex is not None:
-        png = _png(tex.image)
-        offset = sum(len(b) for b in blobs)
-        blobs.append(png + b"\0" * ((-len(png)) % 4))
-        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(png)})
-        extra = {"images": [{"bufferView": len(views) - 1, "mimeType": "image/png"}],
+        extra = {"images": [{"bufferView": buf.add_bytes(_png(tex.image)), "mimeType": "image/png"}],
                  "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}],
                  "textures": [{"sampler": 0, "source": 0}]}
         material = {"name": "texture", "pbrMetallicRoughness": {
             "baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0}}
-
-    animations = []
-    if poses is not None:
-        animations = [_animation(template, np.asarray(poses, np.float64), fps, add, FLOAT)]
-    nodes = []
-    for s, seg in enumerate(SEGMENTS):
-        t = origins[s] - (origins[seg.parent] if seg.parent >= 0 else 0.0)
-        nodes.append({"name": seg.name, "translation": t.tolist(),
-                      "children": [c for c, cs in enumerate(SEGMENTS) if cs.parent == s]})
-    for n in nodes:
-        if not n["children"]:
-            del n["children"]
-    body = len(nodes)
+    animations = [] if poses is None else [_animation(template, np.asarray(poses, np.float64), fps, buf.add, FLOAT)]
+    nodes = _skeleton_nodes(origins)
     nodes.append({"name": template.name, "mesh": 0, "skin": 0})
     doc = {
         "asset": {"version": "2.0", "generator": "gsmocap recon.template"},
         "scene": 0,
-        "scenes": [{"nodes": [0, body]}],
+        "scenes": [{"nodes": [0, len(nodes) - 1]}],
         "nodes": nodes,
         "meshes": [{"name": template.name, "primitives": [{
             "attributes": attributes, "indices": a_idx, "material": 0}]}],
@@ -138,18 +101,70 @@ def export_glb(template: Template, path: str | Path, *, poses: np.ndarray | None
         "skins": [{"name": "skeleton", "joints": list(range(len(SEGMENTS))), "skeleton": 0,
                    "inverseBindMatrices": a_ibm}],
         **({"animations": animations} if animations else {}),
-        "accessors": accessors,
-        "bufferViews": views,
-        "buffers": [{"byteLength": sum(len(b) for b in blobs)}],
+        "accessors": buf.accessors,
+        "bufferViews": buf.views,
+        "buffers": [{"byteLength": buf.size}],
     }
-    js = json.dumps(doc, separators=(",", ":")).encode()
-    js += b" " * ((-len(js)) % 4)
-    binary = b"".join(blobs)
-    total = 12 + 8 + len(js) + 8 + len(binary)
-    out = struct.pack("<III", 0x46546C67, 2, total)
-    out += struct.pack("<II", len(js), 0x4E4F534A) + js
-    out += struct.pack("<II", len(binary), 0x004E4942) + binary
-    write_bytes(path, out)
+    write_bytes(path, buf.glb(doc))
+
+
+FLOAT, UBYTE, UINT = 5126, 5121, 5125      # glTF component types
+
+
+class _GlbBuffer:
+    """A glTF binary buffer being filled: its chunks (each padded to 4 bytes), buffer views and
+    accessors."""
+
+    def __init__(self):
+        self.blobs: list[bytes] = []
+        self.views: list[dict] = []
+        self.accessors: list[dict] = []
+
+    @property
+    def size(self) -> int:
+        """Bytes in the buffer so far."""
+        return sum(len(b) for b in self.blobs)
+
+    def add_bytes(self, data: bytes, target: int | None = None) -> int:
+        """Append ``data`` as a buffer view; returns the view's index."""
+        offset = self.size
+        self.blobs.append(data + b"\0" * ((-len(data)) % 4))
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        self.views.append(view)
+        return len(self.views) - 1
+
+    def add(self, arr: np.ndarray, ctype: int, atype: str, target: int | None, minmax: bool = False) -> int:
+        """Append ``arr`` (count, ...) as an accessor of component type ``ctype`` and type ``atype``
+        (with its min and max when ``minmax``); returns the accessor's index."""
+        acc = {"bufferView": self.add_bytes(np.ascontiguousarray(arr).tobytes(), target), "componentType": ctype,
+               "count": int(arr.shape[0]), "type": atype}
+        if minmax:
+            acc["min"] = arr.min(0).astype(float).tolist()
+            acc["max"] = arr.max(0).astype(float).tolist()
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+    def glb(self, doc: dict) -> bytes:
+        """The .glb file: header, the JSON chunk ``doc`` and the binary chunk."""
+        js = json.dumps(doc, separators=(",", ":")).encode()
+        js += b" " * ((-len(js)) % 4)
+        binary = b"".join(self.blobs)
+        out = struct.pack("<III", 0x46546C67, 2, 12 + 8 + len(js) + 8 + len(binary))
+        out += struct.pack("<II", len(js), 0x4E4F534A) + js
+        return out + struct.pack("<II", len(binary), 0x004E4942) + binary
+
+
+def _skeleton_nodes(origins: np.ndarray) -> list[dict]:
+    """The skeleton's glTF nodes: one per segment, translated from its parent by the rest
+    ``origins`` (10, 3) (glTF axes), with its children."""
+    nodes = []
+    for s, seg in enumerate(SEGMENTS):
+        t = origins[s] - (origins[seg.parent] if seg.parent >= 0 else 0.0)
+        children = [c for c, cs in enumerate(SEGMENTS) if cs.parent == s]
+        nodes.append({"name": seg.name, "translation": t.tolist(), **({"children": children} if children else {})})
+    return nodes
 
 
 def _animation(template: Template, poses: np.ndarray, fps: float, add, FLOAT: int) -> dict:
@@ -195,13 +210,13 @@ def export_obj(template: Template, path: str | Path, *, vertices=None) -> list[P
         # OBJ's v runs up the image, ours down
         lines += [f"vt {u:.6f} {1.0 - v:.6f}" for u, v in template.texture.uvs]
         lines += [f"f {a + 1}/{p + 1} {b + 1}/{q + 1} {c + 1}/{r + 1}"
-                  for (a, b, c), (p, q, r) in zip(template.faces, template.texture.uv_faces)]
+                  for (a, b, c), (p, q, r) in zip(template.faces, template.texture.uv_faces, strict=True)]
         write_bytes(png, _png(template.texture.image))
         write_text(mtl, f"newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {png.name}\n")
         written += [mtl, png]
     else:
         c = template.colors / 255.0
-        lines += [f"v {x:.4f} {y:.4f} {z:.4f} {r:.4f} {g:.4f} {b:.4f}" for (x, y, z), (r, g, b) in zip(V, c)]
+        lines += [f"v {x:.4f} {y:.4f} {z:.4f} {r:.4f} {g:.4f} {b:.4f}" for (x, y, z), (r, g, b) in zip(V, c, strict=True)]
         lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in template.faces]
     write_text(path, "\n".join(lines) + "\n")
     return written

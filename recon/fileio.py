@@ -134,11 +134,13 @@ def atomic_temp_target(name: str) -> str | None:
 
 
 def write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file beside it, renamed onto it)."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
 
 
 def write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (a temporary file beside it, renamed onto it)."""
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
 

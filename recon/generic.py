@@ -158,6 +158,8 @@ def _a_to_t_pose(verts, W, joints):
 
 
 def make_assets(makehuman: str | Path, out: str | Path, *, target_faces: int = BUILD.generic_faces) -> dict:
+    """Write ``makehuman_body.npz`` (full resolution) and ``generic_template.npz`` (decimated to about
+    ``target_faces`` faces) into ``out`` from the MakeHuman folder; returns their vertex and face counts."""
     out = Path(out)
     body = load_makehuman(makehuman)
     save(body, out / "makehuman_body.npz")
@@ -171,6 +173,7 @@ ASSETS = Path(__file__).resolve().parent / "assets"
 
 
 def asset_path(name: str) -> Path:
+    """The path of asset ``name`` in ``recon/assets``; InputError when it is missing."""
     p = ASSETS / name
     if not p.is_file():
         raise InputError(p, "asset is missing; run `recon make-generic` to make it again")
@@ -178,12 +181,15 @@ def asset_path(name: str) -> Path:
 
 
 def default_template() -> Template:
+    """The generic template (``assets/generic_template.npz``) that ``recon build`` starts from."""
     from .template import load
 
     return load(asset_path("generic_template.npz"))
 
 
 def default_body() -> Template:
+    """The full-resolution MakeHuman body (``assets/makehuman_body.npz``) that ``track synth`` reshapes into a
+    subject."""
     from .template import load
 
     return load(asset_path("makehuman_body.npz"))

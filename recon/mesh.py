@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import checked
+
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) unit area-weighted vertex normals of a triangle mesh ``vertices (V, 3)``, ``faces (F, 3)``
     (trimesh's definition; a vertex in no face gets a zero normal)."""
     import trimesh
 
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
-        raise ValueError(f"vertices must be (V, 3) and faces (F, 3), got {v.shape} and {f.shape}")
+    v = checked("vertices", vertices, ("V", 3), dtype=np.float64)
+    f = checked("faces", faces, ("F", 3), dtype=np.int64)
     return np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
 
 

@@ -104,7 +104,7 @@ def _deform(template, pose, cameras, masks, inside_fn, hull_pts, *, iterations, 
         nrm = vertex_normals(V, template.faces)
         target = np.zeros_like(V)
         count = np.zeros(n)
-        for cam, f in zip(cameras, sdf):
+        for cam, f in zip(cameras, sdf, strict=True):
             sel, off = outline_vertices(cam, V, template.faces, nrm, offsets=True)
             if not len(sel):
                 continue

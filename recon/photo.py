@@ -5,6 +5,7 @@ carving repeats until nothing changes.
 """
 from __future__ import annotations
 
+import functools
 
 import numpy as np
 
@@ -20,13 +21,8 @@ def surface_mask(occ: np.ndarray) -> np.ndarray:
 
 
 # --- stage 2: photo-consistency -------------------------------------------------------
-_splat = None
-
-
+@functools.cache
 def _splat_kernel():
-    global _splat
-    if _splat is not None:
-        return _splat
     import numba as nb
 
     @nb.njit(cache=True)
@@ -44,7 +40,6 @@ def _splat_kernel():
                         zbuf[y, x] = z[i]
                         idbuf[y, x] = i
 
-    _splat = splat
     return splat
 
 
@@ -53,7 +48,7 @@ def observe_voxels(centres, voxel_mm, cameras, images, masks):
     N = len(centres)
     cols = np.zeros((len(cameras), N, 3))
     cnt = np.zeros((len(cameras), N))
-    for k, (c, img, m) in enumerate(zip(cameras, images, masks)):
+    for k, (c, img, m) in enumerate(zip(cameras, images, masks, strict=True)):
         uv, z = c.project(centres, return_depth=True)
         r = 0.5 * voxel_mm * c.K[0, 0] / np.maximum(z, 1e-6)
         zbuf = np.full((c.height, c.width), np.inf)
@@ -88,7 +83,7 @@ def estimate_gains(cols: np.ndarray, seen: np.ndarray, iterations: int = 5) -> n
 
 def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: float = BUILD.photo_threshold, measure: str = "chroma",
                 min_views: int = 2, min_pixels: int = 2, max_iterations: int = 20, max_depth_voxels: float = 6.0,
-                gains=None, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
+                gains=None, say=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Space carving by photo-consistency; returns (occupancy, per-voxel colour grid, stats).
 
     A surface voxel is inconsistent when the RMS deviation of its (gain-corrected) colours
@@ -138,8 +133,8 @@ def carve_photo(origin, voxel_mm, occ, cameras, images, masks, *, threshold: flo
         protected = deep[tuple(idx.T)]
         bad = (nview >= min_views) & (robust > threshold) & ~protected
         history.append({"iteration": it, "surface_voxels": len(idx), "carved": int(bad.sum())})
-        if progress is not None:
-            progress(it, len(idx), int(bad.sum()))
+        if say is not None:
+            say(f"  photo-consistency pass {it + 1}: {len(idx)} surface voxels, {int(bad.sum())} carved")
         if not bad.any():
             break
         occ[tuple(idx[bad].T)] = False

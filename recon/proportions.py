@@ -15,6 +15,8 @@ from .template import Template
 
 
 def surface_stats(verts: np.ndarray, tree: cKDTree, hull_pts: np.ndarray) -> dict:
+    """Distances (mm) between template vertices ``verts`` (N, 3) and hull points ``hull_pts`` (M, 3) (``tree`` a
+    cKDTree of them): template-to-hull mean and RMS, hull-to-template mean, and the mean of the two means."""
     d1, _ = tree.query(verts)
     d2, _ = cKDTree(verts).query(hull_pts)
     return {"template_to_hull_mean_mm": float(d1.mean()), "template_to_hull_rms_mm": float(np.sqrt((d1 ** 2).mean())),
@@ -51,6 +53,8 @@ def _frontal_measures(points: np.ndarray, lateral: np.ndarray, *, cell: float = 
 
 
 def lateral_axis(points: np.ndarray) -> np.ndarray:
+    """The horizontal unit axis (3,) (z = 0) along which ``points`` (N, 3) spread most: the principal axis of their
+    x, y (sign arbitrary)."""
     xy = points[:, :2] - points[:, :2].mean(0)
     w, v = np.linalg.eigh(xy.T @ xy)
     a = v[:, np.argmax(w)]

@@ -24,6 +24,9 @@ from .errors import InputError
 
 
 def topology(vertices: np.ndarray, faces: np.ndarray) -> dict:
+    """Topology and triangle quality of a mesh, vertices (V, 3) and faces (F, 3), by pymeshlab: counts,
+    two-manifold, watertight, boundary edges, holes, components, self-intersecting faces, face quality mean and
+    5th percentile (1 = equilateral), degenerate faces (quality < 1e-3)."""
     import pymeshlab as ml
 
     ms = ml.MeshSet()
@@ -108,11 +111,13 @@ def colour_error(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray |
 
 
 def silhouette_ious(vertices, faces, cameras, masks) -> dict:
+    """Per camera name, the IoU of the mesh's silhouette (vertices (V, 3) mm, faces (F, 3)) with that view's mask
+    (H, W) bool."""
     from .raster import rasterize
     from .silhouette import iou
 
     out = {}
-    for c, m in zip(cameras, masks):
+    for c, m in zip(cameras, masks, strict=True):
         r = rasterize(c, vertices, faces)
         out[c.name] = iou(r.mask[0], m)
     return out
@@ -171,6 +176,8 @@ def compare(metrics: dict, baseline: dict) -> list[str]:
 
 
 def load_baseline(path) -> dict:
+    """Read a baseline metrics JSON (as ``recon check --out`` writes) and return it; InputError naming the file when
+    it is missing, not JSON, holds none of the judged metrics or a non-finite one, or has malformed tolerances."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "baseline file is missing")

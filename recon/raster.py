@@ -17,21 +17,26 @@ them), which is exact enough for triangles a few pixels across.
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple, Sequence
 
 import numba as nb
 import numpy as np
 
+from .arrays import checked
 from .camera import Camera
 
 
 class Raster(NamedTuple):
+    """Rasterised meshes, B of them: ``depth`` (B, H, W) camera depth in mm (inf: empty), ``face`` (B, H, W) index
+    of the visible face (-1: none) and ``image`` (B, H, W, 3) colours."""
     depth: np.ndarray
     face: np.ndarray
     image: np.ndarray
 
     @property
     def mask(self) -> np.ndarray:
+        """(B, H, W) bool: the pixels a face covers."""
         return self.face >= 0
 
 
@@ -111,11 +116,9 @@ def _texture_args(texture, n_faces: int):
     return corner_uv, image, True
 
 
+@functools.cache
 def _kernel():
     """Compile the numba kernel on first use (importing recon compiles nothing)."""
-    global _raster_batch
-    if _raster_batch is not None:
-        return _raster_batch
     @nb.njit(parallel=True, cache=True, fastmath=False)
     def raster_batch(uv, z, faces, colors, corner_uv, tex, textured, depth, face_id, image, offset, cull):
         B = uv.shape[0]
@@ -144,11 +147,7 @@ def _kernel():
                             image[b, py, px, 1] = g + offset
                             image[b, py, px, 2] = bl + offset
 
-    _raster_batch = raster_batch
     return raster_batch
-
-
-_raster_batch = None
 
 
 def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray | None,
@@ -163,16 +162,14 @@ def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors
     ``texture`` = (corner UVs (F, 3, 2), image (Ht, Wt, 3)) samples the image (bilinear, at the
     perspective-correct blend of the corners' UVs; see ``recon.template.Texture``) instead of
     blending vertex colours."""
-    uv = np.ascontiguousarray(uv, dtype=np.float64)
-    z = np.ascontiguousarray(z, dtype=np.float64)
-    if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
-        raise ValueError(f"uv must be (B, V, 2) and z (B, V), got {uv.shape} and {z.shape}")
+    dims: dict = {}
+    uv = checked("uv", uv, ("B", "V", 2), dtype=np.float64, contiguous=True, sizes=dims)
+    z = checked("z", z, ("B", "V"), dtype=np.float64, contiguous=True, sizes=dims)
     faces = np.ascontiguousarray(faces, dtype=np.int32)
     if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
         raise ValueError("faces must be (F, 3) indices into the vertices")
-    col = np.zeros((uv.shape[1], 3), np.float32) if colors is None else np.ascontiguousarray(colors, dtype=np.float32)
-    if col.shape != (uv.shape[1], 3):
-        raise ValueError(f"colors must be (V, 3), got {col.shape}")
+    col = checked("colors", np.zeros((uv.shape[1], 3)) if colors is None else colors, ("V", 3), dtype=np.float32,
+                  contiguous=True, sizes=dims)
     B = uv.shape[0]
     depth = np.full((B, height, width), np.inf, np.float32)
     face = np.full((B, height, width), -1, np.int32)
@@ -197,8 +194,7 @@ def rasterize(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, faces: n
     V = np.asarray(vertices, dtype=np.float64)
     if V.ndim == 2:
         V = V[None]
-    if V.ndim != 3 or V.shape[2] != 3:
-        raise ValueError(f"vertices must be (B, V, 3) or (V, 3), got {np.shape(vertices)}")
+    checked("vertices", V, ("B", "V", 3))
     cams = [cameras] * len(V) if isinstance(cameras, Camera) else list(cameras)
     if len(cams) != len(V):
         raise ValueError(f"{len(cams)} cameras for {len(V)} vertex sets")

@@ -7,11 +7,13 @@ kernel is its reference (tests check that both draw the same pixels).
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple, Sequence
 
 import numba as nb
 import numpy as np
 
+from .arrays import checked
 from .raster import _shade, _texture_args, _triangle, _weights
 
 
@@ -52,17 +54,15 @@ def point_targets(pixels: Sequence[np.ndarray], height: int, width: int, *,
     if background is None:
         bg = np.zeros((int(starts[-1]), 3), np.float32)
     else:
-        if len(background) != C or any(np.shape(b) != (s, 3) for b, s in zip(background, sizes)):
+        if len(background) != C or any(np.shape(b) != (s, 3) for b, s in zip(background, sizes, strict=True)):
             raise ValueError("background must give one colour (K_c, 3) per pixel of each view")
         bg = np.concatenate([np.asarray(b, np.float32) for b in background]) if C else np.zeros((0, 3), np.float32)
     return PointTargets(lookup, starts, np.ascontiguousarray(bg, np.float32), sizes)
 
 
+@functools.cache
 def _points_kernel():
     """Compile the chosen-pixel kernel on first use."""
-    global _raster_points
-    if _raster_points is not None:
-        return _raster_points
     @nb.njit(parallel=True, cache=True, fastmath=False)
     def raster_points(uv, z, faces, colors, corner_uv, tex, textured, view, lookup, starts, background, cull, colour,
                       depth, mask):
@@ -103,11 +103,7 @@ def _points_kernel():
                     for ch in range(3):
                         colour[b, k, ch] = background[starts[c] + k, ch]
 
-    _raster_points = raster_points
     return raster_points
-
-
-_raster_points = None
 
 
 def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray,
@@ -123,16 +119,13 @@ def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: n
     (``texture`` too) as ``rasterize_projected``. ``out``: a ``PointRaster`` of at least ``B``
     items and ``max K_c`` pixels to write into (its first ``B`` items are returned), so that a
     caller looping over batches allocates once."""
-    uv = np.ascontiguousarray(uv, dtype=np.float64)
-    z = np.ascontiguousarray(z, dtype=np.float64)
-    if uv.ndim != 3 or uv.shape[2] != 2 or z.shape != uv.shape[:2]:
-        raise ValueError(f"uv must be (B, V, 2) and z (B, V), got {uv.shape} and {z.shape}")
+    dims: dict = {}
+    uv = checked("uv", uv, ("B", "V", 2), dtype=np.float64, contiguous=True, sizes=dims)
+    z = checked("z", z, ("B", "V"), dtype=np.float64, contiguous=True, sizes=dims)
     faces = np.ascontiguousarray(faces, dtype=np.int32)
     if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
         raise ValueError("faces must be (F, 3) indices into the vertices")
-    col = np.ascontiguousarray(colors, dtype=np.float32)
-    if col.shape != (uv.shape[1], 3):
-        raise ValueError(f"colors must be (V, 3), got {col.shape}")
+    col = checked("colors", colors, ("V", 3), dtype=np.float32, contiguous=True, sizes=dims)
     if isinstance(pixels, PointTargets):
         if background is not None:
             raise ValueError("prepared targets hold their background (give it to point_targets)")

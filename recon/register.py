@@ -42,12 +42,16 @@ from .template import Template
 
 @dataclass
 class Registration:
+    """What ``register`` returns: the reshaped, refined ``template`` (rest = T-pose), the capture's ``pose`` (25,),
+    per step the template-to-hull ``distances`` (``surface_stats``, mm) and the ``proportions`` with the fitting
+    figures."""
     template: Template          # reshaped and refined, rest pose = T-pose
     pose: np.ndarray            # (25,) the capture's pose
     distances: list = field(default_factory=list)   # per step: mean/RMS template-to-hull distance, mm
     proportions: dict = field(default_factory=dict)
 
     def posed_vertices(self) -> np.ndarray:
+        """(V, 3) mm: the template's vertices in the capture's pose."""
         return self.template.posed_vertices(self.pose)[0]
 
 
@@ -210,7 +214,7 @@ def limb_search(pose: np.ndarray, score) -> np.ndarray:
 
 
 def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
-             outward_weight: float | None = None, cameras=None, masks=None, progress=None,
+             outward_weight: float | None = None, cameras=None, masks=None, say=None,
              seed: int = 0, shape: bool = True, any_pose: bool = False) -> Registration:
     """All steps to the hull's surface mesh (trimesh); ``inside_fn(points) -> bool`` tells
     whether points lie inside the hull.
@@ -230,7 +234,11 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     hull_pts = np.array(hull_mesh.vertices, dtype=np.float64)
     hull_normals = np.array(hull_mesh.vertex_normals, dtype=np.float64)
     tree = cKDTree(hull_pts)
-    say = progress or (lambda *_: None)
+    tell = say or (lambda _: None)
+
+    def say(d: dict) -> None:
+        tell(f"  {d['step']}: template-to-hull {d['template_to_hull_mean_mm']:.1f} mm, "
+             f"hull-to-template {d['hull_to_template_mean_mm']:.1f} mm")
     props = proportions(generic, hull_pts, np.asarray(hull_mesh.faces))
     t = dataclasses.replace(reshape(generic, props["shape"]), name="subject")
     dists = []

@@ -89,6 +89,7 @@ def threshold_recipe(image: np.ndarray, *, threshold: float = 0.19, dilate: int 
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two masks of the same shape (bool-like); 1.0 when both are empty."""
     a, b = np.asarray(a, bool), np.asarray(b, bool)
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 1.0

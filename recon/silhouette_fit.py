@@ -114,7 +114,7 @@ class _Rounds:
         self.views = []
         used = []
         self.offsets = []
-        for cam, m in zip(cameras, masks):
+        for cam, m in zip(cameras, masks, strict=True):
             sel, off = outline_vertices(cam, V, template.faces, n0, offsets=True)
             if len(sel) > per_view:
                 pick = rng.choice(len(sel), per_view, replace=False)
@@ -159,7 +159,7 @@ def _residual_fn(template, R: _Rounds, cameras, sdf, prior_pose, *, prior_mm_per
     def residuals(X):
         V = posed(X)
         parts = []
-        for cam, f, (sel, pts, match), off in zip(cameras, sdf, R.views, R.offsets):
+        for cam, f, (sel, pts, match), off in zip(cameras, sdf, R.views, R.offsets, strict=True):
             uv, z = cam.project(V[:, sel], return_depth=True)
             parts.append((sample(f, uv) - off) * z / cam.K[0, 0])
             uv, z = cam.project(V[:, match], return_depth=True)

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .arrays import checked
+
 # --- the 15 joint centres used for evaluation (HumanEva style) --------------------
 JOINTS = (
     "pelvis", "thorax", "head",
@@ -43,6 +45,8 @@ BONES = (
 
 @dataclass(frozen=True)
 class Segment:
+    """One of the 10 rigid segments: its parent (index into SEGMENTS, -1 for the root), the joint it turns about and
+    the one at its far end, and an intrinsic Euler order (3 DOF) or a rotation axis (1 DOF)."""
     name: str
     parent: int            # index into SEGMENTS, -1 for the root
     origin: str            # the joint centre the segment turns about
@@ -78,6 +82,8 @@ JOINT_SEGMENT = {
 
 @dataclass(frozen=True)
 class Dof:
+    """One of the 25 pose DOFs: its name, the segment it moves, its unit ("mm" or "rad"), lower and upper limit in
+    that unit, and what it means."""
     name: str
     segment: str
     unit: str          # "mm" or "rad"
@@ -171,8 +177,7 @@ def _check_poses(poses) -> np.ndarray:
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim == 1:
         poses = poses[None]
-    if poses.ndim != 2 or poses.shape[1] != NDOF:
-        raise ValueError(f"poses must be (N, {NDOF}), got {poses.shape}")
+    checked("poses", poses, ("N", NDOF))
     if not np.all(np.isfinite(poses)):
         raise ValueError("poses contain NaN or inf")
     return poses

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import checked
 from .skeleton import SEGMENTS, Skeleton
 
 
 def check_weights(weights, n_vertices: int) -> np.ndarray:
-    w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (n_vertices, len(SEGMENTS)):
-        raise ValueError(f"weights must be ({n_vertices}, {len(SEGMENTS)}), got {w.shape}")
+    """Skin weights as (n_vertices, 10) float64, rows renormalised to sum to exactly 1; ValueError unless they have
+    that shape, are non-negative and sum to 1 (within 1e-3) per vertex."""
+    w = checked("weights", weights, (n_vertices, len(SEGMENTS)), dtype=np.float64)
     if np.any(w < -1e-6) or not np.allclose(w.sum(1), 1.0, atol=1e-3):
         raise ValueError("skin weights must be non-negative and sum to 1 per vertex")
     w = np.clip(w, 0.0, None)
@@ -34,9 +35,7 @@ def skinning_matrices(skeleton: Skeleton, poses: np.ndarray) -> np.ndarray:
 def blend_matrix(rest_vertices, weights) -> np.ndarray:
     """(V, 10 * 4): each vertex's skin weights times its homogeneous rest position, the left
     factor of ``skin_blended`` (computed once for a template, used for any number of poses)."""
-    v = np.asarray(rest_vertices, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"rest_vertices must be (V, 3), got {v.shape}")
+    v = checked("rest_vertices", rest_vertices, ("V", 3), dtype=np.float64)
     w = check_weights(weights, len(v))
     vh = np.c_[v, np.ones(len(v))]
     return np.ascontiguousarray((w[:, :, None] * vh[:, None, :]).reshape(len(v), -1))
@@ -47,8 +46,7 @@ def skin_blended(skeleton: Skeleton, blend: np.ndarray, poses) -> np.ndarray:
     sum_s w_vs A_s [v; 1] for all poses as one matrix product (V, S*4) x (S*4, N*3)."""
     A = skinning_matrices(skeleton, poses)                 # (N, S, 3, 4)
     N = A.shape[0]
-    if blend.ndim != 2 or blend.shape[1] != A.shape[1] * 4:
-        raise ValueError(f"blend must be (V, {A.shape[1] * 4}), got {blend.shape}")
+    checked("blend", blend, ("V", A.shape[1] * 4))
     out = blend @ A.transpose(1, 3, 0, 2).reshape(-1, N * 3)          # (V, N*3)
     return np.ascontiguousarray(out.reshape(len(blend), N, 3).transpose(1, 0, 2))
 

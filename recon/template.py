@@ -70,6 +70,9 @@ class Texture:
 
 @dataclass(frozen=True)
 class Template:
+    """A subject template: rest-pose (T-pose) ``vertices`` (V, 3) float64 mm, ``faces`` (F, 3) int64,
+    ``colors`` (V, 3) uint8, skin ``weights`` (V, 10) over the segments, the rest ``skeleton`` and an optional
+    ``texture``; checked on creation, immutable (a changed one is a new one, ``dataclasses.replace``)."""
     vertices: np.ndarray   # (V, 3) mm, rest pose
     faces: np.ndarray      # (F, 3) int
     colors: np.ndarray     # (V, 3) uint8
@@ -98,6 +101,7 @@ class Template:
 
     @property
     def n_vertices(self) -> int:
+        """The number of vertices V."""
         return len(self.vertices)
 
     def posed_vertices(self, poses) -> np.ndarray:
@@ -105,6 +109,8 @@ class Template:
         return skin(self.skeleton, self.vertices, self.weights, poses)
 
     def to_trimesh(self, vertices=None):
+        """An unprocessed trimesh.Trimesh of the faces and vertex colours, at the rest vertices or at ``vertices``
+        (V, 3) mm when given."""
         import trimesh
 
         return trimesh.Trimesh(

@@ -36,6 +36,8 @@ from .settings import BUILD
 
 @dataclass
 class Hull:
+    """A coloured visual hull: ``occupied`` (X, Y, Z) bool grid of cubes ``voxel_mm`` wide, voxel (0, 0, 0) centred
+    at ``origin`` (3,) mm, ``colors`` (X, Y, Z, 3) uint8 (meaningful on the surface) and the build's ``stats``."""
     origin: np.ndarray          # (3,) mm, centre of voxel (0, 0, 0)
     voxel_mm: float
     occupied: np.ndarray        # (X, Y, Z) bool
@@ -43,17 +45,21 @@ class Hull:
     stats: dict = field(default_factory=dict)
 
     def centres(self, index: np.ndarray | None = None) -> np.ndarray:
+        """Centres (N, 3) mm of the voxels at grid indices ``index`` (N, 3) (default: every occupied voxel)."""
         idx = np.argwhere(self.occupied) if index is None else index
         return self.origin + idx * self.voxel_mm
 
     @property
     def volume_mm3(self) -> float:
+        """The occupied volume in mm^3."""
         return float(self.occupied.sum()) * self.voxel_mm ** 3
 
     def surface_index(self) -> np.ndarray:
+        """Grid indices (N, 3) of the surface voxels (occupied, with an empty 6-neighbour)."""
         return np.argwhere(surface_mask(self.occupied))
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lowest, highest) centre of the occupied voxels, each (3,) mm; the hull must hold a voxel."""
         idx = np.argwhere(self.occupied)
         return self.origin + idx.min(0) * self.voxel_mm, self.origin + idx.max(0) * self.voxel_mm
 
@@ -71,7 +77,7 @@ def _classify(centres: np.ndarray, half: float, cameras, dt_out, dt_in, *, final
     seen = np.zeros(n, int)
     inside_all = np.ones(n, bool)
     centre_in = np.ones(n, bool)
-    for c, do, di in zip(cameras, dt_out, dt_in):
+    for c, do, di in zip(cameras, dt_out, dt_in, strict=True):
         uv, z = c.project(centres, return_depth=True)
         ok = c.in_image(uv) & (z > 0)
         seen += ok
@@ -103,7 +109,7 @@ def carve_silhouettes(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
     if len(cameras) < 2:
         raise InputError(None, "voxel colouring needs at least two calibrated views")
     dt_out, dt_in = [], []
-    for c, m, name in zip(cameras, masks, names):
+    for c, m, name in zip(cameras, masks, names, strict=True):
         m = np.asarray(m, bool)
         if m.shape != (c.height, c.width):
             raise InputError(name, f"silhouette is {m.shape[1]}x{m.shape[0]}, calibration says {c.width}x{c.height}")
@@ -180,7 +186,7 @@ def keep_subject(occ: np.ndarray, voxel_mm: float, *, gap_mm: float = 150.0) -> 
 def voxel_colouring(cameras: Sequence[Camera], images: Sequence[np.ndarray], masks: Sequence[np.ndarray], *,
                     voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo, photo_threshold: float = BUILD.photo_threshold,
                     photo_measure: str = "chroma", names: Sequence[str] | None = None, min_views: int | None = None,
-                    bounds=None, progress=None, subject_only: bool = True) -> Hull:
+                    bounds=None, say=None, subject_only: bool = True) -> Hull:
     """The coloured visual hull of the silhouettes, photo-consistent unless ``photo=False``;
     ``subject_only``: without the parts far from the largest one (``keep_subject``)."""
     origin, vs, occ = carve_silhouettes(cameras, masks, voxel_mm=voxel_mm, names=names, min_views=min_views,
@@ -192,7 +198,7 @@ def voxel_colouring(cameras: Sequence[Camera], images: Sequence[np.ndarray], mas
     imgs = [np.asarray(i) for i in images]
     if photo:
         occ, colors, st = carve_photo(origin, vs, occ, cameras, imgs, masks, threshold=photo_threshold,
-                                      measure=photo_measure, progress=progress)
+                                      measure=photo_measure, say=say)
         stats.update(st)
     else:
         idx = np.argwhere(surface_mask(occ))

@@ -5,7 +5,8 @@
 
 The import graph counts every import in a module's file, lazy ones (inside functions) too.
 ``tests/test_layers.py`` asserts the rules on the same graph: ``recon`` never imports ``track``,
-the tracker never imports the synthetic benchmark, no cycles, no module over 300 lines.
+the tracker never imports the synthetic benchmark, no cycles, no module over 300 lines, no class
+over 80 lines, no function over 98, a docstring on every public function and class, `zip(strict=)`.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ PACKAGES = ("recon", "track")
 DOC = ROOT / "docs" / "architecture.md"
 MAX_MODULE_LINES = 300
 MAX_CLASS_LINES = 80
+MAX_FUNCTION_LINES = 98
 
 
 def module_name(path: Path) -> str:
@@ -90,16 +92,52 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str]:
     return []
 
 
-def sizes() -> tuple[dict[str, int], dict[str, int]]:
-    """(lines per module, lines per class as 'module.Class')."""
-    lines, classes = {}, {}
+def sizes() -> tuple[dict[str, int], dict[str, int], dict[str, int]]:
+    """(lines per module, lines per class as 'module.Class', lines per function or method as
+    'module.name' / 'module.Class.name')."""
+    lines, classes, functions = {}, {}, {}
     for mod, path in module_files().items():
         text = path.read_text()
         lines[mod] = len(text.splitlines())
-        for node in ast.walk(ast.parse(text)):
+        tree = ast.parse(text)
+        for node in ast.walk(tree):
             if isinstance(node, ast.ClassDef):
                 classes[f"{mod}.{node.name}"] = node.end_lineno - node.lineno + 1
-    return lines, classes
+                for m in node.body:
+                    if isinstance(m, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                        functions[f"{mod}.{node.name}.{m.name}"] = m.end_lineno - m.lineno + 1
+        for node in tree.body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                functions[f"{mod}.{node.name}"] = node.end_lineno - node.lineno + 1
+    return lines, classes, functions
+
+
+def undocumented() -> list[str]:
+    """Public module-level functions and classes, and public methods of public classes, that have
+    no docstring ('module.name')."""
+    out = []
+    for mod, path in module_files().items():
+        for node in ast.parse(path.read_text()).body:
+            if not isinstance(node, (ast.FunctionDef, ast.ClassDef)) or node.name.startswith("_"):
+                continue
+            if ast.get_docstring(node) is None:
+                out.append(f"{mod}.{node.name}")
+            if isinstance(node, ast.ClassDef):
+                out += [f"{mod}.{node.name}.{m.name}" for m in node.body if isinstance(m, ast.FunctionDef)
+                        and not m.name.startswith("_") and ast.get_docstring(m) is None]
+    return out
+
+
+def loose_zips() -> list[str]:
+    """'module:line' of every ``zip(...)`` without ``strict=`` (parallel lists of unequal length
+    would be cut short silently)."""
+    out = []
+    for mod, path in module_files().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "zip"
+                    and not any(k.arg == "strict" for k in node.keywords)):
+                out.append(f"{mod}:{node.lineno}")
+    return out
 
 
 def _summary(path: Path) -> str:
@@ -110,12 +148,14 @@ def _summary(path: Path) -> str:
 
 def render() -> str:
     graph, files = import_graph(), module_files()
-    lines, classes = sizes()
+    lines, classes, functions = sizes()
     cycle = find_cycle(graph)
     upward = sorted(f"{m} -> {d}" for m, ds in graph.items() if m.startswith("recon") for d in ds
                     if d.startswith("track"))
     big = sorted(m for m, n in lines.items() if n > MAX_MODULE_LINES)
     big_classes = sorted(c for c, n in classes.items() if n > MAX_CLASS_LINES)
+    big_functions = sorted(f for f, n in functions.items() if n > MAX_FUNCTION_LINES)
+    bare = undocumented()
     out = ["# Architecture: the import graph (generated)", "",
            "Written by `.venv/bin/python scripts/house.py` from the code (`--check` says whether it is",
            "stale; `tests/test_layers.py` asserts the rules on the same graph). An edge `a --> b` means",
@@ -126,7 +166,12 @@ def render() -> str:
            f"- imports against the layer rule (`recon` importing `track`): {len(upward)}",
            f"- modules over {MAX_MODULE_LINES} lines: {len(big)}{(': ' + ', '.join(big)) if big else ''}",
            f"- classes over {MAX_CLASS_LINES} lines: {len(big_classes)}"
-           f"{(': ' + ', '.join(f'`{c}`' for c in big_classes)) if big_classes else ''}", ""]
+           f"{(': ' + ', '.join(f'`{c}`' for c in big_classes)) if big_classes else ''}",
+           f"- functions over {MAX_FUNCTION_LINES} lines: {len(big_functions)}"
+           f"{(': ' + ', '.join(f'`{c}`' for c in big_functions)) if big_functions else ''}",
+           f"- public functions and classes without a docstring: {len(bare)}"
+           f"{(': ' + ', '.join(f'`{c}`' for c in bare)) if bare else ''}",
+           f"- `zip` calls without `strict=`: {len(loose_zips())}", ""]
     for pkg in PACKAGES:
         mods = sorted(m for m in files if m.split(".")[0] == pkg)
         out += [f"## `{pkg}`", "", "```mermaid", "graph LR"]

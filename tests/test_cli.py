@@ -116,3 +116,41 @@ def test_track_info_names_empty_and_truncated_frames(synth_seq, tmp_path, capsys
     cap = capsys.readouterr()
     assert json.loads(cap.out)["bad_images"] == 2
     assert "000001.jpg: image file is truncated" in cap.err and "000002.jpg: image file is empty" in cap.err
+
+
+def test_recon_hull_through_the_command_line(synth_seq, tmp_path, capsys):
+    """`recon hull` with its defaults (every view must see a voxel) and with --min-views 3: a hull
+    that holds the true body (volume above the true mesh's, below 2.5 times it), fits every view's
+    silhouette, and is no smaller when fewer views need to see a voxel (here all four see the
+    body, so it is the same hull)."""
+    from recon.template import load
+
+    root, _ = synth_seq
+    true_volume = load(root / "gt" / "subject.npz").to_trimesh().volume           # mm^3
+    reports = {}
+    for name, extra in (("all", []), ("three", ["--min-views", "3"])):
+        out = tmp_path / name
+        assert recon_main(["hull", str(root), "-o", str(out), "--quiet"] + extra) == 0, capsys.readouterr().err
+        reports[name] = json.loads((out / "hull.json").read_text())
+        assert (out / "hull.ply").stat().st_size > 0 and (out / "voxels.ply").stat().st_size > 0
+    assert true_volume < reports["all"]["volume_mm3"] < 2.5 * true_volume, (true_volume, reports["all"]["volume_mm3"])
+    assert min(reports["all"]["silhouette_iou"].values()) > 0.9
+    assert reports["three"]["volume_mm3"] >= reports["all"]["volume_mm3"]
+
+
+def test_the_progress_convention(capsys):
+    """``teller`` prints one prefixed line per message to stderr, nothing when quiet; ``counter``
+    drives one bar to the total it is given and closes it."""
+    from recon.progress import counter, teller
+
+    teller("track import")("cam1: 4 frames")
+    teller(quiet=True)("not shown")
+    with counter("retarget", unit="frame") as progress:
+        for k in range(1, 6):
+            progress(k, 5)
+    err = capsys.readouterr().err
+    assert err.splitlines()[0] == "track import: cam1: 4 frames" and "not shown" not in err
+    assert "retarget" in err and "5/5" in err
+    with counter("quiet", quiet=True) as progress:
+        progress(1, 2)
+    assert capsys.readouterr().err == ""

@@ -64,8 +64,23 @@ def test_the_cycle_finder_finds_a_cycle():
 
 
 def test_no_module_is_over_300_lines():
-    lines, _ = house.sizes()
+    lines, _, _ = house.sizes()
     assert {m: n for m, n in lines.items() if n > house.MAX_MODULE_LINES} == {}
+
+
+def test_no_class_over_80_lines_and_no_function_over_98():
+    _, classes, functions = house.sizes()
+    assert {c: n for c, n in classes.items() if n > house.MAX_CLASS_LINES} == {}
+    assert {f: n for f, n in functions.items() if n > house.MAX_FUNCTION_LINES} == {}
+    assert functions["track.apf.Tracker.track_frame"] > 10        # methods are counted too
+
+
+def test_every_public_function_and_class_has_a_docstring():
+    assert house.undocumented() == []
+
+
+def test_every_zip_says_whether_its_lists_must_be_equal():
+    assert house.loose_zips() == []
 
 
 def test_the_architecture_doc_is_generated_from_this_code():

@@ -7,7 +7,7 @@ import pytest
 
 from recon.template import load
 from recon.colour import rgb_to_lab as to_lab
-from track.apf import APFConfig, Tracker
+from track.apf import APFConfig, Tracker, partition_masks, perturb_particles
 from track.likelihood import MutualInformation, make_likelihood
 from track.mi import make_grid, mi_parzen_reference, mutual_information
 from track.records import load_frames
@@ -552,7 +552,7 @@ def test_the_perturbation_resamples_by_weight_then_diffuses(synth_seq, built):
     x = _true_pose(seq, template)[None] + rng.normal(0, 0.2, (50, 25)) * (np.arange(25) >= 6)
     w = np.zeros(50)
     w[7] = 1.0
-    out = tr._perturb(x, w, 0.5, rng, 1)
+    out = perturb_particles(x, w, rng, tr.config, tr.config.sigma_vector(), partition_masks(tr.config.partitions), layer=1)
     assert out.shape == x.shape
     joints = np.arange(25) >= 6                                         # (the root's noise is in mm)
     assert np.abs(out - x[7])[:, joints].max() < 0.25 * np.abs(x - x[7])[:, joints].max()   # all from particle 7

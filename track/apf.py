@@ -27,12 +27,14 @@ time go into the diagnostics.
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
+from recon.arrays import checked
 from recon.camera import Camera
 from recon.decimate import decimate
 from recon.skeleton import DOF_GROUPS, DOF_NAMES, NDOF
@@ -40,10 +42,15 @@ from recon.template import Template
 
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
 from .energy import ParticleEnergy
-from .refine import pattern_search
-from .sampling import GradualSampler, SamplingConfig, body_region
+from .refine import refine_estimate
+from .sampling import GradualSampler, SamplingConfig
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
 from .views import APPEARANCES, COLOUR_SPACES
+
+
+# settings that take one of a few values
+CHOICES = {"colour_space": COLOUR_SPACES, "appearance": APPEARANCES, "resolution": ("pyramid", "blur"),
+           "covariance": ("spread", "schedule"), "refine_pixels": ("region", "full")}
 
 
 @dataclass
@@ -84,24 +91,17 @@ class APFConfig:
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
-        if self.particles < 2 or self.layers < 1:
-            raise ValueError("need at least 2 particles and 1 layer")
-        if not 0 < self.alpha < 1:
-            raise ValueError("alpha (survival rate) must be in (0, 1)")
-        if not 0 < self.scale <= 1:
-            raise ValueError("scale must be in (0, 1]")
-        if self.colour_space not in COLOUR_SPACES:
-            raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {self.colour_space!r}")
-        if self.appearance not in APPEARANCES:
-            raise ValueError(f"appearance must be one of {APPEARANCES}, got {self.appearance!r}")
-        if self.resolution not in ("pyramid", "blur"):
-            raise ValueError(f"resolution must be 'pyramid' or 'blur', got {self.resolution!r}")
-        if self.covariance not in ("spread", "schedule"):
-            raise ValueError(f"covariance must be 'spread' or 'schedule', got {self.covariance!r}")
+        """ValueError naming the first setting that is out of range or not one of its choices."""
+        for ok, why in ((self.particles >= 2 and self.layers >= 1, "need at least 2 particles and 1 layer"),
+                        (0 < self.alpha < 1, "alpha (survival rate) must be in (0, 1)"),
+                        (0 < self.scale <= 1, "scale must be in (0, 1]")):
+            if not ok:
+                raise ValueError(why)
+        for name, choices in CHOICES.items():
+            if getattr(self, name) not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
         if self.refine_iterations < 0 or not self.refine_step > 0 or self.refine_stride < 1:
             raise ValueError("refine_iterations must be >= 0, refine_step > 0 and refine_stride >= 1")
-        if self.refine_pixels not in ("region", "full"):
-            raise ValueError(f"refine_pixels must be 'region' or 'full', got {self.refine_pixels!r}")
         if not (self.spread_factor > 0 and self.spread_floor >= 0):
             raise ValueError("spread_factor must be > 0 and spread_floor >= 0")
         self.sampling().check()
@@ -110,14 +110,17 @@ class APFConfig:
         sigma_vector(self.sigma0)
 
     def sigma_vector(self) -> np.ndarray:
+        """(25,) the temporal model's per-DOF standard deviations (rad, mm for the root)."""
         return sigma_vector(self.sigma0)
 
     def sampling(self) -> SamplingConfig:
+        """Gradual sampling's settings."""
         return SamplingConfig(block=self.block, beta_first=self.beta_first, beta_last=self.beta_last,
                               blur_first=self.blur_first, blur_last=self.blur_last, distance=self.distance,
                               sigma_px=self.sigma_px, min_block=self.min_block_pixels, min_view=self.min_view_pixels)
 
     def temporal(self) -> TemporalConfig:
+        """The temporal model's settings."""
         return TemporalConfig(propagate=self.propagate, root_velocity=self.root_velocity, p0_scale=self.p0_scale,
                               limb_proposals=self.limb_proposals, limb_scale=self.limb_scale)
 
@@ -158,11 +161,24 @@ def partition_masks(spec: str) -> list[np.ndarray]:
 
 
 class FrameResult(NamedTuple):
+    """What ``Tracker.track_frame`` returns for one frame."""
     pose: np.ndarray              # (25,) the estimate
     particles: ParticleSet        # the last layer, for the next frame's temporal model
     layers: list                  # per-layer diagnostics
     stages: dict                  # seconds per stage (skinning, rasterising, likelihood, sampling, ...)
     refine: dict | None = None    # the local search's start and end energies, evaluations (None: off)
+
+
+def _blas_on_one_thread(method):
+    """The numba kernels use both cores; BLAS (the skinning's product) on its own threads would
+    fight them for the cores after each call (measured: rasterising 4.2 s a frame against 2.5)."""
+    @functools.wraps(method)
+    def wrapped(*args, **kwargs):
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return method(*args, **kwargs)
+    return wrapped
 
 
 class Tracker:
@@ -187,43 +203,13 @@ class Tracker:
         self._sigma0 = self.config.sigma_vector()
         self._partitions = partition_masks(self.config.partitions)
 
-    def _body_points(self, x: np.ndarray, rng: np.random.Generator, k: int = 16) -> list[np.ndarray]:
-        """Per view, projected vertices of up to ``k`` particles (where the bodies are)."""
-        pick = x if len(x) <= k else x[rng.choice(len(x), k, replace=False)]
-        with self.energy.clock("sampling"):
-            uv = self.energy.project(pick)                              # (k, C, V, 2)
-        return [uv[:, c] for c in range(uv.shape[1])]
-
-    def _perturb(self, x: np.ndarray, w: np.ndarray, cov_scale: float, rng: np.random.Generator,
-                 layer: int) -> np.ndarray:
-        """Resample by ``w`` and diffuse the DOFs of the next layer's partition (all without partitions)."""
-        cfg = self.config
-        sig0 = self._sigma0 * cfg.p0_scale
-        if cfg.covariance == "schedule":
-            std = sig0 * np.sqrt(cov_scale)
-        else:
-            std = np.maximum(cfg.spread_factor * weighted_std(x, w), cfg.spread_floor * sig0)
-        if self._partitions:
-            std = std * self._partitions[(layer - 1) % len(self._partitions)]
-        idx = systematic_resample(w, rng)
-        return reflect(x[idx] + rng.normal(0, 1, x.shape) * std)
-
+    @_blas_on_one_thread
     def track_frame(self, images: np.ndarray, estimate: np.ndarray, rng: np.random.Generator, *,
                     previous: ParticleSet | None = None, velocity: np.ndarray | None = None) -> FrameResult:
-        """Track one frame ``images (C, H, W, 3)`` from the last frame's ``estimate (25,)``."""
-        from threadpoolctl import threadpool_limits
-
-        # the numba kernels use both cores; BLAS (the skinning's product) on its own threads would
-        # fight them for the cores after each call (measured: rasterising 4.2 s a frame against 2.5)
-        with threadpool_limits(limits=1, user_api="blas"):
-            return self._track_frame(images, estimate, rng, previous=previous, velocity=velocity)
-
-    def _track_frame(self, images: np.ndarray, estimate: np.ndarray, rng: np.random.Generator, *,
-                     previous: ParticleSet | None = None, velocity: np.ndarray | None = None) -> FrameResult:
+        """Track one frame ``images (C, H, W, 3)`` from the last frame's ``estimate (25,)``, the last
+        frame's particles ``previous`` and the root's ``velocity`` (25,) per frame (the temporal model)."""
         cfg = self.config
-        estimate = np.asarray(estimate, float)
-        if estimate.shape != (NDOF,):
-            raise ValueError(f"estimate must be ({NDOF},), got {estimate.shape}")
+        estimate = checked("estimate", estimate, (NDOF,), dtype=float)
         x = predict(cfg.particles, estimate, self._sigma0, rng, previous=previous, velocity=velocity,
                     config=cfg.temporal())
         self.energy.clock.take()
@@ -237,7 +223,7 @@ class Tracker:
             key = self.config.level_of(blur)
             if key not in levels:
                 levels[key] = self.energy.level(images, factor=key[0], blur=key[1])
-            body = self._body_points(x, rng) if cfg.gradual else None
+            body = body_points(self.energy, x, rng) if cfg.gradual else None
             with self.energy.clock("sampling"):
                 pixels = self.sampler.pixels(beta, body, rng) if cfg.gradual else self.energy.all_pixels()
             res = self.energy(x, levels[key], pixels)
@@ -252,7 +238,7 @@ class Tracker:
 
         def perturb(m: int, x: np.ndarray, w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
             with self.energy.clock("resampling"):
-                return self._perturb(x, w, cfg.alpha ** (m + 1), rng, m + 1)  # P_m = P_{m-1} alpha_m
+                return perturb_particles(x, w, rng, cfg, self._sigma0, self._partitions, layer=m + 1)
 
         x, last, history = anneal_layers(x, evaluate, perturb, layers=cfg.layers, alpha=cfg.alpha, rng=rng)
         for d, layer in zip(diags, history, strict=True):
@@ -260,23 +246,39 @@ class Tracker:
         est = reflect(weighted_mean(x, last.weights))
         refined = None
         if cfg.refine_iterations:
-            key = (1.0, 0.0)
-            if key not in levels:
-                levels[key] = self.energy.level(images)
-            if cfg.refine_pixels == "region":
-                uv = self.energy.project(est)[0]                              # (C, V, 2)
-                region = [body_region(self.sampler.grid, uv[c], cfg.sigma_px) for c in range(len(uv))]
-            else:
-                region = self.energy.all_pixels()
-            if cfg.refine_stride > 1:
-                W, s = self.energy.shape[2], cfg.refine_stride
-                region = [p[((p // W) % s == 0) & ((p % W) % s == 0)] for p in region]
+            if (1.0, 0.0) not in levels:
+                levels[(1.0, 0.0)] = self.energy.level(images)
             with self.energy.clock("refining"):
-                t0 = time.perf_counter()
-                ref = pattern_search(lambda p: self.energy(p, levels[key], region, errors=False).energies, est,
-                                     cfg.refine_step * self._sigma0 * cfg.p0_scale, cfg.refine_iterations)
-            refined = {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
-                       "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4)}
+                ref, refined = refine_estimate(self.energy, self.sampler.grid, levels[(1.0, 0.0)], est,
+                                               step=cfg.refine_step * self._sigma0 * cfg.p0_scale,
+                                               iterations=cfg.refine_iterations, pixels=cfg.refine_pixels,
+                                               sigma_px=cfg.sigma_px, stride=cfg.refine_stride)
             x = reflect(x + (ref.pose - est))          # the particle set moves with the estimate
             est = ref.pose
         return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)
+
+
+def body_points(energy: ParticleEnergy, x: np.ndarray, rng: np.random.Generator, k: int = 16) -> list[np.ndarray]:
+    """Where the bodies are: per view, the projected vertices (k, V, 2) px of up to ``k`` of the
+    particles ``x`` (N, 25), drawn without replacement."""
+    pick = x if len(x) <= k else x[rng.choice(len(x), k, replace=False)]
+    with energy.clock("sampling"):
+        uv = energy.project(pick)                              # (k, C, V, 2)
+    return [uv[:, c] for c in range(uv.shape[1])]
+
+
+def perturb_particles(x: np.ndarray, w: np.ndarray, rng: np.random.Generator, cfg: APFConfig, sigma0: np.ndarray,
+                      partitions: list[np.ndarray], *, layer: int) -> np.ndarray:
+    """Particles ``x`` (N, 25) resampled by weights ``w`` (N,) and diffused for layer ``layer``
+    (1-based): noise of std ``sigma0 * p0_scale * sqrt(alpha^layer)`` (``covariance="schedule"``,
+    the paper's P_m = P_{m-1} alpha) or the survivors' spread (``"spread"``), on the DOFs of the
+    layer's partition only (all without partitions), folded into the joint limits."""
+    sig0 = sigma0 * cfg.p0_scale
+    if cfg.covariance == "schedule":
+        std = sig0 * np.sqrt(cfg.alpha ** layer)
+    else:
+        std = np.maximum(cfg.spread_factor * weighted_std(x, w), cfg.spread_floor * sig0)
+    if partitions:
+        std = std * partitions[(layer - 1) % len(partitions)]
+    idx = systematic_resample(w, rng)
+    return reflect(x[idx] + rng.normal(0, 1, x.shape) * std)

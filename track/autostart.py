@@ -62,10 +62,10 @@ def _ious(template: Template, pose: np.ndarray, cameras, masks) -> list[float]:
 
 def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=None, arms=ARMS_DEG,
                     headings: int = 4, voxel_mm: float = 20.0, iou_margin: float = 0.03, seed: int = 0,
-                    refine_iterations: int = 20, iou_keep=(0.01, 0.03), progress=None) -> tuple[np.ndarray, dict]:
+                    refine_iterations: int = 20, iou_keep=(0.01, 0.03), say=None) -> tuple[np.ndarray, dict]:
     """(pose (25,), record): see the module docstring. ``energy(poses (n, 25)) -> (n,)`` ranks the
     close candidates (the tracker's full-image energy); without it the best IoU wins."""
-    say = progress or (lambda *_: None)
+    say = say or (lambda _: None)
     masks = frame_masks(images, backgrounds)
     mesh = _hull(cameras, masks, voxel_mm)
     pts = np.asarray(mesh.vertices, np.float64)

@@ -25,6 +25,8 @@ WORLD_TO_BVH = BVH_TO_WORLD.T
 
 @dataclass
 class BvhJoint:
+    """One BVH joint: name, ``parent`` index (-1 for the root), ``offset`` (3,) in file units, its channel names
+    (e.g. "Zrotation") and the offset of its End Site, if any."""
     name: str
     parent: int
     offset: np.ndarray                      # (3,) in file units
@@ -34,6 +36,8 @@ class BvhJoint:
 
 @dataclass
 class Bvh:
+    """A parsed BVH file: its ``joints`` in file order, ``frame_time`` in seconds and ``motion`` (F, channels) in
+    file units and degrees."""
     path: Path
     joints: list[BvhJoint]
     frame_time: float
@@ -41,16 +45,20 @@ class Bvh:
 
     @property
     def n_frames(self) -> int:
+        """The number of frames F."""
         return len(self.motion)
 
     @property
     def fps(self) -> float:
+        """Frames per second (1 / frame_time)."""
         return 1.0 / self.frame_time
 
     def names(self) -> list[str]:
+        """The joints' names in file order."""
         return [j.name for j in self.joints]
 
     def channel_slices(self) -> list[slice]:
+        """Per joint, the slice of ``motion``'s columns that holds its channels."""
         out, k = [], 0
         for j in self.joints:
             out.append(slice(k, k + len(j.channels)))
@@ -67,7 +75,7 @@ class Bvh:
         Rg = np.zeros((F, J, 3, 3))
         pg = np.zeros((F, J, 3))
         ends = np.full((F, J, 3), np.nan)
-        for j, (jt, sl) in enumerate(zip(self.joints, self.channel_slices())):
+        for j, (jt, sl) in enumerate(zip(self.joints, self.channel_slices(), strict=True)):
             vals = motion[:, sl]
             local_t = np.broadcast_to(jt.offset, (F, 3)).copy()
             rot_names, rot_vals = [], []

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from recon.arrays import checked
 from recon.errors import InputError
 from recon.fileio import write_text
 from recon.skeleton import JOINT_INDEX, NDOF, ROT_COLUMNS, SEGMENTS, Skeleton
@@ -24,7 +25,7 @@ def _segment_channels(s: int) -> list[tuple[str, int | None, float]]:
     cols = ROT_COLUMNS[s]
     if seg.euler is not None:
         out = []
-        for axis, col in zip(seg.euler, cols):
+        for axis, col in zip(seg.euler, cols, strict=True):
             b, sign = _AXIS_TO_BVH[axis]
             out.append((b, col, sign))
         return out
@@ -46,9 +47,7 @@ def write_poses(path: str | Path, skeleton: Skeleton, poses: np.ndarray, *, fps:
     if units not in UNIT_SCALE:
         raise ValueError(f"units must be one of {sorted(UNIT_SCALE)}, got {units!r}")
     k = UNIT_SCALE[units]
-    poses = np.asarray(poses, dtype=np.float64)
-    if poses.ndim != 2 or poses.shape[1] != NDOF:
-        raise ValueError(f"poses must be (F, {NDOF}), got {poses.shape}")
+    poses = checked("poses", poses, ("F", NDOF), dtype=np.float64)
     origins = skeleton.rest_origins
     ends = {s: skeleton.rest_joints[JOINT_INDEX[seg.end]] for s, seg in enumerate(SEGMENTS)}
     lines = ["HIERARCHY"]
@@ -105,6 +104,8 @@ def _dfs_order() -> list[int]:
 
 
 def is_own_skeleton(bvh: Bvh) -> bool:
+    """Whether ``bvh`` has the toolkit's 10-segment hierarchy (joints named after the segments, in ``write_poses``'s
+    order), as ``read_poses`` needs."""
     return bvh.names() == [SEGMENTS[s].name for s in _dfs_order()]
 
 

@@ -190,6 +190,8 @@ def _add_retarget(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``track`` argument parser with its subcommands (synth, overview, info, run, eval, import, overlay,
+    export, retarget)."""
     from recon import __version__
 
     p = argparse.ArgumentParser(prog="track", description=__doc__)
@@ -201,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """The ``track`` command: parse ``argv`` (default ``sys.argv[1:]``), run the subcommand and return its exit
+    status (``recon.cli.run``)."""
     return run(argv, build_parser(), "track")
 
 

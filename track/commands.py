@@ -7,6 +7,7 @@ from pathlib import Path
 
 
 def cmd_synth(a) -> int:
+    """``track synth``: render a synthetic sequence into ``--out`` and print its figures as JSON; returns 0."""
     from .synth import SynthConfig, synthesize
 
     cfg = SynthConfig(frames=a.frames, cameras=a.cameras, width=a.size[0], height=a.size[1], fov_deg=a.fov,
@@ -21,6 +22,8 @@ def cmd_synth(a) -> int:
 
 
 def cmd_overview(a) -> int:
+    """``track overview``: write a frame of every camera with the ground-truth skeleton (default
+    <sequence>/overview.png); returns 0."""
     from recon.fileio import write_image
 
     from .overview import sequence_overview
@@ -34,10 +37,12 @@ def cmd_overview(a) -> int:
 
 
 def cmd_info(a) -> int:
-    from .sequence import open_sequence
+    """``track info``: print a sequence's summary as JSON and its bad image files on stderr; returns 2 when an image
+    is bad, else 0."""
+    from .sequence import image_problems, open_sequence
 
     seq = open_sequence(a.sequence)
-    bad = seq.image_problems()
+    bad = image_problems(seq)
     print(json.dumps({
         "root": str(seq.root), "frames": seq.n_frames, "fps": seq.fps, "bad_images": len(bad),
         "cameras": {c.name: {"size": [c.width, c.height], "fov_deg": [round(v, 1) for v in c.fov_deg()],
@@ -53,12 +58,15 @@ def cmd_info(a) -> int:
 
 
 def cmd_import(a) -> int:
+    """``track import``: write a user's capture as a sequence folder and print its summary as JSON (notes on
+    stderr); returns 0."""
+    from recon.progress import teller
+
     from .importer import plan_import, write_import
 
     plan = plan_import(a.source, calib=a.calib, units=a.units, background=a.background, tpose=a.tpose, fps=a.fps,
                        offsets=a.offsets, cameras=_camera_list(a.cameras, a.source), up=a.up)
-    say = (lambda m: print(f"track import: {m}", file=sys.stderr)) if not a.quiet else None
-    summary = write_import(plan, a.out, progress=say)
+    summary = write_import(plan, a.out, say=teller("track import", quiet=a.quiet))
     print(json.dumps({"out": str(a.out), **summary}, indent=1))
     for n in plan.notes:
         print(f"track import: note: {n}", file=sys.stderr)
@@ -66,6 +74,8 @@ def cmd_import(a) -> int:
 
 
 def cmd_overlay(a) -> int:
+    """``track overlay``: a run's pictures that need no ground truth (overlays, silhouette IoU, optionally a video),
+    printed as JSON; returns 0."""
     from recon.errors import InputError
     from recon.template import load
 
@@ -86,6 +96,7 @@ def cmd_overlay(a) -> int:
 
 
 def cmd_export(a) -> int:
+    """``track export``: a run's tracked frames as BVH, TRC joint centres and/or an animated GLB; returns 0."""
     import numpy as np
 
     from recon.errors import InputError
@@ -131,10 +142,12 @@ def cmd_export(a) -> int:
 
 
 def cmd_retarget(a) -> int:
+    """``track retarget``: retarget a BVH clip onto a template's skeleton, write it as our BVH and a .poses.csv
+    beside it and print figures as JSON; returns 0."""
     import numpy as np
-    from tqdm import tqdm
 
     from recon.generic import default_template
+    from recon.progress import counter
     from recon.template import load
 
     from . import posefile
@@ -147,19 +160,8 @@ def cmd_retarget(a) -> int:
     out = Path(a.out)
     check_writable_path(out)
     check_writable_path(out.with_suffix(".poses.csv"))
-    bars = []      # the bar starts with the first frame, after the file has been read and checked
-
-    def progress(done, total):
-        if not bars:
-            bars.append(tqdm(desc="retarget", unit="frame", total=total, disable=a.quiet))
-        bars[0].n = done
-        bars[0].refresh()
-
-    try:
+    with counter("retarget", unit="frame", quiet=a.quiet) as progress:   # the bar starts after the file is checked
         poses, fps, rms = retarget(a.bvh, skel, fps=a.fps, start=a.start, n_frames=a.frames, progress=progress)
-    finally:
-        for b in bars:
-            b.close()
     if a.centre:
         poses = place(poses, skel)
     write_poses(out, skel, poses, fps=fps)
@@ -182,6 +184,8 @@ def _camera_list(spec: str | None, where) -> list[str] | None:
 
 
 def cmd_run(a) -> int:
+    """``track run``: track a sequence with a template (settings from ``--config`` and the flags), print the result
+    as JSON (``--profile``: the stage times on stderr); returns 0."""
     from recon.template import load
 
     from .apf import APFConfig, appearance_problem
@@ -245,6 +249,8 @@ def cmd_run(a) -> int:
 
 
 def cmd_eval(a) -> int:
+    """``track eval``: joint errors of a run against the sequence's ground truth, with plot and overlays; prints the
+    summary and warns of skipped or missing frames; returns 0."""
     from recon.template import load
 
     from .evaluate import evaluate

@@ -20,6 +20,8 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
+    """Run the demo (synth, build, run, eval; see the module docstring) into ``--out`` and write demo-summary.json
+    there; returns 0."""
     p = argparse.ArgumentParser(prog="python -m track.demo", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="demo-out")

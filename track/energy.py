@@ -28,11 +28,13 @@ levels prepared by ``track.levels.FrameLevels``; this module scores them.
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple, Sequence
 
 import numba as nb
 import numpy as np
 
+from recon.arrays import checked
 from recon.camera import Camera
 from recon.colour import rgb_to_lab
 from recon.raster_points import PointRaster
@@ -40,10 +42,12 @@ from recon.template import Template
 
 from .clock import StageClock
 from .levels import FrameLevels, Level, group_means, working_images
-from .views import ViewSynthesiser
+from .views import ViewSynthesiser, whole_image_views
 
 
 class EnergyResult(NamedTuple):
+    """The energies of P poses: ``energies`` (P,) the mean over views, ``per_view`` (P, C), and ``pixel_errors`` C
+    arrays (K_c,) of mean CIELab distance at the working-level pixels given."""
     energies: np.ndarray          # (P,)
     per_view: np.ndarray          # (P, C)
     pixel_errors: list            # C arrays (K_c,), at the working-level pixels
@@ -65,10 +69,9 @@ def _distance_sums(lab, obs, out):
 def lab_distance_sums(lab: np.ndarray, observed: np.ndarray) -> np.ndarray:
     """(K,) the sum over particles of the CIELab distance (Delta E 76) between synthesised
     ``lab (n, K, 3)`` and ``observed (K, 3)``: gradual sampling's pixel errors, before the mean."""
-    lab = np.ascontiguousarray(lab, np.float32)
-    observed = np.ascontiguousarray(observed, np.float32)
-    if lab.ndim != 3 or lab.shape[1:] != observed.shape or observed.shape[-1:] != (3,):
-        raise ValueError(f"need lab (n, K, 3) and observed (K, 3), got {lab.shape} and {observed.shape}")
+    dims: dict = {}
+    observed = checked("observed", observed, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
+    lab = checked("lab", lab, ("n", "K", 3), dtype=np.float32, contiguous=True, sizes=dims)
     out = np.zeros(lab.shape[1])
     _distance_sums(lab, observed, out)
     return out
@@ -87,9 +90,7 @@ class ParticleEnergy:
             raise ValueError(f"scale must be in (0, 1], got {scale}")
         if chunk < 1:
             raise ValueError("chunk must be >= 1")
-        bgs = np.asarray(backgrounds)
-        if bgs.ndim != 4 or len(bgs) != len(cameras):
-            raise ValueError(f"backgrounds must be (C, H, W, 3) for {len(cameras)} cameras, got {bgs.shape}")
+        bgs = checked("backgrounds", backgrounds, (len(cameras), "H", "W", 3))
         self.scale, self.chunk, self.path, self.colour_space = scale, chunk, path, colour_space
         self.clock = StageClock()
         working = working_images(bgs, scale)
@@ -125,7 +126,7 @@ class ParticleEnergy:
             buffers = PointRaster(np.empty((n, K, 3), np.float32), np.empty((n, K), bool), np.empty((n, K), np.float32))
             synth = lambda x, blur, work: self.views.sampled(x, targets, buffers)     # noqa: E731
         else:
-            synth = self.views.images
+            synth = functools.partial(whole_image_views, self.views)
         for s in range(0, P, self.chunk):
             for c, (lab, mask) in enumerate(synth(poses[s:s + self.chunk], level.blur, work)):
                 if len(lpix[c]) == 0:

@@ -30,6 +30,8 @@ def joint_errors(joints: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
 
 def overlay(seq: Sequence, template: Template, pose: np.ndarray, frame: int, used: list[str], *, alpha=0.55):
+    """The template in ``pose`` (25,) blended (``alpha``) over every view of ``frame`` with its skeleton, as one
+    labelled mosaic (uint8 RGB); views not in ``used`` are marked as not used in tracking."""
     V = template.posed_vertices(pose[None])[0]
     J = template.skeleton.joint_centres(pose[None])[0]
     tiles, labels = [], []
@@ -47,6 +49,10 @@ def overlay(seq: Sequence, template: Template, pose: np.ndarray, frame: int, use
 
 def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None, frames: list[int] | None = None,
              dest: str | Path | None = None) -> dict:
+    """Joint errors (mm) of the run in ``out`` against ``seq``'s ground truth: errors_per_frame.csv,
+    errors_per_joint.csv, summary.json, errors.png and overlays of ``frames`` (default: first, middle, last)
+    written into ``dest`` (default <out>/eval); returns the summary. InputError when there is nothing to
+    evaluate."""
     out = Path(out)
     dest = Path(dest) if dest else out / "eval"
     recs = load_frames(out)
@@ -79,7 +85,7 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
     per_frame = E.mean(1)
     buf = io.StringIO()
     buf.write("frame,mean_mm," + ",".join(JOINTS) + "\n")
-    for f, e, row in zip(fr, per_frame, E):
+    for f, e, row in zip(fr, per_frame, E, strict=True):
         buf.write(f"{f},{e:.2f}," + ",".join(f"{v:.2f}" for v in row) + "\n")
     write_text(dest / "errors_per_frame.csv", buf.getvalue())
     buf = io.StringIO()
@@ -97,7 +103,7 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
     _plot(dest / "errors.png", fr, per_frame, summary)
     used = run_info.get("cameras", seq.camera_names)
     pick = frames if frames is not None else sorted({int(fr[0]), int(fr[len(fr) // 2]), int(fr[-1])})
-    pose_of = {int(f): p for f, p in zip(fr, poses)}
+    pose_of = {int(f): p for f, p in zip(fr, poses, strict=True)}
     for f in pick:
         if f in pose_of:
             write_image(dest / f"overlay_{f:06d}.png", overlay(seq, template, pose_of[f], f, used))

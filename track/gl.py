@@ -31,3 +31,15 @@ def vertex_colour_scale(pr) -> float:
         r.delete()
     linear = (colour[4, 4, 0] / 255.0) ** 2.2 / 0.96  # the shader's gamma and (1 - min_roughness)
     return 255.0 if linear < 0.05 else 1.0
+
+
+def gl_camera(pr, cam):
+    """(pyrender IntrinsicsCamera, (4, 4) camera-to-world pose) of the OpenCV camera ``cam``.
+    pyrender's principal point is in window coordinates (OpenCV's + 0.5: pixel centres) and its
+    camera looks down -z with y up (OpenCV: +z, y down)."""
+    K = cam.K
+    pc = pr.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=50.0, zfar=40000.0)
+    pose = np.eye(4)
+    pose[:3, :3] = cam.R.T @ np.diag([1.0, -1.0, -1.0])
+    pose[:3, 3] = cam.centre
+    return pc, pose

@@ -37,7 +37,7 @@ from recon.fileio import staging_folder, write_image
 from recon.images import image_file_problem, read_image
 
 from .media import Media, read_still, find_media, mean_image, median_background_problem, take_frames, temporal_background
-from .sequence import FORMAT
+from .sequence_meta import FORMAT
 
 
 STAGING_MARK = ".track-import-staging"
@@ -45,6 +45,9 @@ STAGING_MARK = ".track-import-staging"
 
 @dataclass
 class ImportPlan:
+    """What ``plan_import`` found, before anything is written: the source and calibration, the cameras, per camera
+    name the take's Media, its start offset (frames dropped), its background and T-pose Media (None: the temporal
+    median; no T-pose), the frame count, fps and where it came from, and notes."""
     src: Path
     calibration: Path
     cameras: list[Camera]
@@ -58,6 +61,7 @@ class ImportPlan:
     notes: list = field(default_factory=list)
 
     def summary(self) -> dict:
+        """The plan as a JSON-ready dict (what ``write_import`` returns and ``track import`` prints)."""
         return {"source": str(self.src), "calibration": str(self.calibration), "frames": self.n_frames,
                 "fps": self.fps, "fps_from": self.fps_source,
                 "cameras": {c.name: {"size": [c.width, c.height], "frames_from": str(self.media[c.name].where),
@@ -196,7 +200,7 @@ def _place(src: Path, dst: Path) -> None:
         shutil.copyfile(src, dst)
 
 
-def write_import(plan: ImportPlan, out: str | Path, *, progress=None, background_samples: int = 40) -> dict:
+def write_import(plan: ImportPlan, out: str | Path, *, say=None, background_samples: int = 40) -> dict:
     """Write the sequence folder ``out`` (which must not exist or be empty); returns the summary."""
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
@@ -204,7 +208,7 @@ def write_import(plan: ImportPlan, out: str | Path, *, progress=None, background
     if not out.parent.exists():
         raise InputError(out.parent, "output's parent folder does not exist")
     stage = staging_folder(out.parent / f".{out.name}.import-tmp", STAGING_MARK, "track import")
-    say = progress or (lambda *_: None)
+    say = say or (lambda _: None)
     try:
         _write(plan, stage, say, background_samples)
         (stage / STAGING_MARK).unlink()

@@ -72,6 +72,8 @@ class MutualInformation:
                                  max_points=self.max_points)
 
     def frame(self, obs: Observation) -> "_MIFrame":
+        """The MI likelihood of one frame at one level (per view, density grids over the observed and synthesised
+        colour ranges)."""
         return _MIFrame(self, obs)
 
 
@@ -109,9 +111,11 @@ class SilhouetteOverlap:
         self.threshold = threshold
 
     def with_template(self, template_lab: np.ndarray) -> "SilhouetteOverlap":
+        """Itself: the silhouette energy does not depend on the template's colours."""
         return self
 
     def frame(self, obs: Observation) -> "_SilhouetteFrame":
+        """The silhouette likelihood of one frame: each view's observed silhouette by background subtraction."""
         from recon.silhouette import subtract_background
 
         sil = [subtract_background(o, b, threshold=self.threshold, min_area_frac=0.0002).ravel()
@@ -152,9 +156,11 @@ class MISilhouette:
         self.name = f"mi+silhouette:{weight:g}"
 
     def with_template(self, template_lab: np.ndarray) -> "MISilhouette":
+        """The same sum, its MI part's synthesised grid spanning the template's colours ``(V, 3)`` Lab."""
         return MISilhouette(weight=self.weight, mi=self.mi.with_template(template_lab), silhouette=self.silhouette)
 
     def frame(self, obs: Observation) -> "_SumFrame":
+        """The likelihood of one frame: per view, the MI energy plus ``weight`` times the silhouette energy."""
         return _SumFrame(self.mi.frame(obs), self.silhouette.frame(obs), self.weight)
 
 

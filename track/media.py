@@ -26,6 +26,7 @@ class Media:
 
     @property
     def where(self) -> Path:
+        """The folder of the images, or the video file (for messages)."""
         return self.paths[0].parent if self.kind == "images" else self.paths[0]
 
 

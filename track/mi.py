@@ -16,6 +16,8 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from recon.arrays import checked
+
 
 # --- binned Parzen mutual information -------------------------------------------------------
 class Grid(NamedTuple):
@@ -180,10 +182,9 @@ def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma
 
     ``sigma_lab (3,)`` kernel widths (Lab units); ``grid_*`` the density grids of each side
     (``make_grid``); values outside a grid count at its edge."""
-    o = np.ascontiguousarray(observed_lab, np.float32)
-    s = np.ascontiguousarray(synth_lab, np.float32)
-    if o.ndim != 2 or o.shape[1] != 3 or s.ndim != 3 or s.shape[1:] != o.shape:
-        raise ValueError(f"observed must be (K, 3) and synthesised (P, K, 3), got {o.shape} and {s.shape}")
+    dims: dict = {}
+    o = checked("observed", observed_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
+    s = checked("synthesised", synth_lab, ("P", "K", 3), dtype=np.float32, contiguous=True, sizes=dims)
     if not (np.isfinite(o).all() and np.isfinite(s).all()):
         raise ValueError("Lab values must be finite")
     sig = np.asarray(sigma_lab, float)

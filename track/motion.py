@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from recon.arrays import checked
 from recon.errors import InputError
 from recon.lsq import fit_subset
 from recon.skeleton import DOF_INDEX, JOINT_INDEX, JOINTS, LOWER, NDOF, UPPER, Skeleton
@@ -120,9 +121,7 @@ def fit_poses(skeleton: Skeleton, targets: np.ndarray, *, smooth_mm_per_rad: flo
     centres cannot see (upper-arm twist with a straight elbow). Returns poses (F, 25) and
     the per-frame RMS joint residual (F,) mm.
     """
-    targets = np.asarray(targets, dtype=np.float64)
-    if targets.ndim != 3 or targets.shape[1:] != (len(JOINTS), 3):
-        raise ValueError(f"targets must be (F, {len(JOINTS)}, 3), got {targets.shape}")
+    targets = checked("targets", targets, ("F", len(JOINTS), 3), dtype=np.float64)
     F = len(targets)
     poses = np.zeros((F, NDOF))
     rms = np.zeros(F)

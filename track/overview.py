@@ -23,7 +23,7 @@ def draw_skeleton(image: np.ndarray, cam: Camera, joints: np.ndarray, *, thickne
         pa, pb = uv[JOINT_INDEX[a]], uv[JOINT_INDEX[b]]
         if np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)):
             cv2.line(img, tuple(np.rint(pa).astype(int)), tuple(np.rint(pb).astype(int)), _colour(b), thickness, cv2.LINE_AA)
-    for name, p in zip(JOINTS, uv):
+    for name, p in zip(JOINTS, uv, strict=True):
         if np.all(np.isfinite(p)):
             cv2.circle(img, tuple(np.rint(p).astype(int)), thickness + 1, _colour(name), -1, cv2.LINE_AA)
     return img
@@ -38,7 +38,7 @@ def mosaic(images: list[np.ndarray], labels: list[str], *, columns: int | None =
     rows = int(np.ceil(n / cols))
     h, w = images[0].shape[:2]
     out = np.zeros((rows * h, cols * w, 3), np.uint8)
-    for k, (img, lab) in enumerate(zip(images, labels)):
+    for k, (img, lab) in enumerate(zip(images, labels, strict=True)):
         r, c = divmod(k, cols)
         tile = np.ascontiguousarray(img.copy())
         cv2.putText(tile, lab, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 3, cv2.LINE_AA)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from recon.arrays import checked
 from recon.errors import InputError
 from recon.fileio import write_text
 from recon.skeleton import DOF_NAMES, JOINTS
@@ -25,7 +26,7 @@ def _row(f, row, fmt) -> str:
 def _write(path, columns, frames, values, fmt):
     buf = io.StringIO()
     buf.write(",".join(columns) + "\n")
-    for f, row in zip(frames, values):
+    for f, row in zip(frames, values, strict=True):
         buf.write(_row(f, row, fmt))
     write_text(path, buf.getvalue())
 
@@ -40,7 +41,7 @@ def append_rows(path, kind: str, frames, values) -> None:
     with open(path, "a") as fh:
         if new:
             fh.write(",".join(columns) + "\n")
-        fh.write("".join(_row(f, r, fmt) for f, r in zip(frames, values)))
+        fh.write("".join(_row(f, r, fmt) for f, r in zip(frames, values, strict=True)))
 
 
 def _read(path, columns) -> tuple[np.ndarray, np.ndarray]:
@@ -62,9 +63,9 @@ def _read(path, columns) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_poses(path, frames, poses) -> None:
-    poses = np.asarray(poses)
-    if poses.ndim != 2 or poses.shape[1] != len(DOF_NAMES):
-        raise ValueError(f"poses must be (F, {len(DOF_NAMES)}), got {poses.shape}")
+    """Write ``poses`` (F, 25) mm and radians, one row per entry of ``frames``, as a poses.csv table atomically;
+    ValueError for another shape."""
+    poses = checked("poses", poses, ("F", len(DOF_NAMES)))
     _write(path, POSE_COLUMNS, frames, poses, "%.12g")
 
 
@@ -74,9 +75,9 @@ def read_poses(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_joints(path, frames, joints) -> None:
-    joints = np.asarray(joints)
-    if joints.ndim != 3 or joints.shape[1:] != (len(JOINTS), 3):
-        raise ValueError(f"joints must be (F, {len(JOINTS)}, 3), got {joints.shape}")
+    """Write joint centres ``joints`` (F, 15, 3) mm, one row per entry of ``frames``, as a joints.csv table
+    atomically; ValueError for another shape."""
+    joints = checked("joints", joints, ("F", len(JOINTS), 3))
     _write(path, JOINT_COLUMNS, frames, joints.reshape(len(joints), -1), "%.4f")
 
 

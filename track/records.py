@@ -24,14 +24,18 @@ _NAME = re.compile(r"^(\d{6})\.json$")
 
 
 def frames_dir(out: str | Path) -> Path:
+    """``<out>/frames``, the folder of a run's per-frame records."""
     return Path(out) / "frames"
 
 
 def record_path(out: str | Path, frame: int) -> Path:
+    """The record file of ``frame``: ``<out>/frames/NNNNNN.json``."""
     return frames_dir(out) / f"{frame:06d}.json"
 
 
 def read_record(path: Path) -> dict:
+    """A frame record (a dict with "frame" and "pose"); InputError naming the file when it cannot be read or is not
+    a record."""
     try:
         rec = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:

@@ -14,14 +14,18 @@ candidates are folded into the joint limits (``track.temporal.reflect``). No ran
 """
 from __future__ import annotations
 
+import time
 from typing import Callable, NamedTuple
 
 import numpy as np
 
+from .sampling import body_region
 from .temporal import reflect
 
 
 class RefineResult(NamedTuple):
+    """What ``pattern_search`` returns: the best ``pose`` (D,) (25 for a pose), its ``energy`` and the start's, the
+    number of poses evaluated and of iterations that moved the pose."""
     pose: np.ndarray          # (25,)
     energy: float
     start_energy: float
@@ -63,3 +67,24 @@ def pattern_search(energy: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, s
             e = float(options[k])
             accepted += 1
     return RefineResult(x, e, e0, n_eval, accepted)
+
+
+def refine_estimate(energy, grid, level, est: np.ndarray, *, step: np.ndarray, iterations: int, pixels: str = "region",
+                    sigma_px: float = 24.0, stride: int = 1) -> tuple[RefineResult, dict]:
+    """``pattern_search`` from the weighted mean ``est`` (25,) with ``energy`` (a
+    ``track.energy.ParticleEnergy``) on ``level`` (the working level): over the blocks of ``grid``
+    within ``sigma_px`` of the estimate's projection (``pixels="region"``) or every pixel
+    (``"full"``), every ``stride``-th pixel in x and y; first step ``step`` (25,) per DOF. Returns
+    the search's result and its diagnostics (start and end energies, evaluations, seconds)."""
+    if pixels == "region":
+        uv = energy.project(est)[0]                              # (C, V, 2)
+        region = [body_region(grid, uv[c], sigma_px) for c in range(len(uv))]
+    else:
+        region = energy.all_pixels()
+    if stride > 1:
+        W = energy.shape[2]
+        region = [p[((p // W) % stride == 0) & ((p % W) % stride == 0)] for p in region]
+    t0 = time.perf_counter()
+    ref = pattern_search(lambda p: energy(p, level, region, errors=False).energies, est, step, iterations)
+    return ref, {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
+                 "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4)}

@@ -19,17 +19,20 @@ from typing import NamedTuple, Sequence
 import cv2
 import numpy as np
 
+from recon.arrays import checked
 from recon.camera import Camera
 from recon.raster import rasterize_projected
 from recon.template import Template
 
 
 class Rendered(NamedTuple):
+    """What ``ParticleRenderer.render`` draws: images and silhouettes per pose and camera."""
     images: np.ndarray   # (P, C, H, W, 3) float32
     masks: np.ndarray    # (P, C, H, W) bool
 
 
 def scale_image(img: np.ndarray, scale: float) -> np.ndarray:
+    """``img`` (H, W[, 3]) resized by ``scale`` with area averaging (itself at 1)."""
     if scale == 1.0:
         return img
     h, w = img.shape[:2]
@@ -56,19 +59,17 @@ class ParticleRenderer:
         self.texture = texture
         self.template = template
         self.cameras = list(cameras)
-        self.backgrounds = np.asarray(backgrounds, np.float32)
         C, H, W = len(self.cameras), self.cameras[0].height, self.cameras[0].width
-        if self.backgrounds.shape != (C, H, W, 3):
-            raise ValueError(f"backgrounds must be ({C}, {H}, {W}, 3), got {self.backgrounds.shape}")
+        self.backgrounds = checked("backgrounds", backgrounds, (C, H, W, 3), dtype=np.float32)
         self.backend = backend
-        self.colors = (template.colors if colors is None else np.asarray(colors)).astype(np.float32)
-        if self.colors.shape != (len(template.vertices), 3):
-            raise ValueError(f"colors must be ({len(template.vertices)}, 3), got {self.colors.shape}")
+        self.colors = checked("colors", template.colors if colors is None else colors, (len(template.vertices), 3),
+                              dtype=np.float32)
         self.cull = can_cull(template)
         self._gl = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
+        """(cameras, height, width) of what it draws."""
         return len(self.cameras), self.cameras[0].height, self.cameras[0].width
 
     @functools.cached_property
@@ -83,7 +84,7 @@ class ParticleRenderer:
         poses = np.atleast_2d(poses)
         V = self.template.posed_vertices(poses)                           # (P, Vn, 3)
         if self.backend == "pyrender":
-            return self._render_gl(V)
+            return render_gl(self, V)
         P, C = len(V), len(self.cameras)
         uv = np.empty((P, C, V.shape[1], 2))
         z = np.empty((P, C, V.shape[1]))
@@ -98,57 +99,57 @@ class ParticleRenderer:
                                 self.colors, H, W, background=bg, cull_back_faces=self.cull, texture=self.texture)
         return Rendered(r.image.reshape(P, C, H, W, 3), r.mask.reshape(P, C, H, W))
 
-    def _render_gl(self, V: np.ndarray) -> Rendered:
-        from .gl import ensure_gl_platform, vertex_colour_scale
-
-        ensure_gl_platform()
-        import pyrender
-
-        C, H, W = self.shape
-        if self._gl is None:
-            self._gl = pyrender.OffscreenRenderer(W, H)
-        out = np.zeros((len(V), C, H, W, 3), np.float32)
-        masks = np.zeros((len(V), C, H, W), bool)
-        scale = vertex_colour_scale(pyrender)
-        faces = self.template.faces
-        if self.texture is not None:
-            # one vertex per face corner, each with its UV; OpenGL's v runs up the image
-            corner_uv, image = self.texture
-            tex_uv = corner_uv.reshape(-1, 2).astype(np.float32) * np.array([1.0, -1.0], np.float32) + [0.0, 1.0]
-            tex = pyrender.Texture(source=np.clip(np.rint(image), 0, 255).astype(np.uint8), source_channels="RGB",
-                                   sampler=pyrender.Sampler(magFilter=9729, minFilter=9729, wrapS=33071, wrapT=33071))
-        for p in range(len(V)):
-            if self.texture is None:
-                mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0)
-                prim = pyrender.Primitive(positions=V[p].astype(np.float32), indices=faces.astype(np.uint32),
-                                          color_0=(self.colors / 255.0) * scale, material=mat)
-            else:
-                mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0,
-                                                         baseColorTexture=tex)
-                # a white COLOR_0 (with pyrender's scale, see vertex_colour_scale): without one the
-                # texture comes out divided by 255
-                prim = pyrender.Primitive(positions=V[p][faces.ravel()].astype(np.float32),
-                                          indices=np.arange(faces.size, dtype=np.uint32).reshape(-1, 3),
-                                          texcoord_0=tex_uv, color_0=np.full((faces.size, 3), scale, np.float32),
-                                          material=mat)
-            scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
-            scene.add(pyrender.Mesh([prim]))
-            for c, cam in enumerate(self.cameras):
-                K = cam.K
-                pc = pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=50.0, zfar=40000.0)
-                pose = np.eye(4)
-                pose[:3, :3] = cam.R.T @ np.diag([1.0, -1.0, -1.0])
-                pose[:3, 3] = cam.centre
-                node = scene.add(pc, pose=pose)
-                # FLAT: unlit, the colour buffer holds the interpolated vertex colours (gamma-encoded)
-                colour, depth = self._gl.render(scene, flags=pyrender.RenderFlags.FLAT)
-                scene.remove_node(node)
-                m = depth > 0
-                masks[p, c] = m
-                out[p, c] = np.where(m[..., None], colour.astype(np.float32), self.backgrounds[c])
-        return Rendered(out, masks)
-
     def close(self) -> None:
+        """Free the OpenGL context (pyrender backend), if one was made."""
         if self._gl is not None:
             self._gl.delete()
             self._gl = None
+
+
+def render_gl(renderer: ParticleRenderer, V: np.ndarray) -> Rendered:
+    """``ParticleRenderer.render`` with pyrender (OpenGL): posed vertices ``V`` (P, Vn, 3) mm drawn
+    unlit in every camera over the backgrounds; the slow reference of the numba backend."""
+    from .gl import ensure_gl_platform, gl_camera, vertex_colour_scale
+
+    ensure_gl_platform()
+    import pyrender
+
+    C, H, W = renderer.shape
+    if renderer._gl is None:
+        renderer._gl = pyrender.OffscreenRenderer(W, H)
+    out = np.zeros((len(V), C, H, W, 3), np.float32)
+    masks = np.zeros((len(V), C, H, W), bool)
+    scale = vertex_colour_scale(pyrender)
+    faces = renderer.template.faces
+    if renderer.texture is not None:
+        # one vertex per face corner, each with its UV; OpenGL's v runs up the image
+        corner_uv, image = renderer.texture
+        tex_uv = corner_uv.reshape(-1, 2).astype(np.float32) * np.array([1.0, -1.0], np.float32) + [0.0, 1.0]
+        tex = pyrender.Texture(source=np.clip(np.rint(image), 0, 255).astype(np.uint8), source_channels="RGB",
+                               sampler=pyrender.Sampler(magFilter=9729, minFilter=9729, wrapS=33071, wrapT=33071))
+    for p in range(len(V)):
+        if renderer.texture is None:
+            mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0)
+            prim = pyrender.Primitive(positions=V[p].astype(np.float32), indices=faces.astype(np.uint32),
+                                      color_0=(renderer.colors / 255.0) * scale, material=mat)
+        else:
+            mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0,
+                                                     baseColorTexture=tex)
+            # a white COLOR_0 (with pyrender's scale, see vertex_colour_scale): without one the
+            # texture comes out divided by 255
+            prim = pyrender.Primitive(positions=V[p][faces.ravel()].astype(np.float32),
+                                      indices=np.arange(faces.size, dtype=np.uint32).reshape(-1, 3),
+                                      texcoord_0=tex_uv, color_0=np.full((faces.size, 3), scale, np.float32),
+                                      material=mat)
+        scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[1.0, 1.0, 1.0])
+        scene.add(pyrender.Mesh([prim]))
+        for c, cam in enumerate(renderer.cameras):
+            pc, pose = gl_camera(pyrender, cam)
+            node = scene.add(pc, pose=pose)
+            # FLAT: unlit, the colour buffer holds the interpolated vertex colours (gamma-encoded)
+            colour, depth = renderer._gl.render(scene, flags=pyrender.RenderFlags.FLAT)
+            scene.remove_node(node)
+            m = depth > 0
+            masks[p, c] = m
+            out[p, c] = np.where(m[..., None], colour.astype(np.float32), renderer.backgrounds[c])
+    return Rendered(out, masks)

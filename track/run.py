@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 import time
 import warnings
 from dataclasses import asdict
@@ -30,6 +29,7 @@ import numpy as np
 
 from recon.errors import InputError
 from recon.fileio import read_json, write_text
+from recon.progress import teller
 from recon.template import Template
 
 from . import posefile
@@ -79,11 +79,11 @@ def auto_start(tracker: Tracker, seq: Sequence, cam_idx: list[int], template: Te
 
     images = np.stack([seq.image(i, frame) for i in cam_idx])
     level = tracker.energy.level(images)
-    say = (lambda m: print(f"track: start: {m}", file=sys.stderr)) if progress else None
+    say = teller("track: start", quiet=not progress)
     pose, record = find_start_pose(template, [seq.cameras[i] for i in cam_idx], images,
                                    np.stack([seq.background(i) for i in cam_idx]),
                                    energy=lambda P: tracker.energy.full(P, level).energies,
-                                   arms=(0.0,) if tpose else ARMS_DEG, seed=seed, progress=say)
+                                   arms=(0.0,) if tpose else ARMS_DEG, seed=seed, say=say)
     return pose, {"frame": frame, **record}
 
 
@@ -119,6 +119,7 @@ def content_digest(seq: Sequence, template_path: str | None) -> dict:
 
 
 def settings_digest(d: dict) -> str:
+    """16 hex digits of the SHA-1 of ``d`` as sorted JSON: what ``--resume`` compares."""
     return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -166,14 +167,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
 
     out = Path(out)
     frames = range(seq.n_frames) if frames is None else frames
-    unknown = [c for c in cameras or [] if c not in seq.camera_names]
-    if unknown:
-        raise InputError(seq.root, f"unknown camera(s) {unknown}; the sequence has {seq.camera_names}")
-    cam_idx = list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
-    sizes = {seq.cameras[i].name: (seq.cameras[i].width, seq.cameras[i].height) for i in cam_idx}
-    if len(set(sizes.values())) > 1:
-        raise InputError(seq.root, f"the cameras' image sizes differ ({sizes}); the tracker needs one size: "
-                                   "choose cameras of one size with --cameras")
+    cam_idx = camera_indices(seq, cameras)
     settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
                 "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config),
@@ -237,15 +231,8 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity)
             velocity = None if last is None else res.pose - pose
             last, pose, previous = res.pose, res.pose, res.particles
-            J = template.skeleton.joint_centres(pose[None])[0]
-            rec = {"frame": f, "pose": pose.tolist(), "joints": J.tolist(), "layers": res.layers,
-                   "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages,
-                   "silhouette_iou": silhouette_quality(tracker, images, pose),
-                   **({"refine": res.refine} if res.refine else {})}
-            if gt_poses is not None and f in gt_poses:
-                rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
-                                              seq.gt_joints[f], template.skeleton)
-                failures += rec["diagnostics"]["search_failure"]
+            rec = frame_record(tracker, seq, images, f, res, predicted, gt_poses, t0)
+            failures += bool(rec.get("diagnostics", {}).get("search_failure"))
             rec["stages"]["output"] = round(pending_output, 4)   # writing since the last record (the stage clock's "output")
             t1 = time.perf_counter()
             write_record(out, rec, res.particles)
@@ -262,3 +249,30 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             **({"search_failures": failures} if gt_poses is not None else {})}
 
 
+def camera_indices(seq: Sequence, cameras: list[str] | None) -> list[int]:
+    """Indices into ``seq.cameras`` of the cameras named (all when None or empty); InputError
+    naming the sequence for an unknown name or cameras of different image sizes."""
+    unknown = [c for c in cameras or [] if c not in seq.camera_names]
+    if unknown:
+        raise InputError(seq.root, f"unknown camera(s) {unknown}; the sequence has {seq.camera_names}")
+    cam_idx = list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
+    sizes = {seq.cameras[i].name: (seq.cameras[i].width, seq.cameras[i].height) for i in cam_idx}
+    if len(set(sizes.values())) > 1:
+        raise InputError(seq.root, f"the cameras' image sizes differ ({sizes}); the tracker needs one size: "
+                                   "choose cameras of one size with --cameras")
+    return cam_idx
+
+
+def frame_record(tracker: Tracker, seq: Sequence, images: np.ndarray, f: int, res, predicted: np.ndarray,
+                 gt_poses: dict | None, t0: float) -> dict:
+    """The record of tracked frame ``f``: pose (25,), joint centres (15, 3) mm, per-layer and
+    per-stage diagnostics, seconds since ``t0``, each view's silhouette IoU, the refinement's
+    figures and, with ground truth, ``diagnose``'s energies of estimate, truth and ``predicted``."""
+    pose = res.pose
+    rec = {"frame": f, "pose": pose.tolist(), "joints": tracker.template.skeleton.joint_centres(pose[None])[0].tolist(),
+           "layers": res.layers, "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages,
+           "silhouette_iou": silhouette_quality(tracker, images, pose), **({"refine": res.refine} if res.refine else {})}
+    if gt_poses is not None and f in gt_poses:
+        rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
+                                      seq.gt_joints[f], tracker.template.skeleton)
+    return rec

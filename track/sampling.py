@@ -50,6 +50,7 @@ class BlockGrid:
 
     @property
     def n_blocks(self) -> int:
+        """The number of blocks, rows x cols."""
         return self.rows * self.cols
 
 
@@ -192,6 +193,7 @@ class SamplingConfig:
     min_view: int = 600              # floor per view
 
     def check(self) -> None:
+        """ValueError for a setting out of range."""
         if self.block < 2:
             raise ValueError("block must be at least 2 pixels")
         if not (0 < self.beta_last <= 1 and 0 < self.beta_first <= 1):
@@ -246,4 +248,6 @@ class GradualSampler:
 
     @property
     def errors(self) -> list[np.ndarray | None]:
+        """Per view, the (n_blocks,) block errors recorded this frame (None before the first ``update``), as a new
+        list."""
         return list(self._errors)

@@ -22,17 +22,18 @@ import numpy as np
 from recon.calibration import read_easymocap
 from recon.camera import Camera
 from recon.errors import InputError
-from recon.fileio import read_json
 from recon.images import cv_path, read_image
 
 from . import posefile
+from .sequence_meta import read_meta
 
-FORMAT = "gsmocap-sequence"
-IMAGE_EXTS = (".jpg", ".jpeg", ".png")
 
 
 @dataclass
 class Sequence:
+    """A sequence folder opened by ``open_sequence``: its cameras, frame count, fps, ``meta.json``,
+    and the ground truth where it has one; images are read on demand, checked against the
+    camera's size."""
     root: Path
     cameras: list[Camera]
     n_frames: int
@@ -45,41 +46,24 @@ class Sequence:
     # -- cameras ---------------------------------------------------------------------
     @property
     def camera_names(self) -> list[str]:
+        """The cameras' names, in order."""
         return [c.name for c in self.cameras]
 
     def camera(self, cam: int | str) -> Camera:
-        return self.cameras[self._index(cam)]
-
-    def _index(self, cam: int | str) -> int:
+        """The camera of index or name ``cam`` (IndexError / KeyError naming the sequence if none)."""
         if isinstance(cam, (int, np.integer)):
             if not 0 <= cam < len(self.cameras):
                 raise IndexError(f"camera index {cam} out of range (0..{len(self.cameras) - 1})")
-            return int(cam)
-        try:
-            return self.camera_names.index(cam)
-        except ValueError:
-            raise KeyError(f"no camera {cam!r} in {self.root} (cameras: {self.camera_names})") from None
+            return self.cameras[int(cam)]
+        if cam not in self.camera_names:
+            raise KeyError(f"no camera {cam!r} in {self.root} (cameras: {self.camera_names})")
+        return self.cameras[self.camera_names.index(cam)]
 
     # -- images ----------------------------------------------------------------------
     def image_path(self, cam: int | str, frame: int) -> Path:
+        """Where camera ``cam``'s image of ``frame`` lies (image folders; videos have none)."""
         name = self.camera(cam).name
         return self.root / "images" / name / f"{frame:06d}{self.meta.get('image_ext', '.jpg')}"
-
-    def image_problems(self) -> list[tuple[Path, str]]:
-        """(file, what is wrong) for every frame image that is missing, empty or truncated, judged
-        from each file's first and last bytes (videos are checked when read)."""
-        from recon.images import image_file_problem
-
-        out = []
-        for c in self.camera_names:
-            if c in self._videos:
-                continue
-            for f in range(self.n_frames):
-                p = self.image_path(c, f)
-                why = image_file_problem(p)
-                if why:
-                    out.append((p, why))
-        return out
 
     def image(self, cam: int | str, frame: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB of ``frame`` from camera ``cam``; InputError naming the file if bad."""
@@ -87,7 +71,7 @@ class Sequence:
             raise IndexError(f"frame {frame} out of range (0..{self.n_frames - 1})")
         c = self.camera(cam)
         if c.name in self._videos:
-            img = self._read_video_frame(c.name, frame)
+            img = _read_video_frame(self._videos[c.name], frame)
             where = self._videos[c.name]["path"]
         else:
             where = self.image_path(cam, frame)
@@ -100,45 +84,66 @@ class Sequence:
         return np.stack([self.image(i, frame) for i in range(len(self.cameras))])
 
     def background(self, cam: int | str) -> np.ndarray:
-        c = self.camera(cam)
-        p = self.root / "background" / f"{c.name}.png"
-        img = read_image(p)
-        _check_size(p, img, c)
-        return img
+        """(H, W, 3) uint8 RGB: camera ``cam``'s image of the empty room."""
+        return self._still("background", cam)
 
     def has_tpose(self) -> bool:
+        """Whether every camera has a T-pose capture image (what ``recon build`` needs)."""
         return all((self.root / "tpose" / f"{c.name}.png").is_file() for c in self.cameras)
 
     def tpose(self, cam: int | str) -> np.ndarray:
+        """(H, W, 3) uint8 RGB: camera ``cam``'s image of the subject in the capture pose."""
+        return self._still("tpose", cam)
+
+    def _still(self, folder: str, cam: int | str) -> np.ndarray:
         c = self.camera(cam)
-        p = self.root / "tpose" / f"{c.name}.png"
+        p = self.root / folder / f"{c.name}.png"
         img = read_image(p)
         _check_size(p, img, c)
         return img
 
-    # -- videos ----------------------------------------------------------------------
-    def _read_video_frame(self, name: str, frame: int) -> np.ndarray:
-        import cv2
-
-        v = self._videos[name]
-        cap = v.get("cap")
-        if cap is None:
-            cap = v["cap"] = cv2.VideoCapture(cv_path(v["path"]))
-            v["next"] = 0
-        at = frame + v.get("offset", 0)
-        if v["next"] != at:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, at)
-        ok, bgr = cap.read()
-        if not ok:
-            raise InputError(v["path"], f"cannot decode frame {at}")
-        v["next"] = at + 1
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
     def close(self) -> None:
+        """Release the video readers (frame images need none)."""
         for v in self._videos.values():
             if v.get("cap") is not None:
                 v["cap"].release()
                 v["cap"] = None
+
+
+def image_problems(seq: Sequence) -> list[tuple[Path, str]]:
+    """(file, what is wrong) for every frame image of ``seq`` that is missing, empty or truncated,
+    judged from each file's first and last bytes (videos are checked when read)."""
+    from recon.images import image_file_problem
+
+    out = []
+    for c in seq.camera_names:
+        if c in seq._videos:
+            continue
+        for f in range(seq.n_frames):
+            why = image_file_problem(seq.image_path(c, f))
+            if why:
+                out.append((seq.image_path(c, f), why))
+    return out
+
+
+def _read_video_frame(v: dict, frame: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of ``frame`` (plus the camera's ``offset``) from the video ``v``
+    (``{"path", "offset"}``; its reader and position are kept in it: reading on seeks only when
+    the frames are not consecutive)."""
+    import cv2
+
+    cap = v.get("cap")
+    if cap is None:
+        cap = v["cap"] = cv2.VideoCapture(cv_path(v["path"]))
+        v["next"] = 0
+    at = frame + v.get("offset", 0)
+    if v["next"] != at:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, at)
+    ok, bgr = cap.read()
+    if not ok:
+        raise InputError(v["path"], f"cannot decode frame {at}")
+    v["next"] = at + 1
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def _check_size(path, img: np.ndarray, cam: Camera) -> None:
@@ -157,32 +162,7 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
     root = Path(root)
     if not root.is_dir():
         raise InputError(root, "sequence folder does not exist")
-    meta_path = root / "meta.json"
-    if not meta_path.is_file():
-        if (root / "intri.yml").is_file() and (root / "images").is_dir():
-            meta = easymocap_meta(root)
-        else:
-            raise InputError(meta_path, "sequence has no meta.json (is the folder complete? a capture of your own "
-                                        "goes in with `track import SRC -o SEQ`)")
-    else:
-        meta = read_json(meta_path)
-    for key in ("fps", "cameras", "frames"):
-        if key not in meta:
-            raise InputError(meta_path, f"missing '{key}'")
-    if meta.get("units", "mm") != "mm":
-        raise InputError(meta_path, f"units must be 'mm', got {meta['units']!r}")
-    try:
-        n_frames, fps = int(meta["frames"]), float(meta["fps"])
-    except (TypeError, ValueError):
-        raise InputError(meta_path, f"frames and fps must be numbers, got {meta['frames']!r} and {meta['fps']!r}") from None
-    if n_frames < 1 or not np.isfinite(fps) or fps <= 0:
-        raise InputError(meta_path, f"frames ({n_frames}) and fps ({fps}) must be positive")
-    names = meta["cameras"]
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
-        raise InputError(meta_path, "'cameras' must be a non-empty list of camera names")
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise InputError(meta_path, f"camera name(s) {dupes} listed more than once")
+    meta, meta_path, n_frames, fps = read_meta(root)
     from recon.calibration import image_sizes
 
     cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"),
@@ -192,11 +172,32 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
     if missing:
         raise InputError(root / "intri.yml", f"has no calibration for camera(s) {missing} listed in meta.json")
     cameras = [by_name[n] for n in meta["cameras"]]
-    ext = meta.get("image_ext", ".jpg")
-    if ext not in IMAGE_EXTS:
-        raise InputError(meta_path, f"image_ext must be one of {IMAGE_EXTS}")
-    meta["image_ext"] = ext
-    videos = {}
+    videos = _frame_sources(root, cameras, meta, meta_path, n_frames, check_all_frames)
+    seq = Sequence(root, cameras, n_frames, fps, meta, _videos=videos)
+    # the first frame of each camera must match its calibrated size
+    for i in range(len(cameras)):
+        seq.image(i, 0)
+    bg = root / "background"
+    for c in cameras:
+        if not (bg / f"{c.name}.png").is_file():
+            raise InputError(bg / f"{c.name}.png", f"camera {c.name!r} has no background image (`track import` "
+                                                   "makes one from the take when there is none)")
+    gt = root / "gt"
+    if (gt / "joints.csv").is_file():
+        frames, seq.gt_joints = posefile.read_joints(gt / "joints.csv")
+        _check_frames(gt / "joints.csv", frames, n_frames)
+    if (gt / "poses.csv").is_file():
+        frames, seq.gt_poses = posefile.read_poses(gt / "poses.csv")
+        _check_frames(gt / "poses.csv", frames, n_frames)
+    return seq
+
+
+def _frame_sources(root: Path, cameras: list[Camera], meta: dict, meta_path: Path, n_frames: int,
+                   check_all_frames: bool) -> dict:
+    """Where each camera's frames come from, checked: ``{name: {"path", "offset"}}`` for the
+    cameras whose frames are a video (listed in meta.json, or ``videos/<cam>.mp4``); the others
+    have an image folder holding every frame (checked when ``check_all_frames``)."""
+    ext, videos = meta["image_ext"], {}
     listed = meta.get("videos", {})
     if not isinstance(listed, dict):
         raise InputError(meta_path, "'videos' must map camera names to {\"file\": ..., \"offset\": N}")
@@ -211,11 +212,7 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
                 raise InputError(meta_path, f"'videos' entry of camera {c.name!r} must be {{\"file\": ..., \"offset\": N}}") from None
             if not video.is_file() or offset < 0:
                 raise InputError(video, f"video of camera {c.name!r} listed in meta.json is missing (or its offset < 0)")
-            import cv2
-
-            cap = cv2.VideoCapture(cv_path(video))
-            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
-            cap.release()
+            count = _video_frame_count(video)
             if count - offset < n_frames:
                 raise InputError(video, f"video has {count} frames ({count - offset} after its offset {offset}), "
                                         f"meta.json says {n_frames}")
@@ -230,67 +227,22 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
                     raise InputError(folder, f"camera {c.name!r} is missing {len(absent)} of {n_frames} frames "
                                              f"(first: {absent[0]:06d}{ext})")
         elif video.is_file():
-            import cv2
-
-            cap = cv2.VideoCapture(cv_path(video))
-            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
-            cap.release()
-            if count < n_frames:
-                raise InputError(video, f"video has {count} frames, meta.json says {n_frames}")
+            if _video_frame_count(video) < n_frames:
+                raise InputError(video, f"video has {_video_frame_count(video)} frames, meta.json says {n_frames}")
             videos[c.name] = {"path": video, "offset": 0}
         else:
             raise InputError(folder, f"camera {c.name!r} has no images (no {folder} and no {video})")
-    seq = Sequence(root, cameras, n_frames, fps, meta, _videos=videos)
-    # the first frame of each camera must match its calibrated size
-    for i in range(len(cameras)):
-        seq.image(i, 0)
-    bg = root / "background"
-    for c in cameras:
-        if not (bg / f"{c.name}.png").is_file():
-            raise InputError(bg / f"{c.name}.png", f"camera {c.name!r} has no background image (`track import` "
-                                                   "makes one from the take when there is none)")
-    gt = root / "gt"
-    if (gt / "joints.csv").is_file():
-        frames, joints = posefile.read_joints(gt / "joints.csv")
-        _check_frames(gt / "joints.csv", frames, n_frames)
-        seq.gt_joints = joints
-    if (gt / "poses.csv").is_file():
-        frames, poses = posefile.read_poses(gt / "poses.csv")
-        _check_frames(gt / "poses.csv", frames, n_frames)
-        seq.gt_poses = poses
-    return seq
+    return videos
 
 
-def easymocap_meta(root: Path) -> dict:
-    """What meta.json would say for a plain EasyMocap folder (``intri.yml``, ``extri.yml``,
-    ``images/<cam>/000000.jpg`` ...): the calibration's cameras, the frames every camera has
-    (numbered from 0), their image type; the frame rate is not stored there (30 assumed)."""
-    from recon.easymocap import _fs_open, _names
+def _video_frame_count(video: Path) -> int:
+    """How many frames OpenCV says ``video`` has (0 when it cannot open it)."""
+    import cv2
 
-    fs = _fs_open(root / "intri.yml")
-    try:
-        names = _names(fs, root / "intri.yml")
-    finally:
-        fs.release()
-    counts, exts = {}, set()
-    for n in names:
-        d = root / "images" / n
-        if not d.is_dir():
-            raise InputError(d, f"camera {n!r} of intri.yml has no image folder")
-        files = sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.stem.isdigit())
-        if not files:
-            raise InputError(d, f"camera {n!r} has no numbered images (000000.jpg, ...)")
-        exts |= {p.suffix.lower() for p in files}
-        numbers = {int(p.stem) for p in files}
-        k = 0
-        while k in numbers:
-            k += 1
-        counts[n] = k
-    if len(exts) != 1:
-        raise InputError(root / "images", f"mixes image types {sorted(exts)}: run `track import` to make one sequence")
-    ext = exts.pop()
-    return {"format": FORMAT, "version": 1, "fps": 30.0, "units": "mm", "calibration_units": "m", "cameras": names,
-            "frames": min(counts.values()), "image_ext": ext, "inferred": True}
+    cap = cv2.VideoCapture(cv_path(video))
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+    cap.release()
+    return count
 
 
 def _check_frames(path: Path, frames: np.ndarray, n_frames: int) -> None:

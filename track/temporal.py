@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from recon.arrays import checked
 from recon.skeleton import DOF_GROUPS, DOF_INDEX, DOF_NAMES, LOWER, NDOF, UPPER
 
 from .annealing import systematic_resample
@@ -78,6 +79,8 @@ def reflect(x: np.ndarray, lower: np.ndarray = LOWER, upper: np.ndarray = UPPER)
 
 @dataclass(frozen=True)
 class TemporalConfig:
+    """The temporal model's settings: whether the last frame's particles are resampled, the root velocity's damping,
+    the scale of sigma0, and the fraction and width of the limb proposals (see the module docstring)."""
     propagate: bool = True          # resample the last frame's particles (False: all from the estimate)
     root_velocity: float = 0.7      # damping of the root's velocity (0: no velocity)
     p0_scale: float = 1.0           # multiplies sigma0
@@ -85,6 +88,7 @@ class TemporalConfig:
     limb_scale: float = 4.0         # ... with this many times sigma0
 
     def check(self) -> None:
+        """ValueError for a setting out of range."""
         if not 0 <= self.limb_proposals <= 0.5 or not self.limb_scale >= 1:
             raise ValueError("limb_proposals must be in [0, 0.5] and limb_scale >= 1")
         if not 0 <= self.root_velocity <= 1:
@@ -101,9 +105,7 @@ def predict(n: int, estimate: np.ndarray, sigma0: np.ndarray, rng: np.random.Gen
     ``estimate (25,)`` last frame's estimate; ``previous`` its particle set (used when
     ``config.propagate``); ``velocity (25,)`` the estimate's change over the last frame (only the
     root's translation and heading are used, damped by ``config.root_velocity``)."""
-    est = np.asarray(estimate, float)
-    if est.shape != (NDOF,):
-        raise ValueError(f"estimate must be ({NDOF},), got {est.shape}")
+    est = checked("estimate", estimate, (NDOF,), dtype=float)
     if config.propagate and previous is not None:
         idx = systematic_resample(previous.weights, rng, n)
         base = np.asarray(previous.particles, float)[idx]

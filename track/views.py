@@ -60,6 +60,15 @@ def surface_texture(template: Template, cameras: Sequence[Camera], appearance: s
     return (tex.uvs[tex.uv_faces], mip_image(tex.image, level, charts)), level
 
 
+def in_colour_space(colour_space: str, colors: np.ndarray, texture, backgrounds: np.ndarray):
+    """(vertex colours (V, 3), texture (corner UVs, image) or None, backgrounds (C, H, W, 3)) in
+    ``colour_space``: the RGB inputs themselves for "rgb", CIELab copies for "lab"."""
+    if colour_space == "rgb":
+        return colors, texture, backgrounds
+    return (rgb_to_lab(colors), None if texture is None else (texture[0], rgb_to_lab(texture[1])),
+            rgb_to_lab(backgrounds))
+
+
 class ViewSynthesiser:
     """Views of poses of ``template`` seen by ``cameras`` (already at the working level) over
     ``backgrounds (C, H, W, 3)`` (RGB, float32, working level)."""
@@ -67,26 +76,22 @@ class ViewSynthesiser:
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, *,
                  backend: str = "numba", path: str = "sampled", appearance: str = "auto", colour_space: str = "rgb",
                  clock: StageClock | None = None):
-        if path not in PATHS:
-            raise ValueError(f"unknown energy path {path!r} (use one of {PATHS})")
-        if colour_space not in COLOUR_SPACES:
-            raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {colour_space!r}")
-        self.template, self.cameras, self.backgrounds, self.path = template, list(cameras), backgrounds, path
-        self.clock = clock or StageClock()
+        for name, value, choices in (("energy path", path, PATHS), ("colour_space", colour_space, COLOUR_SPACES)):
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+        self.template, self.cameras, self.backgrounds, self.path, self.clock = \
+            template, list(cameras), backgrounds, path, clock or StageClock()
         self.blend = blend_matrix(template.vertices, template.weights)     # skinning's fixed factor, once
         self.colors = template.colors.astype(np.float32)
         self.cull = can_cull(template)
         self.texture, self.mip = surface_texture(template, self.cameras, appearance)
-        # what the rasteriser interpolates and the levels average: RGB (converted per particle), or
-        # Lab copies of the vertex colours, the texture and the backgrounds
+        # what the rasteriser paints and the levels average: RGB (converted per particle) or Lab copies
         self.colour_space = colour_space
-        lab = colour_space == "lab"
-        self.synth_colors = rgb_to_lab(self.colors) if lab else self.colors
-        self.synth_texture = (self.texture[0], rgb_to_lab(self.texture[1])) if lab and self.texture is not None else self.texture
-        self.synth_backgrounds = rgb_to_lab(backgrounds) if lab else backgrounds
+        self.synth_colors, self.synth_texture, self.synth_backgrounds = in_colour_space(
+            colour_space, self.colors, self.texture, backgrounds)
         self.renderer = None
         if path == "images":   # pyrender draws RGB (converted after compositing); numba draws either
-            draws = lab and backend == "numba"
+            draws = colour_space == "lab" and backend == "numba"
             self.renderer = ParticleRenderer(template, self.cameras, self.synth_backgrounds if draws else backgrounds,
                                              backend=backend, texture=self.synth_texture if draws else self.texture,
                                              colors=self.synth_colors if draws else None)
@@ -99,8 +104,7 @@ class ViewSynthesiser:
     @property
     def shape(self) -> tuple[int, int, int]:
         """(C, H, W) at the working level."""
-        c = self.cameras[0]
-        return len(self.cameras), c.height, c.width
+        return len(self.cameras), self.cameras[0].height, self.cameras[0].width
 
     def project(self, poses: np.ndarray) -> np.ndarray:
         """(P, C, V, 2) pixel positions of the posed template's vertices at the working level."""
@@ -124,7 +128,7 @@ class ViewSynthesiser:
         by ``blur`` px), over the mean backgrounds."""
         poses = np.atleast_2d(np.asarray(poses, float))
         if self.path == "images":
-            views = self.images(poses, blur, pixels)
+            views = whole_image_views(self, poses, blur, pixels)
         else:
             views = self.sampled(poses, self.targets(pixels), None)
         return views if self.colour_space == "lab" else [(rgb_to_lab(col), m) for col, m in views]
@@ -146,31 +150,33 @@ class ViewSynthesiser:
         col, mask = r.colour.reshape(n, C, -1, 3), r.mask.reshape(n, C, -1)
         return [(col[:, c, :k], mask[:, c, :k]) for c, k in enumerate(targets.sizes)]
 
-    def images(self, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
-        """The same from whole rendered images (composited and blurred by ``blur`` px when > 0, in
-        the colour space, as the observation is blurred)."""
-        C, H, W = self.shape
-        with self.clock("rendering"):
-            r = self.renderer.render(poses, composite=blur > 0)
-        drawn_rgb = self.colour_space == "rgb" or self.renderer.backend != "numba"
-        rgb_out = drawn_rgb and self.colour_space == "lab"     # pyrender's RGB converted here for the Lab space
-        bgs = self.backgrounds if drawn_rgb else self.synth_backgrounds
-        out = []
-        for c, px in enumerate(pixels):
-            ys, xs = np.divmod(px, W)
-            m = r.masks[:, c, ys, xs]                                           # (n, K)
-            if blur > 0 and len(px):   # blur the composited view around the chosen pixels, then take them
-                m3 = int(np.ceil(3 * blur)) + 1
-                y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
-                x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
-                with self.clock("blurring"):
-                    ims = r.images[:, c, y0:y1, x0:x1]
-                    if rgb_out:
-                        ims = rgb_to_lab(ims)
-                    col = np.stack([cv2.GaussianBlur(im, (0, 0), blur)[ys - y0, xs - x0] for im in ims])
-            else:
-                col = np.where(m[..., None], r.images[:, c, ys, xs], bgs[c][ys, xs][None])
+
+def whole_image_views(views: ViewSynthesiser, poses: np.ndarray, blur: float, pixels: list[np.ndarray]):
+    """``ViewSynthesiser.sampled`` from whole rendered images (the ``path="images"`` reference):
+    composited and blurred by ``blur`` px when > 0, in the colour space, as the observation is
+    blurred; per view colours (n, K_c, 3) float32 and silhouette (n, K_c) at ``pixels``."""
+    C, H, W = views.shape
+    with views.clock("rendering"):
+        r = views.renderer.render(poses, composite=blur > 0)
+    drawn_rgb = views.colour_space == "rgb" or views.renderer.backend != "numba"
+    rgb_out = drawn_rgb and views.colour_space == "lab"     # pyrender's RGB converted here for the Lab space
+    bgs = views.backgrounds if drawn_rgb else views.synth_backgrounds
+    out = []
+    for c, px in enumerate(pixels):
+        ys, xs = np.divmod(px, W)
+        m = r.masks[:, c, ys, xs]                                           # (n, K)
+        if blur > 0 and len(px):   # blur the composited view around the chosen pixels, then take them
+            m3 = int(np.ceil(3 * blur)) + 1
+            y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
+            x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
+            with views.clock("blurring"):
+                ims = r.images[:, c, y0:y1, x0:x1]
                 if rgb_out:
-                    col = rgb_to_lab(col)
-            out.append((col.astype(np.float32), m))
-        return out
+                    ims = rgb_to_lab(ims)
+                col = np.stack([cv2.GaussianBlur(im, (0, 0), blur)[ys - y0, xs - x0] for im in ims])
+        else:
+            col = np.where(m[..., None], r.images[:, c, ys, xs], bgs[c][ys, xs][None])
+            if rgb_out:
+                col = rgb_to_lab(col)
+        out.append((col.astype(np.float32), m))
+    return out

@@ -17,6 +17,10 @@ if TYPE_CHECKING:                 # the CLI's parser reads SynthConfig's default
 
 @dataclass
 class SynthConfig:
+    """The settings of a synthetic sequence: length, camera ring (``radius`` and ``camera_height`` in mm), image
+    size in px, fov in degrees, fps, motion ("walk" or a BVH path), seed, the capture's imperfections
+    (illumination change, camera gain, noise in grey levels, JPEG quality, 0 for PNG) and the subject and scene
+    (body, outfit, shadow, background change, capture pose)."""
     frames: int = 60
     cameras: int = 4
     width: int = 656
@@ -40,6 +44,7 @@ class SynthConfig:
     capture_pose: str = "t"         # the pose of the capture for recon build (tpose/): "t" or "a" (arms hanging)
 
     def check(self) -> None:
+        """ValueError for a setting out of range; InputError when the motion is neither "walk" nor an existing file."""
         if self.frames < 1 or self.cameras < 1:
             raise ValueError("frames and cameras must be at least 1")
         if self.width < 16 or self.height < 16:
@@ -75,6 +80,8 @@ class SynthConfig:
         return d
 
     def digest(self) -> str:
+        """16 hex digits of the SHA-1 of the settings (``as_dict``, a BVH motion by the SHA-1 of its bytes): what
+        identifies a rendered sequence."""
         d = self.as_dict()
         if d["motion"] != "walk":
             p = Path(d["motion"])

@@ -9,7 +9,7 @@ from recon.camera import Camera, ring
 from recon.mesh import vertex_normals
 from recon.template import Template
 
-from ..gl import ensure_gl_platform, vertex_colour_scale
+from ..gl import ensure_gl_platform, gl_camera, vertex_colour_scale
 
 from .config import SynthConfig
 
@@ -34,26 +34,24 @@ class SceneRenderer:
         import pyrender
 
         self._pr = pyrender
-        self.width, self.height = width, height
-        self.shadows = shadows
+        self.width, self.height, self.shadows = width, height, shadows
         self.prop_nodes: list = []
         self._epoch = 0  # counts changes of the subject and lights: shadow maps are redrawn only then
         self.scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[AMBIENT] * 3)
         for m in room:
             self.scene.add(_bounded(pyrender.Mesh.from_trimesh(m, smooth=False)))
-        self.key = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=KEY)
-        self.fill = pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=FILL)
+        self.key, self.fill = (pyrender.DirectionalLight(color=[1.0, 1.0, 1.0], intensity=i) for i in (KEY, FILL))
         self.key_node = self.scene.add(self.key, pose=_light_pose(35, 55))
         self.fill_node = self.scene.add(self.fill, pose=_light_pose(-140, 30))
-        self.subject_node = None
-        self.cam_node = None
-        self._renderer = None
+        self.subject_node = self.cam_node = self._renderer = None
         self._count = 0
         self.material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.85,
                                                            baseColorFactor=[1, 1, 1, 1])
         self.color_scale = vertex_colour_scale(pyrender)
 
     def set_lighting(self, factor: float, warmth: float, azimuth: float) -> None:
+        """Scale every light by ``factor``, warm the key light's colour by ``warmth`` (0..1) and
+        move it to ``azimuth`` degrees."""
         colour = np.array([1.0, 1.0 - 0.10 * warmth, 1.0 - 0.22 * warmth])
         self.key.intensity = KEY * factor
         self.key.color = colour
@@ -63,6 +61,7 @@ class SceneRenderer:
         self._epoch += 1
 
     def set_subject(self, vertices: np.ndarray | None, template: Template | None = None) -> None:
+        """Show ``template``'s mesh posed as ``vertices`` (V, 3) mm, or no subject (None)."""
         self._epoch += 1
         if self.subject_node is not None:
             self.scene.remove_node(self.subject_node)
@@ -81,66 +80,66 @@ class SceneRenderer:
             self.scene.remove_node(n)
         self.prop_nodes = [self.scene.add(_bounded(self._pr.Mesh.from_trimesh(m, smooth=False))) for m in meshes]
 
-    def _subject_only_shadows(self) -> None:
-        """Make the new renderer's shadow pass draw the subject alone (pyrender 0.1.45 has no
-        per-mesh cast-shadow switch: the pass skips meshes that are not visible), and only when
-        the subject or the lights changed since it last drew that light's map (the maps do not
-        depend on the camera, so the cameras of one frame share them)."""
-        inner = getattr(self._renderer, "_renderer", None)
-        original = getattr(inner, "_shadow_mapping_pass", None)
-        if original is None:
-            raise RuntimeError("this pyrender has no shadow mapping pass to restrict; shadows need pyrender 0.1.45")
-        drawn: dict = {}  # light node -> the epoch its map shows
-
-        def shadow_pass(scene, light_node, flags):
-            if drawn.get(light_node) == self._epoch:
-                return None
-            drawn[light_node] = self._epoch
-            hidden = [n.mesh for n in scene.mesh_nodes if n is not self.subject_node and n.mesh.is_visible]
-            for m in hidden:
-                m.is_visible = False
-            try:
-                return original(scene, light_node, flags)
-            finally:
-                for m in hidden:
-                    m.is_visible = True
-
-        inner._shadow_mapping_pass = shadow_pass
-
     def render(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
         """(H, W, 3) float RGB in [0, 255] and (H, W) depth in mm (0 where nothing)."""
         if cam.has_distortion:
             raise ValueError(f"camera {cam.name}: the pyrender backend cannot render lens distortion")
         if (cam.width, cam.height) != (self.width, self.height):
             raise ValueError("all cameras of one renderer must share an image size")
-        pr = self._pr
-        K = cam.K
-        # pyrender's principal point is in window coordinates: OpenCV's + 0.5 (pixel centres)
-        pc = pr.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=50.0, zfar=40000.0)
-        pose = np.eye(4)
-        pose[:3, :3] = cam.R.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV -> OpenGL camera axes
-        pose[:3, 3] = cam.centre
+        pc, pose = gl_camera(self._pr, cam)
         if self.cam_node is not None:
             self.scene.remove_node(self.cam_node)
         self.cam_node = self.scene.add(pc, pose=pose)
-        if self._renderer is None or self._count >= self.RECREATE_EVERY:
-            if self._renderer is not None:
-                self._renderer.delete()
-            self._renderer = pr.OffscreenRenderer(self.width, self.height)
-            if self.shadows:
-                self._subject_only_shadows()
-            self._count = 0
-        self._count += 1
-        if self.shadows and self.subject_node is not None:
-            colour, depth = self._renderer.render(self.scene, flags=pr.RenderFlags.SHADOWS_DIRECTIONAL)
-        else:
-            colour, depth = self._renderer.render(self.scene)
+        shadows = self.shadows and self.subject_node is not None
+        flags = self._pr.RenderFlags.SHADOWS_DIRECTIONAL if shadows else self._pr.RenderFlags.NONE
+        colour, depth = _current_renderer(self).render(self.scene, flags=flags)
         return colour.astype(np.float64), depth.astype(np.float64)
 
     def close(self) -> None:
+        """Free the OpenGL renderer."""
         if self._renderer is not None:
             self._renderer.delete()
             self._renderer = None
+
+
+def _current_renderer(sr: SceneRenderer):
+    """``sr``'s pyrender OffscreenRenderer, remade every ``RECREATE_EVERY`` renders (OSMesa leaks)."""
+    if sr._renderer is None or sr._count >= sr.RECREATE_EVERY:
+        if sr._renderer is not None:
+            sr._renderer.delete()
+        sr._renderer = sr._pr.OffscreenRenderer(sr.width, sr.height)
+        if sr.shadows:
+            _subject_only_shadows(sr)
+        sr._count = 0
+    sr._count += 1
+    return sr._renderer
+
+
+def _subject_only_shadows(sr: SceneRenderer) -> None:
+    """Make ``sr``'s new renderer's shadow pass draw the subject alone (pyrender 0.1.45 has no
+    per-mesh cast-shadow switch: the pass skips meshes that are not visible), and only when the
+    subject or the lights changed since it last drew that light's map (the maps do not depend on
+    the camera, so the cameras of one frame share them)."""
+    inner = getattr(sr._renderer, "_renderer", None)
+    original = getattr(inner, "_shadow_mapping_pass", None)
+    if original is None:
+        raise RuntimeError("this pyrender has no shadow mapping pass to restrict; shadows need pyrender 0.1.45")
+    drawn: dict = {}  # light node -> the epoch its map shows
+
+    def shadow_pass(scene, light_node, flags):
+        if drawn.get(light_node) == sr._epoch:
+            return None
+        drawn[light_node] = sr._epoch
+        hidden = [n.mesh for n in scene.mesh_nodes if n is not sr.subject_node and n.mesh.is_visible]
+        for m in hidden:
+            m.is_visible = False
+        try:
+            return original(scene, light_node, flags)
+        finally:
+            for m in hidden:
+                m.is_visible = True
+
+    inner._shadow_mapping_pass = shadow_pass
 
 
 def _bounded(mesh):
@@ -230,7 +229,7 @@ def wall_palette(room: list, cams: list, probe: Template) -> dict:
             floors.append(colour[v[z <= 5.0], u[z <= 5.0]])
             empty.append(depth)
         r.set_subject(probe.vertices, probe)
-        for cam, room_depth in zip(cams, empty):
+        for cam, room_depth in zip(cams, empty, strict=True):
             colour, depth = r.render(cam)
             body.append(colour[subject_mask(depth, room_depth)])
     finally:
