@@ -108,7 +108,10 @@ def synthetic(n_cams: int, seed: int, tmp: Path, body: str = "default", pose: st
     ce = colour_error(V, t.colors, truth, seen)
     hull, _ = reconstruct_hull(cap, quiet=True)
     gains = np.array(hull.stats["camera_gains"])
-    fc, fseen = bake_colours(truth.vertices, truth.faces, cap.cameras, cap.images, cap.masks, gains=gains)
+    from recon.settings import BUILD
+
+    fc, fseen = bake_colours(truth.vertices, truth.faces, cap.cameras, cap.images, cap.masks, gains=gains,
+                             min_cos=BUILD.bake_min_cos)           # the build's own rule, on the true surface
     floor = colour_error(truth.vertices, fc, truth, fseen)
     # at area-uniform surface points, all three alike: the texture, the vertex colours
     # (interpolated) and the floor (the same images baked onto the true mesh's vertices)

@@ -1,9 +1,10 @@
 """Colour baking: each vertex takes the colour of the views that see it.
 
 A vertex is seen by a view when it passes the z-buffer test (``recon.raster.vertex_visibility``),
-faces the camera, and projects inside that view's foreground. Its colour is the mean of the
-(bilinearly sampled, gain-corrected) pixel colours, weighted by the squared cosine of the viewing
-angle, so that grazing views count little. A vertex that no view sees takes the colour of the
+faces the camera (the cosine of the viewing angle above ``min_cos``: ``recon build`` uses 0.5,
+``recon.settings.BUILD.bake_min_cos``), and projects inside that view's foreground. Its colour is
+the mean of the (bilinearly sampled, gain-corrected) pixel colours, weighted by the squared cosine
+of the viewing angle, so that grazing views count little. A vertex that no view sees takes the colour of the
 nearest vertex that some view sees (the paper's rule).
 """
 from __future__ import annotations

@@ -190,13 +190,14 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
     t0 = time.perf_counter()
     posed = reg.posed_vertices()
     gains = np.array(hull.stats["camera_gains"]) if "camera_gains" in hull.stats else None
-    colours, seen = bake_colours(posed, reg.template.faces, cap.cameras, cap.images, cap.masks, gains=gains)
+    colours, seen = bake_colours(posed, reg.template.faces, cap.cameras, cap.images, cap.masks, gains=gains,
+                                 min_cos=BUILD.bake_min_cos)
     t = reg.template
     texture, tex_figures = None, None
     if texture_size:
         uvs, uv_faces = make_atlas(t.vertices, t.faces, size=texture_size)
         texture, tex_figures = bake_texture(posed, t.faces, uvs, uv_faces, cap.cameras, cap.images, cap.masks,
-                                            size=texture_size, gains=gains)
+                                            size=texture_size, gains=gains, min_cos=BUILD.bake_min_cos)
         tex_figures.update(size=texture_size, uvs=int(len(uvs)))
     t_bake = time.perf_counter() - t0
     t = dataclasses.replace(t, colors=colours, texture=texture,

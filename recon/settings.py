@@ -13,6 +13,7 @@ class BuildSettings:
     photo_threshold: float = 8.0    # RMS chromaticity deviation across views (0-255) that carves a voxel
     nonrigid: bool = True           # the non-rigid refinement after the articulated fit
     texture_size: int = 1024        # texture image size in texels (0: vertex colours only)
+    bake_min_cos: float = 0.5       # a view colours a surface point only if it sees it within 60 degrees of its normal
     generic_faces: int = 8000       # face count of the generic template made from the MakeHuman mesh
 
 

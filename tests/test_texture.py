@@ -196,3 +196,34 @@ def test_vertices_no_view_sees_take_the_nearest_seen_vertex_colour(template):
     _, nn = cKDTree(template.vertices[seen]).query(template.vertices[~seen])
     assert np.array_equal(out[~seen], out[seen][nn])             # exactly the nearest seen vertex's
     assert np.median(_delta_e(out[seen], colours[seen])) < 2.0
+
+
+def test_grazing_views_do_not_colour_the_surface():
+    """A plate seen head-on by a red view and at 70 degrees by a blue one: with the build's rule
+    (``BUILD.bake_min_cos`` 0.5, 60 degrees) only the head-on view colours it; with the old 0.15
+    the grazing view's blue is mixed in."""
+    from recon.bake import bake_points
+    from recon.camera import look_at
+    from recon.raster import rasterize
+    from recon.settings import BUILD
+
+    xs = np.linspace(-200, 200, 9)
+    gx, gy = np.meshgrid(xs, xs)
+    V = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
+    n = len(xs)
+    faces = np.array([[i * n + j, i * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)]
+                     + [[i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j] for i in range(n - 1) for j in range(n - 1)])
+    if np.cross(V[faces[0, 1]] - V[faces[0, 0]], V[faces[0, 2]] - V[faces[0, 0]])[2] < 0:
+        faces = faces[:, ::-1]
+    a = np.radians(70)
+    cams = [look_at("front", (0, 0, 3000), (0, 0, 0), width=160, height=120, fov_deg=40, up=(0, 1, 0)),
+            look_at("graze", (3000 * np.sin(a), 0, 3000 * np.cos(a)), (0, 0, 0), width=160, height=120, fov_deg=40,
+                    up=(0, 1, 0))]
+    images = [np.full((120, 160, 3), (200, 40, 40), np.uint8), np.full((120, 160, 3), (40, 40, 200), np.uint8)]
+    rasters = [rasterize(c, V, faces) for c in cams]
+    inner = (np.abs(V[:, 0]) < 150) & (np.abs(V[:, 1]) < 150)
+    normals = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    col, seen = bake_points(V[inner], normals[inner], cams, images, None, rasters, min_cos=BUILD.bake_min_cos)
+    assert seen.all() and np.abs(col - [200, 40, 40]).max() < 1.0
+    col_old, _ = bake_points(V[inner], normals[inner], cams, images, None, rasters, min_cos=0.15)
+    assert col_old[:, 2].min() > 50                       # about a tenth of the weight is the grazing blue

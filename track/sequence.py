@@ -50,7 +50,8 @@ class Sequence:
         return [c.name for c in self.cameras]
 
     def camera(self, cam: int | str) -> Camera:
-        """The camera of index or name ``cam`` (IndexError / KeyError naming the sequence if none)."""
+        """The camera of index or name ``cam`` (IndexError for an index out of range, KeyError naming the
+        sequence for an unknown name)."""
         if isinstance(cam, (int, np.integer)):
             if not 0 <= cam < len(self.cameras):
                 raise IndexError(f"camera index {cam} out of range (0..{len(self.cameras) - 1})")
