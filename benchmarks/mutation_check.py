@@ -62,7 +62,7 @@ MUTATIONS = [
      "    _distance_sums(lab, observed, out)\n    return out",
      "    return out", 1, ["tests/test_tracking.py::test_lab_distance_sums_kernel_equals_numpy"]),
     ("bake-no-cos2", "recon/bake.py",
-     "        w = cos[ok] ** 2", "        w = np.ones_like(cos[ok])", 1, ["tests/test_texture.py", "tests/test_recon_build.py"]),
+     "        w = cos[ok] ** power", "        w = np.ones_like(cos[ok])", 1, ["tests/test_texture.py", "tests/test_recon_build.py"]),
     ("bake-gains-kept", "recon/bake.py",
      "            sample = sample / np.asarray(gains)[k]", "            sample = sample", 1,
      ["tests/test_texture.py", "tests/test_recon_build.py"]),

@@ -22,10 +22,11 @@ from .raster import points_visible, rasterize
 
 def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
                 masks: Sequence[np.ndarray] | None, rasters: Sequence, *, gains: np.ndarray | None = None,
-                min_cos: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+                min_cos: float = 0.15, power: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """Colours (N, 3) float and which points some view saw (N,) bool, for points on a mesh
     surface with their unit normals; ``rasters`` are the mesh's rasterisations in ``cameras``
-    (for the z-buffer test). The rules of the module docstring; unseen points stay 0."""
+    (for the z-buffer test). The rules of the module docstring (weights cos^``power``); unseen
+    points stay 0."""
     P = np.asarray(points, dtype=np.float64)
     acc = np.zeros((len(P), 3))
     wsum = np.zeros(len(P))
@@ -45,7 +46,7 @@ def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camer
         sample = bilinear_samples(np.asarray(img, np.float32), uv[ok])
         if gains is not None:
             sample = sample / np.asarray(gains)[k]
-        w = cos[ok] ** 2
+        w = cos[ok] ** power
         acc[ok] += w[:, None] * sample
         wsum[ok] += w
     seen = wsum > 0
@@ -80,7 +81,7 @@ def fill_unseen(points: np.ndarray, colours: np.ndarray, seen: np.ndarray) -> np
 
 def bake_colours(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
                  masks: Sequence[np.ndarray] | None = None, *, gains: np.ndarray | None = None,
-                 min_cos: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+                 min_cos: float = 0.15, power: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """Vertex colours (V, 3) uint8 and which vertices some view saw (V,) bool.
 
     ``vertices`` (V, 3) mm are the posed template in the capture; ``gains`` (C, 3) divide each
@@ -88,5 +89,5 @@ def bake_colours(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Came
     V = np.asarray(vertices, dtype=np.float64)
     rasters = [rasterize(cam, V, faces) for cam in cameras]
     colours, seen = bake_points(V, vertex_normals(V, faces), cameras, images, masks, rasters, gains=gains,
-                                min_cos=min_cos)
+                                min_cos=min_cos, power=power)
     return np.clip(np.rint(fill_unseen(V, colours, seen)), 0, 255).astype(np.uint8), seen

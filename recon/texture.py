@@ -156,7 +156,8 @@ def texel_points(vertices, faces, face, bary, normals=None):
 
 def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_faces: np.ndarray,
                  cameras: Sequence, images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | None = None, *,
-                 size: int = 1024, gains: np.ndarray | None = None, min_cos: float = 0.15) -> tuple[Texture, dict]:
+                 size: int = 1024, gains: np.ndarray | None = None, min_cos: float = 0.15,
+                 power: float = 2.0) -> tuple[Texture, dict]:
     """(Texture, figures): the views baked into a ``size`` x ``size`` image over the atlas
     (``vertices`` posed as captured; see the module docstring). Figures: texels on charts, and
     the fraction of them that some view saw."""
@@ -168,7 +169,7 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_fa
     face, bary = uv_raster(uvs, uv_faces, size, size)
     P, N, idx = texel_points(V, faces, face, bary, vertex_normals(V, faces))
     rasters = [rasterize(cam, V, faces) for cam in cameras]
-    colours, seen = bake_points(P, N, cameras, images, masks, rasters, gains=gains, min_cos=min_cos)
+    colours, seen = bake_points(P, N, cameras, images, masks, rasters, gains=gains, min_cos=min_cos, power=power)
     colours = fill_unseen(P, colours, seen)
     img = np.zeros((size * size, 3))
     img[idx] = colours
