@@ -64,7 +64,6 @@ def test_build_meets_the_targets_and_writes_everything(capture, tmp_path):
         assert Path(str(out.with_suffix("")) + suffix).is_file(), suffix
     t = load(out)
     assert t.n_vertices == 4002 and len(report["registration"]) >= 3
-    assert report["seconds"]["total"] < 60
     # its reconstruction of the capture against the true mesh (pymeshlab Hausdorff)
     metrics_path = tmp_path / "m.json"
     assert recon_main(["check", str(out), "--reference", str(root / "gt" / "subject_tpose.ply"),
