@@ -50,10 +50,13 @@ def hull_inside(hull: Hull):
     return inside
 
 
-def check_voxel_size(where: str | Path, voxel_mm: float) -> None:
-    """InputError naming ``where`` unless the finest voxel is 1 to 100 mm (`build` and `hull`)."""
+def check_voxel_size(where: str | Path, voxel_mm: float, photo_threshold: float = BUILD.photo_threshold) -> None:
+    """InputError naming ``where`` unless the finest voxel is 1 to 100 mm and the photo-consistency
+    threshold a positive number (`build` and `hull`)."""
     if not (np.isfinite(voxel_mm) and 1.0 <= voxel_mm <= 100.0):
         raise InputError(where, f"voxel size must be 1 to 100 mm, got {voxel_mm}")
+    if not (np.isfinite(photo_threshold) and photo_threshold > 0):
+        raise InputError(where, f"--photo-threshold must be a positive number, got {photo_threshold}")
 
 
 def reconstruct_hull(cap: Capture, *, voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo,
@@ -120,7 +123,7 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = BUILD.voxel
         raise InputError(out, "the template must be written to a .npz file")
     if texture_size and not 256 <= texture_size <= 4096:
         raise InputError(out, f"texture size must be 0 (none) or 256 to 4096 texels, got {texture_size}")
-    check_voxel_size(out, voxel_mm)
+    check_voxel_size(out, voxel_mm, photo_threshold)
     teller(quiet=quiet)(f"[1/5] reading the capture {capture}")
     cap = load_capture(capture, frame=frame)
     stage = _staging(out)   # the outputs are written here and moved into place at the very end

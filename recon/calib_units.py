@@ -23,6 +23,16 @@ def _unit(units: str) -> float:
 _SPREAD_MM = (100.0, 200_000.0)
 
 
+def check_optics(cameras: Sequence[Camera], path: Path) -> None:
+    """Refuse a camera whose horizontal field of view is not a lens's (under 0.5 or over 175
+    degrees: a focal length in the wrong units, or a typo), naming it and its focal length."""
+    for c in cameras:
+        fov = c.fov_deg()[0]
+        if not 0.5 <= fov <= 175.0:
+            raise InputError(path, f"camera {c.name!r}: a focal length of {c.K[0, 0]:.6g} px gives a {fov:.3g} degree "
+                                   f"field of view over {c.width} px: not a camera's")
+
+
 def check_units(cameras: Sequence[Camera], path: Path, units: str) -> None:
     """Refuse a calibration whose cameras are implausibly far apart (> 200 m) or close together
     (all within 10 cm) once read in ``units``, naming the units that would make them plausible."""

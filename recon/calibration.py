@@ -18,7 +18,7 @@ import numpy as np
 
 from .camera import Camera, rotation_is_valid
 from .errors import InputError
-from .calib_units import _unit, check_units
+from .calib_units import _unit, check_optics, check_units
 from .easymocap import _orthonormalise, read_easymocap, write_easymocap
 
 __all__ = ["UP_AXES", "check_units", "find_calibration", "image_sizes", "read_any", "read_easymocap",
@@ -98,6 +98,7 @@ def read_toml(path: str | Path, *, units: str = "m") -> list[Camera]:
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise InputError(path, f"camera name(s) {dupes} appear in more than one table")
+    check_optics(cams, path)
     check_units(cams, path, units)
     return cams
 

@@ -44,9 +44,13 @@ def cmd_export(a) -> int:
     from .export import export_glb, export_obj, export_ply
     from .template import load
 
-    t = default_template() if a.template == "default" else load(a.template)
+    from .fileio import refuse_overwriting
+
     if not (a.ply or a.glb or a.obj):
         raise SystemExit("recon export: give --ply, --glb and/or --obj")
+    if a.template != "default":
+        refuse_overwriting([a.ply, a.glb, a.obj], [a.template])
+    t = default_template() if a.template == "default" else load(a.template)
     if a.ply:
         export_ply(t, a.ply)
         print(f"wrote {a.ply}")
@@ -64,6 +68,11 @@ def cmd_calib(a) -> int:
     camera; returns 0."""
     from .calibration import read_any, write_easymocap
 
+    from .fileio import refuse_overwriting
+
+    src = Path(a.source)
+    refuse_overwriting([Path(a.out) / "intri.yml", Path(a.out) / "extri.yml"],
+                       [src / "intri.yml", src / "extri.yml"] if src.is_dir() else [src])
     cams = read_any(a.source, units=a.units)
     if a.up != "z":
         from .calibration import reorient
@@ -92,18 +101,24 @@ def cmd_build(a) -> int:
 def cmd_hull(a) -> int:
     """``recon hull``: write a capture's coloured visual hull (voxels.ply, hull.ply, hull.json) into ``--out`` and
     print its figures; returns 0."""
+    import numpy as np
+
     from .build import check_voxel_size, reconstruct_hull
     from .capture import load_capture
     from .fileio import atomic_path, check_writable_path, write_text
     from .voxels import export_voxels_ply
 
     out = Path(a.out)
-    check_voxel_size(out, a.voxel_mm)
+    check_voxel_size(out, a.voxel_mm, a.photo_threshold)
     if a.min_views is not None and a.min_views < 1:
         raise InputError(out, f"--min-views must be at least 1, got {a.min_views}")
+    if a.threshold is not None and not (np.isfinite(a.threshold) and 0 < a.threshold < 1):
+        raise InputError(out, f"--threshold is a brightness between 0 and 1, got {a.threshold}")
     for name in ("voxels.ply", "hull.ply", "hull.json"):
         check_writable_path(out / name)
     cap = load_capture(a.capture, threshold=a.threshold)
+    if a.min_views is not None and a.min_views > len(cap.cameras):
+        raise InputError(Path(a.capture), f"--min-views {a.min_views} is more than the capture's {len(cap.cameras)} views")
     hull, mesh = reconstruct_hull(cap, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
                                   min_views=a.min_views, quiet=a.quiet)
     export_voxels_ply(hull, out / "voxels.ply")
@@ -140,7 +155,13 @@ def cmd_check(a) -> int:
     from .generic import default_template
     from .template import load
 
+    from .fileio import check_writable_path, refuse_overwriting
+
     baseline = quality.load_baseline(a.baseline) if a.baseline else None     # checked before any work or output
+    if a.out:
+        check_writable_path(a.out)
+        refuse_overwriting([a.out], [p for p in (a.template, a.reference, a.baseline, a.hull, a.images)
+                                     if p and p != "default"])
     t = default_template() if a.template == "default" else load(a.template)
     pose = np.array(t.meta["capture_pose"]) if "capture_pose" in t.meta else t.skeleton.rest_pose()
     V = t.posed_vertices(pose)[0]

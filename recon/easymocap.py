@@ -18,7 +18,7 @@ import numpy as np
 from .camera import Camera, rotation_is_valid
 from .errors import InputError
 from .fileio import write_text
-from .calib_units import _unit, check_units
+from .calib_units import _unit, check_optics, check_units
 
 
 def _fs_open(path: Path):
@@ -125,6 +125,8 @@ def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
                 rvec = _mat(fe, f"R_{n}", extri, (3,))
                 Rot = cv2.Rodrigues(rvec)[0]
             T = _mat(fe, f"T_{n}", extri, (3,))
+            if not (np.all(np.isfinite(Rot)) and np.all(np.isfinite(T))):
+                raise InputError(extri, f"camera {n!r}: Rot / R or T holds a value that is not a finite number")
             if not rotation_is_valid(Rot, tol=1e-4):
                 raise InputError(extri, f"camera {n!r}: Rot is not a rotation matrix (R R^T != I or det != 1)")
             Rot = _orthonormalise(Rot)
@@ -135,6 +137,7 @@ def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
     finally:
         fi.release()
         fe.release()
+    check_optics(cams, intri)
     check_units(cams, extri, units)
     return cams
 

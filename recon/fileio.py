@@ -9,8 +9,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Iterator
-
+from typing import Iterable, Iterator
 
 
 def _check_folders_above(path: Path) -> None:
@@ -33,6 +32,24 @@ def check_writable_path(path: str | Path) -> None:
     if path.is_dir():
         raise InputError(path, "is a folder; give a file name")
     _check_folders_above(path)
+
+
+def refuse_overwriting(outputs: Iterable[str | Path | None], protected: Iterable[str | Path]) -> None:
+    """InputError naming the output when one of ``outputs`` (files a command will write; None
+    skipped) is one of the ``protected`` files (what the command reads: a template, a run's
+    records) or lies inside a protected folder (a sequence folder, a run's frames): a command
+    never writes over its own inputs."""
+    from .errors import InputError
+
+    guard = [Path(g).resolve() for g in protected]
+    for out in outputs:
+        if out is None or str(out) == "":
+            continue
+        o = Path(out).resolve()
+        for g in guard:
+            if o == g or (g.is_dir() and o.is_relative_to(g)):
+                raise InputError(Path(out), f"is {'inside ' if o != g else ''}{g}, which this command reads; "
+                                            "write the output somewhere else")
 
 
 def check_writable_folder(path: str | Path) -> None:
@@ -145,6 +162,9 @@ def write_bytes(path: str | Path, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+IMAGE_WRITE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
 def write_image(path: str | Path, rgb, *, jpeg_quality: int = 95) -> None:
     """Write an RGB uint8 image (H, W, 3) atomically (format from the suffix)."""
     import cv2
@@ -155,6 +175,10 @@ def write_image(path: str | Path, rgb, *, jpeg_quality: int = 95) -> None:
         raise ValueError(f"write_image wants (H, W[, 3]) uint8, got {rgb.shape} {rgb.dtype}")
     img = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     suffix = Path(path).suffix.lower()
+    if suffix not in IMAGE_WRITE_SUFFIXES:
+        from .errors import InputError
+
+        raise InputError(path, f"is not an image file name (use one of {', '.join(IMAGE_WRITE_SUFFIXES)})")
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if suffix in (".jpg", ".jpeg") else []
     ok, data = cv2.imencode(suffix or ".png", img, params)     # encoded here, written by Python: any path
     if not ok:

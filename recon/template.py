@@ -86,11 +86,16 @@ class Template:
         # frozen: a changed template is a new one (dataclasses.replace), validated again
         object.__setattr__(self, "vertices", np.asarray(self.vertices, dtype=np.float64))
         object.__setattr__(self, "faces", np.asarray(self.faces, dtype=np.int64))
-        object.__setattr__(self, "colors", np.asarray(self.colors, dtype=np.uint8))
+        c = np.asarray(self.colors)
+        if c.dtype != np.uint8 and c.size and not (np.all(np.isfinite(c)) and c.min() >= 0 and c.max() <= 255):
+            raise ValueError(f"colors must be 0..255, got values from {np.nanmin(c):g} to {np.nanmax(c):g}")
+        object.__setattr__(self, "colors", c.astype(np.uint8))
         object.__setattr__(self, "meta", dict(self.meta))
         v = len(self.vertices)
         if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
             raise ValueError(f"vertices must be (V, 3), got {self.vertices.shape}")
+        if not np.all(np.isfinite(self.vertices)):
+            raise ValueError("vertices must be finite (a vertex holds nan or inf)")
         if self.faces.ndim != 2 or self.faces.shape[1] != 3 or self.faces.min() < 0 or self.faces.max() >= v:
             raise ValueError(f"faces must be (F, 3) indices into {v} vertices")
         if self.colors.shape != (v, 3):

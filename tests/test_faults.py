@@ -567,6 +567,211 @@ def c_build_output_not_npz(ws):
     return "recon", ["build", _seq(ws), "-o", str(ws / "t.txt")], ws / "t.txt"
 
 
+# --- found by a fault hunt (eighth session): outputs over inputs, hangs, silent wrong results ---
+def c_export_bvh_over_the_runs_poses(ws):
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "run" / "poses.csv")], "poses.csv"
+
+
+def c_export_glb_over_the_template(ws):
+    return "track", ["export", str(ws / "run"), "--template", _tpl(ws), "--glb", _tpl(ws)], "subject.npz"
+
+
+def c_recon_export_over_the_template(ws):
+    return "recon", ["export", _tpl(ws), "--obj", _tpl(ws)], "subject.npz"
+
+
+def c_check_report_over_the_template(ws):
+    return "recon", ["check", _tpl(ws), "-o", _tpl(ws)], "subject.npz"
+
+
+def c_overlay_video_over_a_run_file(ws):
+    return "track", ["overlay", str(ws / "run"), "--video", str(ws / "run" / "poses.csv")], "poses.csv"
+
+
+def c_calib_onto_its_own_source(ws):
+    return "recon", ["calib", _seq(ws), "-o", _seq(ws), "--up=-y"], "intri.yml"
+
+
+def c_overview_onto_meta_json(ws):
+    return "track", ["overview", _seq(ws), "-o", str(ws / "seq" / "meta.json")], "meta.json"
+
+
+def c_overview_frame_negative(ws):
+    return "track", ["overview", _seq(ws), "--frame", "-1"], "seq"
+
+
+def c_meta_a_billion_frames(ws):
+    edit_json(ws / "seq" / "meta.json", frames=10 ** 9)      # once hung, counting the missing frames
+    return "track", ["info", _seq(ws)], "cam1"
+
+
+def c_meta_fractional_frames(ws):
+    edit_json(ws / "seq" / "meta.json", frames=2.7)
+    return "track", ["info", _seq(ws)], "meta.json"
+
+
+def c_extri_nan_translation(ws):
+    p = ws / "seq" / "extri.yml"
+    lines = p.read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("T_"))
+    j = next(k for k in range(i, len(lines)) if "data:" in lines[k])
+    lines[j] = lines[j].replace("[", "[ .nan, ", 1)
+    lines[j] = ", ".join(lines[j].split(", ")[:1] + lines[j].split(", ")[2:])
+    p.write_text("\n".join(lines) + "\n")
+    return "track", ["info", _seq(ws)], "extri.yml"
+
+
+def c_intri_focal_length_absurd(ws):
+    p = ws / "seq" / "intri.yml"
+    lines = p.read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("K_"))
+    j = next(k for k in range(i, len(lines)) if "data:" in lines[k])
+    head, vals = lines[j].split("[", 1)
+    nums = vals.rstrip("] ").split(",")
+    nums[0] = " 1.0e+12"
+    lines[j] = head + "[" + ",".join(nums) + " ]"
+    p.write_text("\n".join(lines) + "\n")
+    return "track", ["info", _seq(ws)], "intri.yml"
+
+
+def _edited_template(ws, **arrays):
+    import numpy as np
+
+    z = dict(np.load(ws / "subject.npz", allow_pickle=False))
+    z.update(arrays)
+    np.savez(ws / "edited.npz", **z)
+    return str(ws / "edited.npz")
+
+
+def c_template_nan_vertex(ws):
+    import numpy as np
+
+    v = np.load(ws / "subject.npz")["vertices"].copy()
+    v[5, 1] = np.nan
+    return "recon", ["info", _edited_template(ws, vertices=v)], "edited.npz"
+
+
+def c_template_colours_out_of_range(ws):
+    import numpy as np
+
+    c = np.load(ws / "subject.npz")["colors"].astype(np.float64) * 1000.0
+    return "recon", ["export", _edited_template(ws, colors=c), "--ply", str(ws / "t.ply")], "edited.npz"
+
+
+def c_record_pose_nan(ws):
+    rec = ws / "run" / "frames" / "000000.json"
+    d = json.loads(rec.read_text())
+    d["pose"][3] = float("nan")
+    rec.write_text(json.dumps(d))
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "m.bvh")], "000000.json"
+
+
+def c_record_of_another_frame(ws):
+    rec = ws / "run" / "frames" / "000000.json"
+    edit_json(rec, frame=1)
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "m.bvh")], "000000.json"
+
+
+def c_record_short_pose(ws):
+    rec = ws / "run" / "frames" / "000000.json"
+    d = json.loads(rec.read_text())
+    d["pose"] = d["pose"][:20]
+    rec.write_text(json.dumps(d))
+    return "track", ["eval", str(ws / "run"), "--gt", _seq(ws)], "000000.json"
+
+
+def c_run_json_edited(ws):
+    edit_json(ws / "run" / "run.json", cameras=["cam9"])
+    return "track", ["overlay", str(ws / "run")], "run.json"
+
+
+def c_eval_against_another_take(ws):
+    shutil.copytree(ws / "seq", ws / "seq2")
+    img = sorted((ws / "seq2" / "images" / "cam1").iterdir())[0]
+    data = bytearray(img.read_bytes())
+    data[len(data) // 2] ^= 0xFF                        # the same cameras and length, another first frame
+    img.write_bytes(bytes(data))
+    return "track", ["eval", str(ws / "run"), "--gt", str(ws / "seq2")], "seq2"
+
+
+def c_resume_with_a_truncated_particle_file(ws):
+    truncate(ws / "run" / "frames" / "000000.npz")
+    argv = ["run", _seq(ws), "--template", _tpl(ws), "-o", str(ws / "run"), "--frames", "1", "--particles", "20",
+            "--layers", "2", "--config", str(ws / "quick.json"), "--quiet", "--resume"]
+    return "track", argv, "000000.npz"
+
+
+def c_run_a_hundred_million_particles(ws):
+    tool, argv = _run_args(ws, "--particles", "100000000")
+    argv[argv.index("--particles") + 1] = "100000000"
+    return tool, argv, "command line"
+
+
+def c_run_scale_nan(ws):
+    tool, argv = _run_args(ws, "--scale", "nan")
+    return tool, argv, "command line"
+
+
+def c_run_seed_negative(ws):
+    tool, argv = _run_args(ws, "--seed", "-1")
+    return tool, argv, "command line"
+
+
+def c_run_a_camera_twice(ws):
+    tool, argv = _run_args(ws, "--cameras", "cam1,cam1")
+    return tool, argv, "seq"
+
+
+def c_export_fps_nan(ws):
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "m.bvh"), "--fps", "nan"], "run"
+
+
+def c_export_fps_zero(ws):
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "m.bvh"), "--fps", "0"], "run"
+
+
+def c_export_empty_file_name(ws):
+    return "track", ["export", str(ws / "run"), "--bvh", ""], "run"
+
+
+def _bvh_with(ws, edit):
+    text = (ws / "run" / "motion.bvh").read_text()
+    head, motion = text.split("MOTION", 1)
+    (ws / "clip.bvh").write_text(head + "MOTION" + edit(motion))
+    return str(ws / "clip.bvh")
+
+
+def c_retarget_bvh_with_nan(ws):
+    def nan_in_first_row(motion):
+        lines = motion.splitlines()
+        k = next(i for i, ln in enumerate(lines) if ln.strip() and ln.split()[0][0] in "-0123456789")
+        vals = lines[k].split()
+        vals[4] = "nan"
+        lines[k] = " ".join(vals)
+        return "\n".join(lines) + "\n"
+    return "track", ["retarget", _bvh_with(ws, nan_in_first_row), "-o", str(ws / "r.bvh")], "clip.bvh"
+
+
+def c_retarget_bvh_without_frames(ws):
+    def no_frames(motion):
+        lines = motion.splitlines()
+        k = next(i for i, ln in enumerate(lines) if ln.startswith("Frames:"))
+        return "\n".join(lines[:k] + ["Frames: 0"] + [ln for ln in lines[k + 1:] if ln.startswith("Frame Time")]) + "\n"
+    return "track", ["retarget", _bvh_with(ws, no_frames), "-o", str(ws / "r.bvh")], "clip.bvh"
+
+
+def c_build_photo_threshold_nan(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--photo-threshold", "nan"], "t.npz"
+
+
+def c_hull_threshold_out_of_range(ws):
+    return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--threshold", "5"], "h"
+
+
+def c_hull_more_views_than_cameras(ws):
+    return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--min-views", "99"], "seq"
+
+
 CASES = {name[2:]: f for name, f in sorted(globals().items()) if name.startswith("c_") and callable(f)}
 
 
@@ -615,3 +820,17 @@ def test_a_frame_of_a_folder_that_is_not_a_sequence_is_refused_by_name(tmp_path)
         with pytest.raises(InputError) as e:
             load_capture(mb, views=views, frame=0)
         assert "--frame needs a sequence folder" in str(e.value) and "mb" in str(e.value)
+
+
+def test_a_moved_workspace_resumes(pristine, tmp_path, capsys):
+    """The resume digest holds the inputs' contents, not where they lie: the sequence, template and
+    run moved together to another folder resume (nothing tracked again), and the run's record
+    of its settings still passes the tamper check."""
+    ws = tmp_path / "moved"
+    shutil.copytree(pristine, ws, symlinks=True)
+    before = (ws / "run" / "frames" / "000000.json").read_bytes()
+    argv = ["run", _seq(ws), "--template", _tpl(ws), "-o", str(ws / "run"), "--frames", "1", "--particles", "20",
+            "--layers", "2", "--config", str(ws / "quick.json"), "--quiet", "--resume"]
+    assert track_main(argv) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["frames_tracked"] == 0
+    assert (ws / "run" / "frames" / "000000.json").read_bytes() == before

@@ -92,7 +92,7 @@ class APFConfig:
 
     def check(self) -> None:
         """ValueError naming the first setting that is out of range or not one of its choices."""
-        for ok, why in ((self.particles >= 2 and self.layers >= 1, "need at least 2 particles and 1 layer"),
+        for ok, why in ((2 <= self.particles <= 100_000 and 1 <= self.layers <= 200, "particles 2..100000, layers 1..200"),
                         (0 < self.alpha < 1, "alpha (survival rate) must be in (0, 1)"),
                         (0 < self.scale <= 1, "scale must be in (0, 1]")):
             if not ok:

@@ -29,8 +29,19 @@ def cmd_overview(a) -> int:
     from .overview import sequence_overview
     from .sequence import open_sequence
 
+    from recon.errors import InputError
+    from recon.fileio import IMAGE_WRITE_SUFFIXES, check_writable_path, refuse_overwriting
+
+    from .sequence import sequence_inputs
+
     seq = open_sequence(a.sequence)
     out = Path(a.out) if a.out else Path(a.sequence) / "overview.png"
+    if not 0 <= a.frame < seq.n_frames:
+        raise InputError(seq.root, f"--frame must be 0..{seq.n_frames - 1}, got {a.frame}")
+    if out.suffix.lower() not in IMAGE_WRITE_SUFFIXES:
+        raise InputError(out, f"is not an image file name (use one of {', '.join(IMAGE_WRITE_SUFFIXES)})")
+    check_writable_path(out)
+    refuse_overwriting([out], sequence_inputs(seq.root))
     write_image(out, sequence_overview(seq, a.frame))
     print(f"wrote {out}")
     return 0
@@ -97,47 +108,11 @@ def cmd_overlay(a) -> int:
 
 def cmd_export(a) -> int:
     """``track export``: a run's tracked frames as BVH, TRC joint centres and/or an animated GLB; returns 0."""
-    import numpy as np
+    from .export import export_run
 
-    from recon.errors import InputError
-    from recon.skeleton import JOINTS
-    from recon.template import load
-
-    from .bvh_poses import write_poses
-    from .records import load_frames, run_settings
-    from .trc import write_trc
-
-    run_dir = Path(a.run)
-    settings = run_settings(run_dir)
-    recs = [r for r in load_frames(run_dir) if not r.get("skipped")]
-    if not recs:
-        raise InputError(run_dir, "holds no tracked frame")
-    tpath = a.template or settings.get("template")
-    if not tpath or not Path(tpath).is_file():
-        raise InputError(Path(tpath or run_dir), "the run's template is missing: give --template")
-    if not (a.bvh or a.trc or a.glb):
-        raise InputError(run_dir, "nothing to export: give --bvh, --trc and/or --glb FILE")
-    template = load(tpath)
-    skel = template.skeleton
-    from .sequence import open_sequence
-
-    fps = a.fps or open_sequence(settings["sequence"], check_all_frames=False).fps
-    poses = np.array([r["pose"] for r in recs])
-    frames = [r["frame"] for r in recs]
-    if a.bvh:
-        write_poses(a.bvh, skel, poses, fps=fps, units=a.bvh_units)
-        print(f"wrote {a.bvh} ({len(poses)} frames, {a.bvh_units})")
-    if a.trc:
-        write_trc(a.trc, skel.joint_centres(poses), JOINTS, fps=fps, units=a.trc_units, frames=frames)
-        print(f"wrote {a.trc} ({len(poses)} frames, {len(JOINTS)} joint centres, {a.trc_units})")
-    if a.glb:
-        from recon.export import export_glb
-
-        if [f - frames[0] for f in frames] != list(range(len(frames))):
-            print(f"note: frames {frames[0]}..{frames[-1]} have gaps (skipped frames): the animation plays the "
-                  f"{len(frames)} tracked ones at {fps} fps", file=sys.stderr)
-        export_glb(template, a.glb, poses=poses, fps=fps)
-        print(f"wrote {a.glb} (the textured, skinned subject playing {len(poses)} frames)")
+    for line in export_run(a.run, bvh=a.bvh, trc=a.trc, glb=a.glb, template=a.template, fps=a.fps,
+                           bvh_units=a.bvh_units, trc_units=a.trc_units, say=lambda m: print(m, file=sys.stderr)):
+        print(line)
     return 0
 
 
@@ -180,6 +155,9 @@ def _camera_list(spec: str | None, where) -> list[str] | None:
     names = [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
         raise InputError(where, f"--cameras names no camera ({spec!r}); give comma-separated names or leave it out")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(where, f"--cameras names {twice} more than once")
     return names
 
 
@@ -210,6 +188,10 @@ def cmd_run(a) -> int:
             if not ok or (want is int and isinstance(v, bool)):
                 raise InputError(p, f"setting {k!r} must be {want.__name__}, got {v!r}")
             setattr(cfg, k, float(v) if want is float else v)
+        try:
+            cfg.check()
+        except ValueError as e:
+            raise InputError(a.config, f"bad tracker setting: {e}") from None
     cfg.particles = a.particles if a.particles is not None else cfg.particles
     cfg.layers = a.layers if a.layers is not None else cfg.layers
     if a.scale is not None:
@@ -218,8 +200,10 @@ def cmd_run(a) -> int:
         cfg.gradual = False
     try:
         cfg.check()
-    except ValueError as e:
-        raise InputError(a.config, f"bad tracker setting: {e}") from None
+    except ValueError as e:     # the file's settings passed: the command line's options are at fault
+        raise InputError("command line", f"bad tracker setting (--particles, --layers or --scale): {e}") from None
+    if a.seed < 0:
+        raise InputError("command line", f"--seed must be >= 0, got {a.seed}")
     from recon.fileio import check_writable_folder
 
     check_writable_folder(a.out)

@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 
 from recon.errors import InputError
-from recon.fileio import write_image, write_text
+from recon.fileio import refuse_overwriting, write_image, write_text
 from recon.raster import rasterize
 from recon.skeleton import JOINTS
 from recon.template import Template, load
 
 from .overview import draw_skeleton, mosaic
-from .records import load_frames, run_settings
-from .sequence import Sequence
+from .records import check_same_sequence, load_frames, run_inputs, run_settings
+from .sequence import Sequence, sequence_inputs
 
 
 def joint_errors(joints: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -61,6 +61,9 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
     if seq.gt_joints is None:
         raise InputError(seq.root / "gt" / "joints.csv", "the sequence has no ground-truth joints")
     run_info = run_settings(out) if (out / "run.json").is_file() else {}
+    if run_info:
+        check_same_sequence(run_info, seq, out)
+    refuse_overwriting([dest], [*sequence_inputs(seq.root), *run_inputs(out)])
     if template is None:
         tp = run_info.get("template")
         if not tp:
@@ -147,6 +150,9 @@ def overlays(out: str | Path, seq: Sequence, *, template: Template | None = None
     if not recs:
         raise InputError(out / "frames", "no tracked frames (run track run first)")
     run_info = run_settings(out) if (out / "run.json").is_file() else {}
+    if run_info:
+        check_same_sequence(run_info, seq, out)
+    refuse_overwriting([dest, video], [*sequence_inputs(seq.root), *run_inputs(out)])
     if template is None:
         tp = run_info.get("template")
         if not tp or not Path(tp).is_file():

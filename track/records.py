@@ -9,14 +9,17 @@ the particles first. Only names of six digits count: temporary files of an inter
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from recon.errors import InputError
 from recon.fileio import atomic_path, write_text
+from recon.skeleton import NDOF
 
 from .temporal import ParticleSet
 
@@ -34,14 +37,24 @@ def record_path(out: str | Path, frame: int) -> Path:
 
 
 def read_record(path: Path) -> dict:
-    """A frame record (a dict with "frame" and "pose"); InputError naming the file when it cannot be read or is not
-    a record."""
+    """A frame record (a dict with "frame" and "pose"); InputError naming the file when it cannot be read, is not
+    a record, holds another frame than its name says, or a pose that is not 25 finite numbers."""
     try:
         rec = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputError(path, f"frame record cannot be read ({e}); delete it to track the frame again") from None
     if not isinstance(rec, dict) or "frame" not in rec or "pose" not in rec:
         raise InputError(path, "not a frame record (no frame or pose)")
+    m = _NAME.match(Path(path).name)
+    if m and rec["frame"] != int(m.group(1)):
+        raise InputError(path, f"holds frame {rec['frame']!r}, not the frame its name says ({int(m.group(1))}); "
+                               "delete it to track the frame again")
+    try:
+        pose = np.asarray(rec["pose"], dtype=np.float64)
+    except (TypeError, ValueError):
+        pose = np.zeros(0)
+    if pose.shape != (NDOF,) or not np.all(np.isfinite(pose)):
+        raise InputError(path, f"its pose is not {NDOF} finite numbers; delete it to track the frame again")
     return rec
 
 
@@ -78,16 +91,82 @@ def read_particles(out: str | Path, frame: int) -> ParticleSet | None:
     try:
         with np.load(path) as z:
             return ParticleSet(z["particles"], z["weights"])
-    except (OSError, ValueError, KeyError) as e:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
         raise InputError(path, f"particle file cannot be read ({e}); delete it and its .json to redo the frame") from None
 
 
 def run_settings(out: str | Path) -> dict:
     """A run folder's ``run.json`` (its settings); InputError naming it when it is missing
-    (not a run folder) or broken."""
+    (not a run folder), broken, or edited since the run wrote it (its digest no longer matches)."""
     from recon.fileio import read_json
 
     path = Path(out) / "run.json"
     if not path.is_file():
         raise InputError(path, "not a track run folder (no run.json)")
-    return read_json(path)
+    d = read_json(path)
+    edited = settings_digest({k: v for k, v in d.items() if k != "digest"}) != d.get("digest")
+    if isinstance(d.get("state"), int) and d["state"] >= 5 and edited:   # (older runs kept paths in their digest)
+        raise InputError(path, "was edited after the run wrote it (its settings no longer match their digest); "
+                               "track again into a new folder")
+    return d
+
+
+# what --resume and the tamper check compare: the settings without where the inputs lie (a moved
+# workspace resumes; the inputs' contents are in the settings as digests)
+PATH_KEYS = ("sequence", "template")
+
+
+def settings_digest(d: dict) -> str:
+    """16 hex digits of the SHA-1 of ``d`` as sorted JSON, its paths (``PATH_KEYS``) left out:
+    what ``--resume`` compares and what ``run.json`` keeps."""
+    kept = {k: v for k, v in d.items() if k not in PATH_KEYS}
+    return hashlib.sha1(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+RUN_FILES = ("run.json", "start.json", "poses.csv", "joints.csv", "poses.json", "motion.bvh", "diagnostics.json")
+
+
+def run_inputs(out: str | Path) -> list[Path]:
+    """The files and folders a run owns (its settings, records and outputs): what commands that
+    read a run must never write over (``recon.fileio.refuse_overwriting``)."""
+    return [Path(out) / f for f in RUN_FILES] + [frames_dir(out)]
+
+
+def check_same_sequence(settings: dict, seq, where: Path) -> None:
+    """InputError naming ``seq`` when it is not the sequence the run with ``settings`` tracked
+    (its cameras, length or first frame differ from the run's record of them)."""
+    now = content_digest(seq, None)
+    differ = [k for k in ("cameras_sha1", "n_frames", "frame0_sha1") if k in settings and settings[k] != now.get(k)]
+    if differ:
+        raise InputError(seq.root, f"is not the sequence the run in {where} tracked ({', '.join(differ)} differ)")
+
+
+def _first_frame_sha1(seq) -> str:
+    """16 hex digits over the bytes of every camera's first frame (the image file, or a video's
+    first MiB): two takes in one studio share their cameras and may share their length."""
+    h = hashlib.sha1()
+    for name in seq.camera_names:
+        video = seq._videos.get(name)
+        path = video["path"] if video else seq.image_path(name, 0)
+        try:
+            with open(path, "rb") as f:
+                h.update(f.read(1 << 20))
+        except OSError as e:
+            raise InputError(path, f"cannot be read ({e.strerror})") from None
+    return h.hexdigest()[:16]
+
+
+def content_digest(seq, template_path: str | None) -> dict:
+    """What a resumed run must share with the stopped one beyond its settings: the template file's
+    bytes and the sequence's cameras, length and first frame (a template rebuilt at the same path
+    differs)."""
+    h = hashlib.sha1()
+    for c in seq.cameras:
+        h.update(c.name.encode())
+        for a in (c.K, c.R, c.t, c.dist):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+        h.update(np.array([c.width, c.height], np.int64).tobytes())
+    out = {"cameras_sha1": h.hexdigest()[:16], "n_frames": seq.n_frames, "frame0_sha1": _first_frame_sha1(seq)}
+    if template_path and Path(template_path).is_file():
+        out["template_sha1"] = hashlib.sha1(Path(template_path).read_bytes()).hexdigest()[:16]
+    return out

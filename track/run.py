@@ -18,7 +18,6 @@ of one that was never stopped.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import warnings
@@ -36,8 +35,8 @@ from . import posefile
 from .apf import APFConfig, Tracker
 from .likelihood import make_likelihood
 from .outputs import append_outputs, write_outputs
-from .records import (load_frames, read_particles, read_record, record_path, recorded_frames, run_settings,
-                      write_record)
+from .records import (content_digest, load_frames, read_particles, read_record, record_path, recorded_frames,
+                      run_settings, settings_digest, write_record)
 from .sequence import Sequence
 
 
@@ -103,26 +102,6 @@ def silhouette_quality(tracker: Tracker, images: np.ndarray, pose: np.ndarray) -
     return out
 
 
-def content_digest(seq: Sequence, template_path: str | None) -> dict:
-    """What a resumed run must share with the stopped one beyond its settings: the template file's
-    bytes and the sequence's cameras and length (a template rebuilt at the same path differs)."""
-    h = hashlib.sha1()
-    for c in seq.cameras:
-        h.update(c.name.encode())
-        for a in (c.K, c.R, c.t, c.dist):
-            h.update(np.ascontiguousarray(a, np.float64).tobytes())
-        h.update(np.array([c.width, c.height], np.int64).tobytes())
-    out = {"cameras_sha1": h.hexdigest()[:16], "n_frames": seq.n_frames}
-    if template_path and Path(template_path).is_file():
-        out["template_sha1"] = hashlib.sha1(Path(template_path).read_bytes()).hexdigest()[:16]
-    return out
-
-
-def settings_digest(d: dict) -> str:
-    """16 hex digits of the SHA-1 of ``d`` as sorted JSON: what ``--resume`` compares."""
-    return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
 def ground_truth_poses(seq: Sequence, template: Template, frames: range | None = None) -> dict[int, np.ndarray] | None:
     """{frame: (25,) pose}: the template's poses that best fit the sequence's ground-truth joints
     in ``frames`` (default all), fitted in order with a warm start; None without ground truth."""
@@ -171,16 +150,14 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     settings = {"sequence": str(seq.root.resolve()), "template": template_path, "likelihood": likelihood,
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
                 "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config),
-                "diagnostics": diagnostics, "init": init, "state": 4, **content_digest(seq, template_path)}
+                "diagnostics": diagnostics, "init": init, "state": 5, **content_digest(seq, template_path)}
     digest = settings_digest(settings)
     state = out / "run.json"
     first = frames.start if len(frames) else 0
     pose = initial_pose(seq, template, init, first)   # before any output
-    if out.exists() and any(out.iterdir()):
-        if not resume:
-            raise InputError(out, "output folder is not empty; use --resume to continue a stopped run, or another folder")
-        if not state.is_file() or run_settings(out).get("digest") != digest:
-            raise InputError(state, "the stopped run used other settings; --resume needs the same ones")
+    check_resumable(out, digest, resume)
+    if seed < 0:
+        raise InputError(out, f"the seed must be >= 0, got {seed}")
 
     cams = [seq.cameras[i] for i in cam_idx]
     bgs = np.stack([seq.background(i) for i in cam_idx])
@@ -233,6 +210,8 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             last, pose, previous = res.pose, res.pose, res.particles
             rec = frame_record(tracker, seq, images, f, res, predicted, gt_poses, t0)
             failures += bool(rec.get("diagnostics", {}).get("search_failure"))
+            if done == 0:      # once a run: a view that does not see the tracked body is worth a word
+                warn_blind_views(rec, [seq.camera_names[i] for i in cam_idx])
             rec["stages"]["output"] = round(pending_output, 4)   # writing since the last record (the stage clock's "output")
             t1 = time.perf_counter()
             write_record(out, rec, res.particles)
@@ -276,3 +255,28 @@ def frame_record(tracker: Tracker, seq: Sequence, images: np.ndarray, f: int, re
         rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
                                       seq.gt_joints[f], tracker.template.skeleton)
     return rec
+
+
+def check_resumable(out: Path, digest: str, resume: bool) -> None:
+    """Before anything is written: an output folder that is empty or missing, or (``resume``) one
+    whose run.json has this ``digest`` and whose every record and particle file reads; InputError
+    naming the folder or file otherwise."""
+    if not (out.exists() and any(out.iterdir())):
+        return
+    if not resume:
+        raise InputError(out, "output folder is not empty; use --resume to continue a stopped run, or another folder")
+    state = out / "run.json"
+    if not state.is_file() or run_settings(out).get("digest") != digest:
+        raise InputError(state, "the stopped run used other settings; --resume needs the same ones")
+    for f in recorded_frames(out):
+        read_record(record_path(out, f))
+        read_particles(out, f)
+
+
+def warn_blind_views(rec: dict, names: list[str]) -> None:
+    """A warning naming the cameras (``names``, in the record's order) whose silhouette IoU in the
+    frame record ``rec`` is under 0.05: the body is tracked where that view does not see it."""
+    blind = [n for n, v in zip(names, rec["silhouette_iou"], strict=True) if v < 0.05]
+    if blind:
+        warnings.warn(f"frame {rec['frame']}: the tracked body and the observed silhouette hardly overlap in camera(s) "
+                      f"{blind} (IoU < 0.05): is their calibration right?")

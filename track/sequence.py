@@ -219,14 +219,16 @@ def _frame_sources(root: Path, cameras: list[Camera], meta: dict, meta_path: Pat
                                         f"meta.json says {n_frames}")
             videos[c.name] = {"path": video, "offset": offset}
         elif folder.is_dir():
-            if check_all_frames:
-                have = {p.name for p in folder.iterdir()}
-                absent = [k for k in range(n_frames) if f"{k:06d}{ext}" not in have]
-                if len(absent) == n_frames:
+            if check_all_frames:       # counted from the folder, not from meta.json's (perhaps huge) frames
+                numbers = {int(p.name[:6]) for p in folder.iterdir()
+                           if len(p.name) == 6 + len(ext) and p.name.endswith(ext) and p.name[:6].isdigit()}
+                present = sum(1 for k in numbers if k < n_frames)
+                if present == 0:
                     raise InputError(folder, f"camera {c.name!r} has no images")
-                if absent:
-                    raise InputError(folder, f"camera {c.name!r} is missing {len(absent)} of {n_frames} frames "
-                                             f"(first: {absent[0]:06d}{ext})")
+                if present < n_frames:
+                    first = next(k for k in range(n_frames) if k not in numbers)
+                    raise InputError(folder, f"camera {c.name!r} is missing {n_frames - present} of {n_frames} frames "
+                                             f"(first: {first:06d}{ext})")
         elif video.is_file():
             if _video_frame_count(video) < n_frames:
                 raise InputError(video, f"video has {_video_frame_count(video)} frames, meta.json says {n_frames}")
@@ -249,3 +251,11 @@ def _video_frame_count(video: Path) -> int:
 def _check_frames(path: Path, frames: np.ndarray, n_frames: int) -> None:
     if len(frames) != n_frames or not np.array_equal(frames, np.arange(n_frames)):
         raise InputError(path, f"needs one row per frame 0..{n_frames - 1}, has {len(frames)} rows")
+
+
+def sequence_inputs(root: str | Path) -> list[Path]:
+    """What a sequence folder holds that commands read (meta.json, the calibration, frames,
+    backgrounds, T-pose images, ground truth): never to be written over
+    (``recon.fileio.refuse_overwriting``); other files beside them (an overview) may be."""
+    root = Path(root)
+    return [root / n for n in ("meta.json", "intri.yml", "extri.yml", "images", "videos", "background", "tpose", "gt")]

@@ -29,10 +29,12 @@ def read_meta(root: Path) -> tuple[dict, Path, int, float]:
             raise InputError(meta_path, f"missing '{key}'")
     if meta.get("units", "mm") != "mm":
         raise InputError(meta_path, f"units must be 'mm', got {meta['units']!r}")
+    if not isinstance(meta["frames"], int) or isinstance(meta["frames"], bool):
+        raise InputError(meta_path, f"frames must be a whole number, got {meta['frames']!r}")
     try:
         n_frames, fps = int(meta["frames"]), float(meta["fps"])
     except (TypeError, ValueError):
-        raise InputError(meta_path, f"frames and fps must be numbers, got {meta['frames']!r} and {meta['fps']!r}") from None
+        raise InputError(meta_path, f"fps must be a number, got {meta['fps']!r}") from None
     if n_frames < 1 or not np.isfinite(fps) or fps <= 0:
         raise InputError(meta_path, f"frames ({n_frames}) and fps ({fps}) must be positive")
     names = meta["cameras"]

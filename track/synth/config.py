@@ -47,8 +47,8 @@ class SynthConfig:
         """ValueError for a setting out of range; InputError when the motion is neither "walk" nor an existing file."""
         if self.frames < 1 or self.cameras < 1:
             raise ValueError("frames and cameras must be at least 1")
-        if self.width < 16 or self.height < 16:
-            raise ValueError("image size must be at least 16x16")
+        if not (16 <= self.width <= 8192 and 16 <= self.height <= 8192):
+            raise ValueError(f"image size must be 16x16 to 8192x8192, got {self.width}x{self.height}")
         if not 0 <= self.jpeg_quality <= 100:
             raise ValueError("jpeg_quality must be 0 (PNG) to 100")
         if not (np.isfinite(self.fps) and self.fps > 0):
