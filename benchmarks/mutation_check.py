@@ -111,6 +111,24 @@ MUTATIONS = [
      "                    bounds=None, say=None, subject_only: bool = True) -> Hull:",
      "                    bounds=None, say=None, subject_only: bool = False) -> Hull:", 1,
      ["tests/test_recon_build.py::test_a_template_from_the_hard_room_fits_the_true_silhouettes"]),
+    # eighth session: the bake rule, the shape check, and the reliability guards
+    ("bake-grazing-views", "recon/bake.py",
+     "        ok = vis & (cos > min_cos) & np.all(np.isfinite(uv), axis=1)",
+     "        ok = vis & (cos > 0.15) & np.all(np.isfinite(uv), axis=1)", 1,
+     ["tests/test_texture.py::test_grazing_views_do_not_colour_the_surface"]),
+    ("shape-check-accepts-anything", "recon/arrays.py", "    if not ok:\n", "    if False:\n", 1,
+     ["tests/test_arrays.py"]),
+    ("outputs-over-inputs", "recon/fileio.py",
+     "    guard = [Path(g).resolve() for g in protected]\n", "    guard = []\n", 1,
+     ["tests/test_faults.py", "-k", "over_the_ or over_a_ or own_source or onto_meta"]),
+    ("records-unchecked", "track/records.py",
+     "    if pose.shape != (NDOF,) or not np.all(np.isfinite(pose)):", "    if False:", 1,
+     ["tests/test_faults.py", "-k", "pose_nan or short_pose"]),
+    ("run-json-edits-ignored", "track/records.py",
+     "    if isinstance(d.get(\"state\"), int) and d[\"state\"] >= 5 and edited:", "    if False:", 1,
+     ["tests/test_faults.py", "-k", "json_edited"]),
+    ("eval-any-sequence", "track/records.py", "    if differ:\n", "    if False:\n", 1,
+     ["tests/test_faults.py", "-k", "another_take"]),
 ]
 
 
