@@ -33,9 +33,10 @@ def check_optics(cameras: Sequence[Camera], path: Path) -> None:
                                    f"field of view over {c.width} px: not a camera's")
 
 
-def check_units(cameras: Sequence[Camera], path: Path, units: str) -> None:
+def check_units(cameras: Sequence[Camera], path: Path, units: str, *, units_from: str = "--units") -> None:
     """Refuse a calibration whose cameras are implausibly far apart (> 200 m) or close together
-    (all within 10 cm) once read in ``units``, naming the units that would make them plausible."""
+    (all within 10 cm) once read in ``units``, naming the units that would make them plausible
+    and where to give them (``units_from``: an option, or a sequence's meta.json)."""
     if len(cameras) < 2:
         return
     C = np.array([c.centre for c in cameras])
@@ -44,5 +45,5 @@ def check_units(cameras: Sequence[Camera], path: Path, units: str) -> None:
         return
     fits = [u for u, s in UNIT_MM.items() if _SPREAD_MM[0] <= spread / UNIT_MM[units] * s <= _SPREAD_MM[1]
             and 500.0 <= spread / UNIT_MM[units] * s <= 50_000.0]
-    hint = f"; the translations look like {fits[0]}: give --units {fits[0]}" if fits else ""
+    hint = f"; the translations look like {fits[0]}: give {units_from} {fits[0]}" if fits else ""
     raise InputError(path, f"cameras read in {units} are {spread / 1000:.4g} m apart, not a capture volume{hint}")

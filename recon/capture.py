@@ -94,6 +94,7 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
     if (root / "intri.yml").is_file():
         meta = read_json(root / "meta.json") if (root / "meta.json").is_file() else {}
         cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"),
+                              units_from=f"{root / 'meta.json'}'s \"calibration_units\" as" if meta else "--units",
                               image_size=image_sizes(root))
         paths = []
         for c in cams if frame is None else []:

@@ -82,7 +82,7 @@ def _mat(fs, key: str, path: Path, shape: tuple[int, ...] | None = None, require
 
 
 def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
-                   image_size=None) -> list[Camera]:
+                   image_size=None, units_from: str = "--units") -> list[Camera]:
     """Cameras from EasyMocap ``intri.yml`` and ``extri.yml`` (``T`` in ``units``).
 
     Distortion from ``dist_<cam>`` or, as older EasyMocap files have it, ``D_<cam>``. The image
@@ -138,7 +138,7 @@ def read_easymocap(intri: str | Path, extri: str | Path, *, units: str = "m",
         fi.release()
         fe.release()
     check_optics(cams, intri)
-    check_units(cams, extri, units)
+    check_units(cams, extri, units, units_from=units_from)
     return cams
 
 

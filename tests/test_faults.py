@@ -768,6 +768,11 @@ def c_hull_threshold_out_of_range(ws):
     return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--threshold", "5"], "h"
 
 
+def c_meta_calibration_units_wrong(ws):
+    edit_json(ws / "seq" / "meta.json", calibration_units="mm")      # the message says where to mend it
+    return "track", ["info", _seq(ws)], "extri.yml"
+
+
 def c_hull_more_views_than_cameras(ws):
     return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--min-views", "99"], "seq"
 

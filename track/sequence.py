@@ -167,6 +167,7 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
     from recon.calibration import image_sizes
 
     cams = read_easymocap(root / "intri.yml", root / "extri.yml", units=meta.get("calibration_units", "m"),
+                          units_from=f"{meta_path}'s \"calibration_units\" as" if meta_path.is_file() else "--units",
                           image_size=image_sizes(root))
     by_name = {c.name: c for c in cams}
     missing = [n for n in meta["cameras"] if n not in by_name]
