@@ -11,7 +11,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .mesh import vertex_normals
-from .silhouette_fit import outline_vertices, sample, signed_distance_maps
+from .silhouette import signed_distance_maps
+from .silhouette_fit import outline_vertices, sample
 from .skinning import skinning_matrices
 from .template import Template
 

@@ -93,3 +93,19 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     a, b = np.asarray(a, bool), np.asarray(b, bool)
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def outline_distances(mask) -> tuple[np.ndarray, np.ndarray]:
+    """(outside, inside): (H, W) float32 distances in pixels from each pixel to the mask (0 on
+    it) and to the mask's outside (0 off it), OpenCV's exact L2 transform (5x5)."""
+    m8 = np.asarray(mask, np.uint8)
+    return cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5), cv2.distanceTransform(m8, cv2.DIST_L2, 5)
+
+
+def signed_distance_maps(masks) -> list[np.ndarray]:
+    """Per mask (H, W) float32: distance in pixels to its outline, positive outside, negative inside."""
+    out = []
+    for m in masks:
+        outside, inside = outline_distances(m)
+        out.append(outside - inside)
+    return out

@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from .lsq import fit_subset
 from .mesh import vertex_normals
 from .shape import N_SHAPE, SHAPE_PARTS, reshape_points, shape_from_vector
+from .silhouette import signed_distance_maps
 from .skeleton import DOF_INDEX, DOF_NAMES, LOWER, NDOF, UPPER, Skeleton
 from .skinning import skin
 from .template import Template
@@ -50,17 +51,6 @@ POSE_COLS = np.arange(NDOF)
 # heavy body's elbows 23 mm towards the shoulders (upper arm 207 mm against 229, forearm 244
 # against 228). The legs are left free: tied too, the tall body's thighs came out 9 mm shorter.
 LIMB_LENGTH_PAIRS = ((2 * SHAPE_PARTS.index("upperarm"), 2 * SHAPE_PARTS.index("forearm")),)
-
-
-def signed_distance_maps(masks) -> list[np.ndarray]:
-    """Per mask (H, W) float32: distance in pixels to its outline, positive outside, negative inside."""
-    import cv2
-
-    out = []
-    for m in masks:
-        m8 = np.asarray(m, np.uint8)
-        out.append(cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5) - cv2.distanceTransform(m8, cv2.DIST_L2, 5))
-    return out
 
 
 def sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:

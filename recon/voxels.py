@@ -25,13 +25,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Sequence
 
-import cv2
 import numpy as np
 
 from .camera import Camera, view_centre
 from .errors import InputError
 from .photo import carve_photo, estimate_gains, observe_voxels, surface_mask
 from .settings import BUILD
+from .silhouette import outline_distances
 
 
 @dataclass
@@ -115,8 +115,9 @@ def carve_silhouettes(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
             raise InputError(name, f"silhouette is {m.shape[1]}x{m.shape[0]}, calibration says {c.width}x{c.height}")
         if not m.any():
             raise InputError(name, "the foreground of this view is empty (nothing differs from the background)")
-        dt_out.append(cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5))
-        dt_in.append(cv2.distanceTransform(m.astype(np.uint8), cv2.DIST_L2, 5))
+        outside, inside = outline_distances(m)
+        dt_out.append(outside)
+        dt_in.append(inside)
     if bounds is not None:
         blo, bhi = (np.asarray(b, dtype=np.float64) for b in bounds)
         centre, reach = (blo + bhi) / 2, float(np.max(bhi - blo)) / 2
