@@ -31,6 +31,8 @@ def check_writable_path(path: str | Path) -> None:
     path = Path(path)
     if path.is_dir():
         raise InputError(path, "is a folder; give a file name")
+    if path.exists() and not path.is_file():    # renaming onto it would replace the device or pipe
+        raise InputError(path, "is a device or a pipe, not a file; give a file name")
     _check_folders_above(path)
 
 

@@ -773,6 +773,31 @@ def c_meta_calibration_units_wrong(ws):
     return "track", ["info", _seq(ws)], "extri.yml"
 
 
+def c_retarget_over_its_own_input(ws):          # (a second hunt)
+    return "track", ["retarget", str(ws / "run" / "motion.bvh"), "-o", str(ws / "run" / "motion.bvh")], "motion.bvh"
+
+
+def c_retarget_onto_a_run_file(ws):
+    return "track", ["retarget", str(ws / "run" / "motion.bvh"), "-o", str(ws / "run" / "poses.csv")], "poses.csv"
+
+
+def c_retarget_fps_zero(ws):
+    return "track", ["retarget", str(ws / "run" / "motion.bvh"), "-o", str(ws / "r.bvh"), "--fps", "0"], "command line"
+
+
+def c_retarget_start_past_the_end(ws):
+    return "track", ["retarget", str(ws / "run" / "motion.bvh"), "-o", str(ws / "r.bvh"), "--start", "100"], "motion.bvh"
+
+
+def c_eval_with_another_template(ws):
+    import numpy as np
+
+    z = dict(np.load(ws / "subject.npz", allow_pickle=False))
+    z["vertices"] = z["vertices"] * 1.01
+    np.savez(ws / "other.npz", **z)
+    return "track", ["eval", str(ws / "run"), "--gt", _seq(ws), "--template", str(ws / "other.npz")], "other.npz"
+
+
 def c_hull_more_views_than_cameras(ws):
     return "recon", ["hull", _seq(ws), "-o", str(ws / "h"), "--min-views", "99"], "seq"
 

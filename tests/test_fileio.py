@@ -52,3 +52,19 @@ def test_a_full_disk_while_writing_names_the_file_and_leaves_nothing(tmp_path):
     with pytest.raises(FileNotFoundError):          # an error about another file passes through as it was
         with atomic_path(tmp_path / "b.txt"):
             open(tmp_path / "missing" / "x")
+
+
+def test_a_pipe_or_device_is_not_replaced_by_an_output(tmp_path):
+    """Writing onto a FIFO (or a device such as /dev/full, as root) would rename a regular file
+    over it: refused, naming it, and the pipe is still a pipe."""
+    import os
+    import stat
+
+    from recon.errors import InputError
+    from recon.fileio import write_text
+
+    fifo = tmp_path / "pipe.ply"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match="device or a pipe"):
+        write_text(fifo, "ply")
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)

@@ -129,10 +129,24 @@ def cmd_retarget(a) -> int:
     from .bvh_poses import write_poses
     from .motion import place, retarget
 
-    from recon.fileio import check_writable_path
+    from recon.errors import InputError
+    from recon.fileio import check_writable_path, refuse_overwriting
 
-    skel = (default_template() if a.template == "default" else load(a.template)).skeleton
+    from .records import run_inputs
+
     out = Path(a.out)
+    if a.fps is not None and not (np.isfinite(a.fps) and 0 < a.fps <= 10_000):
+        raise InputError("command line", f"--fps must be a frame rate (0 to 10000 a second), got {a.fps}")
+    if a.start != "auto" and not (np.isfinite(a.start) and a.start >= 0):
+        raise InputError("command line", f"--start must be >= 0 seconds (or 'auto'), got {a.start}")
+    if a.frames is not None and a.frames < 1:
+        raise InputError("command line", f"--frames must be at least 1, got {a.frames}")
+    if out.suffix.lower() != ".bvh":
+        raise InputError(out, "the output is a BVH file: give a name ending in .bvh")
+    bvh_dir = Path(a.bvh).parent
+    protected = [a.bvh, *(run_inputs(bvh_dir) if (bvh_dir / "run.json").is_file() else [])]
+    refuse_overwriting([out, out.with_suffix(".poses.csv")], protected + ([a.template] if a.template != "default" else []))
+    skel = (default_template() if a.template == "default" else load(a.template)).skeleton
     check_writable_path(out)
     check_writable_path(out.with_suffix(".poses.csv"))
     with counter("retarget", unit="frame", quiet=a.quiet) as progress:   # the bar starts after the file is checked
@@ -217,9 +231,12 @@ def cmd_run(a) -> int:
     if problem:
         raise InputError(a.template if template.texture is None else (a.config or a.template), problem)
     stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
-    res = run(seq, template, a.out, config=cfg, likelihood=a.likelihood, seed=a.seed, frames=range(a.start, stop),
-              cameras=_camera_list(a.cameras, seq.root), init=a.init, resume=a.resume,
-              progress=not a.quiet, template_path=str(Path(a.template).resolve()))
+    from recon.fileio import folder_lock
+
+    with folder_lock(a.out):       # one writer: a second run into the same folder is refused, not mixed in
+        res = run(seq, template, a.out, config=cfg, likelihood=a.likelihood, seed=a.seed, frames=range(a.start, stop),
+                  cameras=_camera_list(a.cameras, seq.root), init=a.init, resume=a.resume,
+                  progress=not a.quiet, template_path=str(Path(a.template).resolve()))
     print(json.dumps({"out": str(a.out), **res}))
     if a.profile:
         from .outputs import stage_profile
@@ -247,6 +264,10 @@ def cmd_eval(a) -> int:
     except ValueError:
         raise InputError(a.out, f"--frames must be comma-separated frame numbers, got {a.frames!r}") from None
     seq = open_sequence(a.gt)
+    if a.template and (Path(a.out) / "run.json").is_file():
+        from .records import check_same_template, run_settings
+
+        check_same_template(run_settings(a.out), a.template, Path(a.out))
     s = evaluate(a.out, seq, template=load(a.template) if a.template else None, frames=frames, dest=a.dest)
     print(f"mean joint error {s['mean_mm']:.1f} +- {s['std_mm']:.1f} mm over {s['frames']} frames "
           f"(worst frame {s['worst_frame']}: {s['max_frame_mm']:.1f} mm); pictures in {s['pictures']}")

@@ -13,7 +13,7 @@ from recon.skeleton import JOINTS
 from recon.template import load
 
 from .bvh_poses import write_poses
-from .records import load_frames, run_inputs, run_settings
+from .records import check_same_template, load_frames, run_inputs, run_settings
 from .sequence import open_sequence, sequence_inputs
 from .trc import write_trc
 
@@ -31,7 +31,7 @@ def export_run(run: str | Path, *, bvh=None, trc=None, glb=None, template: str |
             raise InputError(run_dir, f"{opt} was given an empty file name")
         if path:
             check_writable_path(path)
-    if fps is not None and not (np.isfinite(fps) and fps > 0):
+    if fps is not None and not (np.isfinite(fps) and 0 < fps <= 10_000):
         raise InputError(run_dir, f"--fps must be a positive number of frames a second, got {fps}")
     recs = [r for r in load_frames(run_dir) if not r.get("skipped")]
     if not recs:
@@ -41,6 +41,7 @@ def export_run(run: str | Path, *, bvh=None, trc=None, glb=None, template: str |
         raise InputError(Path(tpath or run_dir), "the run's template is missing: give --template")
     if not (bvh or trc or glb):
         raise InputError(run_dir, "nothing to export: give --bvh, --trc and/or --glb FILE")
+    check_same_template(settings, tpath, run_dir)
     refuse_overwriting([bvh, trc, glb], [tpath, *sequence_inputs(settings.get("sequence") or run_dir),
                                          *run_inputs(run_dir)])
     tpl = load(tpath)

@@ -88,6 +88,8 @@ def _parse_offsets(text: str | None, names: list[str]) -> dict:
             raise InputError(Path(cam), f"--offsets names a camera the calibration does not have (cameras: {names})")
         if k < 0:
             raise InputError(Path(cam), f"--offsets must be >= 0, got {k}")
+        if cam in out:
+            raise InputError(Path(cam), f"--offsets gives camera {cam!r} twice")
         out[cam] = k
     return out
 

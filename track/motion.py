@@ -172,6 +172,8 @@ def retarget(path: str | Path, skeleton: Skeleton, *, fps: float | None = None, 
         step = 1 if fps is None else max(1, int(round(clip_fps / fps)))
         first = 0 if start == "auto" else int(round(float(start) * clip_fps))
         sel = poses[first::step][:n_frames]
+        if len(sel) == 0:
+            raise InputError(path, f"no frames left after skipping {start} s of a {len(poses) / clip_fps:.1f} s clip")
         return sel, clip_fps / step, np.zeros(len(sel))
     step = 1 if fps is None else max(1, int(round(bvh.fps / fps)))
     first = most_travel_start(bvh, n_frames, step, unit_mm) if start == "auto" else int(round(float(start) * bvh.fps))

@@ -141,6 +141,14 @@ def check_same_sequence(settings: dict, seq, where: Path) -> None:
         raise InputError(seq.root, f"is not the sequence the run in {where} tracked ({', '.join(differ)} differ)")
 
 
+def check_same_template(settings: dict, path: str | Path, where: Path) -> None:
+    """InputError naming the template file ``path`` when its bytes are not those of the template
+    the run with ``settings`` tracked (another template gives other joint centres)."""
+    want = settings.get("template_sha1")
+    if want and Path(path).is_file() and hashlib.sha1(Path(path).read_bytes()).hexdigest()[:16] != want:
+        raise InputError(path, f"is not the template the run in {where} tracked with (its bytes differ)")
+
+
 def _first_frame_sha1(seq) -> str:
     """16 hex digits over the bytes of every camera's first frame (the image file, or a video's
     first MiB): two takes in one studio share their cameras and may share their length."""
