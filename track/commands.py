@@ -141,8 +141,6 @@ def cmd_retarget(a) -> int:
         raise InputError("command line", f"--start must be >= 0 seconds (or 'auto'), got {a.start}")
     if a.frames is not None and a.frames < 1:
         raise InputError("command line", f"--frames must be at least 1, got {a.frames}")
-    if out.suffix.lower() != ".bvh":
-        raise InputError(out, "the output is a BVH file: give a name ending in .bvh")
     bvh_dir = Path(a.bvh).parent
     protected = [a.bvh, *(run_inputs(bvh_dir) if (bvh_dir / "run.json").is_file() else [])]
     refuse_overwriting([out, out.with_suffix(".poses.csv")], protected + ([a.template] if a.template != "default" else []))
