@@ -23,7 +23,7 @@ from .calibration import image_sizes, read_easymocap, read_middlebury
 from .camera import Camera
 from .errors import InputError
 from .fileio import read_json
-from .images import read_image
+from .images import is_grey, is_greyscale_file, read_image
 from .silhouette import subtract_background, threshold_recipe
 
 
@@ -148,8 +148,12 @@ def load_capture(path: str | Path, *, threshold: float | None = None, bg_thresho
     masks = []
     for k, (c, p, img) in enumerate(zip(cams, paths, images, strict=True)):
         if backgrounds is not None and threshold is None:
+            bg_path = root / "background" / f"{c.name}.png"
             if backgrounds[k].shape != img.shape:
-                raise InputError(root / "background" / f"{c.name}.png", "background and image sizes differ")
+                raise InputError(bg_path, "background and image sizes differ")
+            if is_grey(backgrounds[k]) != is_grey(img) and (is_greyscale_file(bg_path) or is_greyscale_file(p)):
+                raise InputError(bg_path, f"one of this background and {p.name} is a greyscale image and the other is "
+                                          "in colour: give both in the same colour mode")
             m = subtract_background(img, backgrounds[k], threshold=bg_threshold)
         else:
             m = threshold_recipe(img, threshold=0.19 if threshold is None else threshold)

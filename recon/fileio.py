@@ -52,6 +52,25 @@ def refuse_overwriting(outputs: Iterable[str | Path | None], protected: Iterable
             if o == g or (g.is_dir() and o.is_relative_to(g)):
                 raise InputError(Path(out), f"is {'inside ' if o != g else ''}{g}, which this command reads; "
                                             "write the output somewhere else")
+        seq = sequence_input_holding(o)
+        if seq is not None:
+            raise InputError(Path(out), f"is {'inside ' if o != seq else ''}{seq}, a sequence folder's own input; "
+                                        "write the output somewhere else")
+
+
+SEQUENCE_INPUTS = ("meta.json", "intri.yml", "extri.yml", "images", "videos", "background", "tpose", "gt")
+
+
+def sequence_input_holding(path: Path) -> Path | None:
+    """The input (``SEQUENCE_INPUTS``: meta.json, the calibration, frames, stills, ground truth) of any
+    sequence folder (a folder holding meta.json and intri.yml) that ``path`` (resolved) is or lies
+    inside; None when it is no sequence's input. Guards the sequences a command was not given."""
+    for parent in path.parents:
+        if (parent / "meta.json").is_file() and (parent / "intri.yml").is_file():
+            rel = path.relative_to(parent).parts
+            if rel and rel[0] in SEQUENCE_INPUTS:
+                return parent / rel[0]
+    return None
 
 
 def check_writable_folder(path: str | Path) -> None:

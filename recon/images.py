@@ -31,23 +31,79 @@ def read_image(path: str | Path):
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def image_file_problem(path: str | Path) -> str | None:
-    """What is wrong with an image file, from its first and last bytes only (cheap enough for
-    every frame of a sequence): missing, empty, or a truncated JPEG/PNG; None when it looks whole."""
+def image_file_problem(path: str | Path, size: tuple[int, int] | None = None) -> str | None:
+    """What is wrong with an image file, from its first 4 KiB (64 KiB for a JPEG with a long header) and last 1 KiB only (cheap enough for
+    every frame of a sequence): missing, empty, a truncated JPEG/PNG, or (given ``size``, (width,
+    height)) a PNG or JPEG whose header gives another size; None when it looks whole."""
     path = Path(path)
     try:
-        size = path.stat().st_size
-        if size == 0:
+        n = path.stat().st_size
+        if n == 0:
             return "image file is empty"
         with open(path, "rb") as f:
-            head = f.read(8)
-            f.seek(max(size - 1024, 0))
+            head = f.read(4096)
+            if head[:2] == b"\xff\xd8" and header_size(head) is None:
+                head += f.read(65536 - len(head))     # an EXIF block before the start of frame
+            f.seek(max(n - 1024, 0))
             tail = f.read()
     except FileNotFoundError:
         return "image file is missing"
     except OSError as e:
         return f"cannot be read ({e.strerror or e})"
-    return TRUNCATED if _end_marker_missing(head, tail) else None
+    if _end_marker_missing(head, tail):
+        return TRUNCATED
+    got = header_size(head)
+    if size is not None and got is not None and tuple(got) != tuple(size):
+        return f"image is {got[0]}x{got[1]} but its camera's calibration says {size[0]}x{size[1]}"
+    return None
+
+
+def header_size(head: bytes) -> tuple[int, int] | None:
+    """(width, height) from the first bytes of a PNG or a JPEG (see ``image_header``); None for other
+    formats or when it is not found."""
+    h = image_header(head)
+    return None if h is None else h[:2]
+
+
+def image_header(head: bytes) -> tuple[int, int, bool] | None:
+    """(width, height, greyscale) from the first bytes of a PNG (its IHDR: colour types 0 and 4 are
+    grey) or a JPEG (its start-of-frame marker, if it lies in ``head``: one component is grey);
+    None for other formats or when it is not found."""
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 26 and head[12:16] == b"IHDR":
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"), head[25] in (0, 4)
+    if head[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 10 <= len(head):
+        if head[i] != 0xFF:
+            return None
+        marker = head[i + 1]
+        if marker == 0xFF:              # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return int.from_bytes(head[i + 7:i + 9], "big"), int.from_bytes(head[i + 5:i + 7], "big"), head[i + 9] == 1
+        i += 2 + int.from_bytes(head[i + 2:i + 4], "big")
+    return None
+
+
+def is_grey(img: np.ndarray) -> bool:
+    """Whether an (H, W, 3) image holds no colour (its three channels equal, as a greyscale file read as RGB)."""
+    return bool(np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2]))
+
+
+def is_greyscale_file(path: str | Path) -> bool | None:
+    """Whether a PNG or JPEG file is stored as greyscale, from its header; None when unknown."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536)
+    except OSError:
+        return None
+    h = image_header(head)
+    return None if h is None else h[2]
 
 
 TRUNCATED = "image file is truncated (its end marker is missing)"

@@ -134,15 +134,22 @@ DEFAULT_TOLERANCES = {
 
 
 def hull_distance(vertices, faces, hull_vertices, hull_faces, *, samples: int = 50_000) -> dict:
-    """Mean distances (mm) between a template's surface and the visual hull's: template to hull
+    """Mean distances (mm) between a template's surface and the visual hull's, from area-uniform
+    samples of each (seeded: the same figures every run) to the other's nearest surface point
+    (Open3D's exact point-to-triangle distance; 0 for a mesh against itself): template to hull
     (large where the template sticks out of the hull, which holds the body) and hull to template
-    (large where the template misses part of the hull), from area-uniform samples of each."""
-    from scipy.spatial import cKDTree
+    (large where the template misses part of the hull)."""
+    import open3d as o3d
+
+    def to_surface(points, v, f):
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(np.asarray(v, np.float32)), o3d.core.Tensor(np.asarray(f, np.uint32)))
+        return float(scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(np.float64).mean())
 
     a = trimesh.Trimesh(vertices, faces, process=False).sample(samples, seed=0)
     b = trimesh.Trimesh(hull_vertices, hull_faces, process=False).sample(samples, seed=1)
-    return {"template_to_hull_mean_mm": float(cKDTree(b).query(a)[0].mean()),
-            "hull_to_template_mean_mm": float(cKDTree(a).query(b)[0].mean())}
+    return {"template_to_hull_mean_mm": to_surface(a, hull_vertices, hull_faces),
+            "hull_to_template_mean_mm": to_surface(b, vertices, faces)}
 
 
 LOW_IOU = 0.85  # recon build warns when a view's template silhouette IoU is below this

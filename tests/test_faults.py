@@ -588,6 +588,60 @@ def c_overlay_video_over_a_run_file(ws):
     return "track", ["overlay", str(ws / "run"), "--video", str(ws / "run" / "poses.csv")], "poses.csv"
 
 
+def _grey(path: Path) -> None:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    path.unlink()
+    cv2.imwrite(str(path), img)
+
+
+def c_info_last_image_of_another_size(ws):
+    import cv2
+    import numpy as np
+
+    img = sorted((ws / "seq" / "images" / "cam2").iterdir())[-1]
+    cv2.imwrite(str(img), np.zeros((100, 120, 3), np.uint8))
+    return "track", ["info", _seq(ws)], img
+
+
+def c_run_greyscale_background(ws):
+    _grey(ws / "seq" / "background" / "cam3.png")
+    tool, argv = _run_args(ws)
+    return tool, argv, ws / "seq" / "background" / "cam3.png"
+
+
+def c_info_greyscale_tpose(ws):
+    _grey(ws / "seq" / "tpose" / "cam2.png")
+    return "track", ["info", _seq(ws)], ws / "seq" / "tpose" / "cam2.png"
+
+
+def c_build_greyscale_background(ws):
+    _grey(ws / "seq" / "background" / "cam1.png")
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz")], "cam1.png"
+
+
+def c_import_greyscale_background(ws):
+    src = ws / "src"
+    shutil.copytree(ws / "seq" / "images", src / "images")
+    shutil.copytree(ws / "seq" / "background", src / "background")
+    for f in ("intri.yml", "extri.yml"):
+        shutil.copy(ws / "seq" / f, src / f)
+    _grey(src / "background" / "cam4.png")
+    return "track", ["import", str(src), "-o", str(ws / "imp"), "--quiet"], src / "background" / "cam4.png"
+
+
+def c_run_more_frames_than_remain(ws):
+    tool, argv = _run_args(ws, "--start", "2")
+    argv[argv.index("--frames") + 1] = "5"
+    return tool, argv, "seq"
+
+
+def c_overlay_into_another_sequences_frames(ws):
+    shutil.copytree(ws / "seq", ws / "other")
+    return "track", ["overlay", str(ws / "run"), "--dest", str(ws / "other" / "images" / "cam1")], "cam1"
+
+
 def c_calib_onto_its_own_source(ws):
     return "recon", ["calib", _seq(ws), "-o", _seq(ws), "--up=-y"], "intri.yml"
 

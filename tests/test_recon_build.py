@@ -236,3 +236,17 @@ def test_a_template_from_the_hard_room_fits_the_true_silhouettes(hard_room):
     assert sum(v > 500 for v in report["hull"]["unsupported_mask_pixels"].values()) >= 2
     truth = trimesh.load(root / "gt" / "subject_tpose.ply", process=False)
     assert abs(np.ptp(V[:, 2]) - np.ptp(truth.vertices[:, 2])) < 30.0
+
+
+def test_hull_distance_is_a_surface_distance():
+    """``recon check --hull``'s distances: a mesh against itself is ~0 (the sample spacing, ~3 mm
+    on these spheres, was the floor of the old point-to-point measure), and a sphere against one
+    10 mm larger is 10 mm both ways."""
+    from recon.quality import hull_distance
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=300.0)
+    same = hull_distance(s.vertices, s.faces, s.vertices, s.faces, samples=20_000)
+    assert max(same.values()) < 0.3, same
+    big = trimesh.creation.icosphere(subdivisions=5, radius=310.0)
+    d = hull_distance(s.vertices, s.faces, big.vertices, big.faces, samples=20_000)
+    assert all(9.5 < v < 10.5 for v in d.values()), d

@@ -224,11 +224,15 @@ def cmd_run(a) -> int:
         raise InputError(seq.root, f"--start {a.start} is outside the sequence's frames 0..{seq.n_frames - 1}")
     if a.frames is not None and a.frames < 1:
         raise InputError(seq.root, f"--frames must be at least 1, got {a.frames}")
+    if a.frames is not None and a.start + a.frames > seq.n_frames:
+        raise InputError(seq.root, f"--start {a.start} --frames {a.frames} asks for frames {a.start}..{a.start + a.frames - 1} "
+                                   f"but the sequence has {seq.n_frames} (0..{seq.n_frames - 1}): give --frames "
+                                   f"{seq.n_frames - a.start} or less, or leave it out to track to the end")
     template = load(a.template)
     problem = appearance_problem(template, cfg)
     if problem:
         raise InputError(a.template if template.texture is None else (a.config or a.template), problem)
-    stop = seq.n_frames if a.frames is None else min(seq.n_frames, a.start + a.frames)
+    stop = seq.n_frames if a.frames is None else a.start + a.frames
     from recon.fileio import folder_lock
 
     with folder_lock(a.out):       # one writer: a second run into the same folder is refused, not mixed in

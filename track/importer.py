@@ -175,6 +175,7 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
         for what, m in (("background is", bgs[c.name]), ("T-pose is", tps[c.name])):
             if m is not None:
                 _check_media(m, c, what)
+                _check_colour_mode(media[c.name], m, c.name)
     return ImportPlan(src, cal, cams, media, offs, n_frames, float(fps), fps_source, bgs, tps, notes)
 
 
@@ -185,13 +186,28 @@ def _check_media(m: Media, cam: Camera, what: str) -> None:
 
     if m.kind == "images":
         for p in m.paths:
-            why = image_file_problem(p)
+            why = image_file_problem(p, (cam.width, cam.height))
             if why:
                 raise InputError(p, why)
     w, h = media_size(m.paths[0])
     if (w, h) != (cam.width, cam.height):
         raise InputError(m.paths[0], f"{what} {w}x{h} but the calibration of camera {cam.name!r} says "
                                      f"{cam.width}x{cam.height}")
+
+
+def _check_colour_mode(frames: Media, still: Media, cam: str) -> None:
+    """InputError when a camera's still is a greyscale image file and its frames colour, or the other
+    way round (PNG/JPEG headers; videos count as colour)."""
+    from recon.images import is_greyscale_file
+
+    def grey(m: Media):
+        return is_greyscale_file(m.paths[0]) if m.kind == "images" else False
+
+    a, b = grey(frames), grey(still)
+    if a is not None and b is not None and a != b:
+        raise InputError(still.paths[0] if still.kind == "images" else still.where,
+                         f"is {'greyscale' if b else 'in colour'} but camera {cam!r}'s frames are "
+                         f"{'greyscale' if a else 'in colour'}: give the still and the frames in the same colour mode")
 
 
 def _place(src: Path, dst: Path) -> None:

@@ -112,16 +112,18 @@ class Sequence:
 
 
 def image_problems(seq: Sequence) -> list[tuple[Path, str]]:
-    """(file, what is wrong) for every frame image of ``seq`` that is missing, empty or truncated,
-    judged from each file's first and last bytes (videos are checked when read)."""
+    """(file, what is wrong) for every frame image of ``seq`` that is missing, empty, truncated or
+    of another size than its camera's calibration, judged from each file's first and last bytes
+    (videos are checked when read)."""
     from recon.images import image_file_problem
 
     out = []
-    for c in seq.camera_names:
+    for cam in seq.cameras:
+        c = cam.name
         if c in seq._videos:
             continue
         for f in range(seq.n_frames):
-            why = image_file_problem(seq.image_path(c, f))
+            why = image_file_problem(seq.image_path(c, f), (cam.width, cam.height))
             if why:
                 out.append((seq.image_path(c, f), why))
     return out
@@ -176,14 +178,16 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
     cameras = [by_name[n] for n in meta["cameras"]]
     videos = _frame_sources(root, cameras, meta, meta_path, n_frames, check_all_frames)
     seq = Sequence(root, cameras, n_frames, fps, meta, _videos=videos)
-    # the first frame of each camera must match its calibrated size
-    for i in range(len(cameras)):
-        seq.image(i, 0)
     bg = root / "background"
-    for c in cameras:
+    for i, c in enumerate(cameras):
+        seq.image(i, 0)         # the first frame of each camera must match its calibrated size
         if not (bg / f"{c.name}.png").is_file():
             raise InputError(bg / f"{c.name}.png", f"camera {c.name!r} has no background image (`track import` "
                                                    "makes one from the take when there is none)")
+        frame0 = None if c.name in videos else seq.image_path(i, 0)
+        _check_colour(frame0, c.name, bg / f"{c.name}.png")
+        if (root / "tpose" / f"{c.name}.png").is_file():
+            _check_colour(frame0, c.name, root / "tpose" / f"{c.name}.png")
     gt = root / "gt"
     if (gt / "joints.csv").is_file():
         frames, seq.gt_joints = posefile.read_joints(gt / "joints.csv")
@@ -239,6 +243,20 @@ def _frame_sources(root: Path, cameras: list[Camera], meta: dict, meta_path: Pat
     return videos
 
 
+def _check_colour(frame: Path | None, cam: str, still: Path) -> None:
+    """InputError when one of a camera's stills (background, T-pose) is stored greyscale and its frame
+    images in colour, or the other way round (read from the PNG/JPEG headers; a video's frames
+    are colour): every colour would then differ between the two."""
+    from recon.images import is_greyscale_file
+
+    a = False if frame is None else is_greyscale_file(frame)
+    b = is_greyscale_file(still)
+    if a is not None and b is not None and a != b:
+        kinds = ("greyscale", "in colour") if b else ("in colour", "greyscale")
+        raise InputError(still, f"image is {kinds[0]} but camera {cam!r}'s frames are {kinds[1]}: "
+                                "give the still and the frames in the same colour mode")
+
+
 def _video_frame_count(video: Path) -> int:
     """How many frames OpenCV says ``video`` has (0 when it cannot open it)."""
     import cv2
@@ -258,5 +276,7 @@ def sequence_inputs(root: str | Path) -> list[Path]:
     """What a sequence folder holds that commands read (meta.json, the calibration, frames,
     backgrounds, T-pose images, ground truth): never to be written over
     (``recon.fileio.refuse_overwriting``); other files beside them (an overview) may be."""
+    from recon.fileio import SEQUENCE_INPUTS
+
     root = Path(root)
-    return [root / n for n in ("meta.json", "intri.yml", "extri.yml", "images", "videos", "background", "tpose", "gt")]
+    return [root / n for n in SEQUENCE_INPUTS]
