@@ -3,7 +3,8 @@
 The native format is EasyMocap's ``intri.yml`` / ``extri.yml`` (``recon.easymocap``, whose
 ``read_easymocap`` and ``write_easymocap`` this module re-exports); translations are read in
 ``units`` (``recon.calib_units``) and converted to the toolkit's millimetres. Importers here:
-Anipose / Pose2Sim / FreeMoCap / Caliscope ``calibration.toml`` and Middlebury ``*_par.txt``;
+Anipose / Pose2Sim / FreeMoCap / Caliscope ``calibration.toml``, Qualisys ``.qca.txt`` and Vicon
+``.xcp`` (``recon.mocap_calib``) and Middlebury ``*_par.txt``;
 ``read_any`` picks the reader by the file, ``find_calibration`` finds one in a folder, and
 ``reorient`` turns a world whose up axis is not +z.
 """
@@ -20,9 +21,10 @@ from .camera import Camera, rotation_is_valid
 from .errors import InputError
 from .calib_units import _unit, check_optics, check_units
 from .easymocap import _orthonormalise, read_easymocap, write_easymocap
+from .mocap_calib import read_qca, read_xcp
 
 __all__ = ["UP_AXES", "check_units", "find_calibration", "image_sizes", "read_any", "read_easymocap",
-           "read_middlebury", "read_toml", "reorient", "write_easymocap"]
+           "read_middlebury", "read_qca", "read_toml", "read_xcp", "reorient", "write_easymocap"]
 
 
 def image_sizes(folder: str | Path):
@@ -154,12 +156,13 @@ def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = No
 
 def read_any(path: str | Path, *, units: str | None = None) -> list[Camera]:
     """Read a calibration by its kind: a folder with intri/extri.yml (image sizes from the images
-    beside them when the files lack them), a .toml, or a Middlebury _par.txt."""
+    beside them when the files lack them), a .toml, a Qualisys .qca.txt or Vicon .xcp
+    (``recon.mocap_calib``; translations in mm unless ``units``), or a Middlebury _par.txt."""
     path = Path(path)
     if path.is_dir() and not (path / "intri.yml").is_file():
         found = find_calibration(path)
         if found is None:
-            raise InputError(path, "holds no calibration (intri.yml/extri.yml, *.toml or *_par.txt)")
+            raise InputError(path, "holds no calibration (intri.yml/extri.yml, *.toml, *.qca.txt, *.xcp or *_par.txt)")
         path = found
     if path.is_dir() or path.name in ("intri.yml", "extri.yml"):
         root = path if path.is_dir() else path.parent
@@ -168,20 +171,26 @@ def read_any(path: str | Path, *, units: str | None = None) -> list[Camera]:
         return read_toml(path, units=units or "m")
     if path.name.endswith("_par.txt"):
         return read_middlebury(path, units=units or "m")
-    raise InputError(path, "unknown calibration kind (want a folder with intri.yml/extri.yml, a .toml or a *_par.txt)")
+    if path.name.lower().endswith(".qca.txt"):
+        return read_qca(path, units=units or "mm")
+    if path.suffix.lower() == ".xcp":
+        return read_xcp(path, units=units or "mm")
+    raise InputError(path, "unknown calibration kind (want a folder with intri.yml/extri.yml, a .toml, a Qualisys "
+                           ".qca.txt, a Vicon .xcp or a Middlebury *_par.txt)")
 
 
 def find_calibration(folder: str | Path) -> Path | None:
     """The calibration in ``folder``: its intri.yml (EasyMocap), else its one .toml (Anipose,
-    Pose2Sim, FreeMoCap, Caliscope), else its *_par.txt (Middlebury); None when there is none."""
+    Pose2Sim, FreeMoCap, Caliscope), .qca.txt (Qualisys) or .xcp (Vicon), else its *_par.txt
+    (Middlebury); None when there is none."""
     folder = Path(folder)
     if (folder / "intri.yml").is_file():
         return folder / "intri.yml"
-    tomls = sorted(p for p in folder.glob("*.toml") if p.is_file())
-    if len(tomls) > 1:
-        raise InputError(folder, f"holds several calibrations ({', '.join(p.name for p in tomls)}): give one with --calib")
-    if tomls:
-        return tomls[0]
+    found = sorted(p for pattern in ("*.toml", "*.qca.txt", "*.xcp") for p in folder.glob(pattern) if p.is_file())
+    if len(found) > 1:
+        raise InputError(folder, f"holds several calibrations ({', '.join(p.name for p in found)}): give one with --calib")
+    if found:
+        return found[0]
     pars = sorted(folder.glob("*_par.txt"))
     return pars[0] if pars else None
 

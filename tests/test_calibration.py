@@ -171,3 +171,84 @@ def test_distortion_of_one_to_three_values_is_refused_not_padded(cams, tmp_path)
     (tmp_path / "intri.yml").write_text(bad)
     with pytest.raises(InputError, match="intri.yml.*3 distortion coefficients"):
         read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")
+
+
+def _opencv_projection(c, X):
+    rvec = cv2.Rodrigues(np.asarray(c.R))[0]
+    return cv2.projectPoints(np.asarray(X, np.float64), rvec, np.asarray(c.t, np.float64), np.asarray(c.K), np.asarray(c.dist))[0][:, 0]
+
+
+def _subject_points():
+    return np.array([[0.0, 0.0, 1000.0], [150.0, -80.0, 300.0], [-120.0, 60.0, 1700.0], [40.0, 200.0, 900.0]])
+
+
+def test_qualisys_qca_from_the_format_description(tmp_path, cams):
+    """A .qca.txt written from Qualisys' layout (fov_video window, intrinsics in 1/64 pixel and
+    relative to the sensor, the centre in mm, the rotation's rows being OpenCV's turned half a
+    turn about x), one camera with a video window offset on its sensor and one marker-only camera:
+    the cameras read back project as cv2.projectPoints does with the originals."""
+    cams = [replace(cams[1], dist=np.array([-0.1, 0.02, 0.0005, -0.0003, 0.001]))] + cams[:1] + cams[2:]
+    rows, offsets = [], [(0, 0), (16, 8), (0, 0)]
+    for i, (c, (left, top)) in enumerate(zip(cams, offsets)):
+        M = np.diag([1.0, -1.0, -1.0]) @ c.R
+        k1, k2, p1, p2, k3 = c.dist
+        r = " ".join(f'r{a + 1}{b + 1}="{M[a, b]}"' for a in range(3) for b in range(3))
+        x, y, z = c.centre
+        rows.append(f'''<camera active="1" model="Miqus Video" serial="cam{i + 1}">
+  <fov_video left="{left}" top="{top}" right="{left + c.width - 1}" bottom="{top + c.height - 1}"/>
+  <transform x="{x}" y="{y}" z="{z}" {r}/>
+  <intrinsic focalLengthU="{c.K[0, 0] * 64}" focalLengthV="{c.K[1, 1] * 64}" centerPointU="{(c.K[0, 2] + left) * 64}"
+   centerPointV="{(c.K[1, 2] + top) * 64}" skew="0" radialDistortion1="{k1}" radialDistortion2="{k2}"
+   radialDistortion3="{k3}" tangentalDistortion1="{p1}" tangentalDistortion2="{p2}"/>
+</camera>''')
+    rows.append('<camera model="Miqus M3" serial="marker9"><fov_video left="0" top="0" right="9" bottom="9"/></camera>')
+    (tmp_path / "take.qca.txt").write_text('<?xml version="1.0"?>\n<calibration><cameras>' + "\n".join(rows)
+                                           + "</cameras></calibration>\n")
+    got = read_any(tmp_path / "take.qca.txt")
+    assert [c.name for c in got] == ["cam1", "cam2", "cam3"]
+    X = _subject_points()
+    for a, c in zip(got, cams):
+        assert (a.width, a.height) == (c.width, c.height)
+        assert np.allclose(a.centre, c.centre, atol=1e-6)
+        assert np.allclose(a.project(X), _opencv_projection(c, X), atol=1e-4)
+    from recon.calibration import find_calibration
+
+    assert find_calibration(tmp_path) == tmp_path / "take.qca.txt"
+    (tmp_path / "bad.qca.txt").write_text(rows[0].replace('focalLengthU="', 'focalLengthU="x'))
+    with pytest.raises(InputError, match="bad.qca.txt"):
+        read_any(tmp_path / "bad.qca.txt")
+
+
+def test_vicon_xcp_from_the_format_description(tmp_path, cams):
+    """A .xcp written from Vicon's layout (SENSOR_SIZE, PIXEL_ASPECT_RATIO, a keyframe with the
+    focal length in pixels, the world-to-camera rotation as a quaternion x y z w, the centre in
+    mm, VICON_RADIAL2 = model cx cy k1 k2 k3) with a marker-only camera: the video cameras read
+    back project as cv2.projectPoints does with the originals."""
+    from scipy.spatial.transform import Rotation
+
+    cams = [replace(c, dist=np.array([-0.08 * (i + 1), 0.01, 0.0, 0.0, 0.002]),
+                    K=np.array([[c.K[0, 0], 0, c.K[0, 2]], [0, c.K[0, 0] * 0.98, c.K[1, 2]], [0, 0, 1]]))
+            for i, c in enumerate(cams)]
+    rows = ['<Camera DEVICEID="2100" TYPE="T160" SENSOR_SIZE="4704 3456" PIXEL_ASPECT_RATIO="1">'
+            '<KeyFrames><KeyFrame FOCAL_LENGTH="5000" PRINCIPAL_POINT="2352 1728" ORIENTATION="0 0 0 1" '
+            'POSITION="0 0 3000"/></KeyFrames></Camera>']
+    for i, c in enumerate(cams):
+        q = Rotation.from_matrix(np.asarray(c.R)).as_quat()
+        k1, k2, _, _, k3 = c.dist
+        rows.append(f'''<Camera DEVICEID="vue{i}" TYPE="VueVideo" SENSOR_SIZE="{c.width} {c.height}"
+ PIXEL_ASPECT_RATIO="{c.K[0, 0] / c.K[1, 1]}"><KeyFrames><KeyFrame FOCAL_LENGTH="{c.K[0, 0]}"
+ PRINCIPAL_POINT="{c.K[0, 2]} {c.K[1, 2]}" ORIENTATION="{' '.join(str(float(v)) for v in q)}"
+ POSITION="{' '.join(str(float(v)) for v in c.centre)}" VICON_RADIAL2="ThirdOrder {c.K[0, 2]} {c.K[1, 2]} {k1} {k2} {k3}"
+ WORLD_ERROR="0.2"/></KeyFrames></Camera>''')
+    (tmp_path / "session.xcp").write_text('<?xml version="1.0"?>\n<Cameras VERSION="1.0">' + "\n".join(rows) + "</Cameras>\n")
+    got = read_any(tmp_path / "session.xcp")
+    assert [c.name for c in got] == ["vue0", "vue1", "vue2"]
+    X = _subject_points()
+    for a, c in zip(got, cams):
+        assert np.allclose(a.centre, c.centre, atol=1e-6)
+        assert np.allclose(a.project(X), _opencv_projection(c, X), atol=1e-4)
+    (tmp_path / "cm.xcp").write_text((tmp_path / "session.xcp").read_text())
+    assert np.allclose(read_any(tmp_path / "cm.xcp", units="cm")[1].centre, cams[1].centre * 10, atol=1e-5)
+    (tmp_path / "bad.xcp").write_text("<Cameras><Camera DEVICEID='a'/></Cameras>")
+    with pytest.raises(InputError, match="bad.xcp"):
+        read_any(tmp_path / "bad.xcp")
