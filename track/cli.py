@@ -189,15 +189,31 @@ def _add_retarget(sub) -> None:
     s.set_defaults(func=commands.cmd_retarget)
 
 
+def _add_batch(sub) -> None:
+    s = sub.add_parser("batch", help="build every subject and track every take of a manifest on Ray (docs/scale-out.md)")
+    s.add_argument("manifest", help="a TOML manifest of subjects and takes (see track.manifest)")
+    s.add_argument("-o", "--out", required=True, help="output folder (run again into it to resume)")
+    s.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="join this Ray cluster ('auto' or host:port); default: start a local Ray instance")
+    s.add_argument("--workers", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    s.add_argument("--chunk", type=int, default=None, metavar="FRAMES", help="cut takes into chunks of this many frames")
+    s.add_argument("--overlap", type=int, default=10, help="frames two chunks share at a seam (default 10)")
+    s.add_argument("--retries", type=int, default=2, help="times a task whose worker died is tried again (default 2)")
+    s.add_argument("--threads", type=int, default=1, help="CPU threads (and Ray CPUs) per task (default 1)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=commands.cmd_batch)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``track`` argument parser with its subcommands (synth, overview, info, run, eval, import, overlay,
-    export, retarget)."""
+    export, retarget, batch)."""
     from recon import __version__
 
     p = argparse.ArgumentParser(prog="track", description=__doc__)
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    for add in (_add_synth, _add_overview, _add_info, _add_run, _add_eval, _add_import, _add_overlay, _add_export, _add_retarget):
+    for add in (_add_synth, _add_overview, _add_info, _add_run, _add_eval, _add_import, _add_overlay, _add_export, _add_retarget,
+                _add_batch):
         add(sub)
     return p
 
