@@ -27,10 +27,19 @@ def check_optics(cameras: Sequence[Camera], path: Path) -> None:
     """Refuse a camera whose horizontal field of view is not a lens's (under 0.5 or over 175
     degrees: a focal length in the wrong units, or a typo), naming it and its focal length."""
     for c in cameras:
-        fov = c.fov_deg()[0]
-        if not 0.5 <= fov <= 175.0:
-            raise InputError(path, f"camera {c.name!r}: a focal length of {c.K[0, 0]:.6g} px gives a {fov:.3g} degree "
-                                   f"field of view over {c.width} px: not a camera's")
+        for axis, (fov, f, n) in enumerate(zip(c.fov_deg(), (c.K[0, 0], c.K[1, 1]), (c.width, c.height))):
+            if not 0.5 <= fov <= 175.0:
+                raise InputError(path, f"camera {c.name!r}: a {'horizontal' if axis == 0 else 'vertical'} focal length of "
+                                       f"{f:.6g} px gives a {fov:.3g} degree field of view over {n} px: not a camera's")
+        if not 0.1 <= c.K[0, 0] / c.K[1, 1] <= 10.0:
+            raise InputError(path, f"camera {c.name!r}: focal lengths {c.K[0, 0]:.6g} and {c.K[1, 1]:.6g} px give pixels "
+                                   f"{c.K[0, 0] / c.K[1, 1]:.3g} times as wide as they are high")
+        cx, cy = c.K[0, 2], c.K[1, 2]
+        if not (-c.width <= cx <= 2 * c.width and -c.height <= cy <= 2 * c.height):
+            raise InputError(path, f"camera {c.name!r}: the principal point ({cx:.6g}, {cy:.6g}) lies far outside its "
+                                   f"{c.width}x{c.height} image")
+        if abs(c.K[0, 1]) > 0.5 * c.K[0, 0]:
+            raise InputError(path, f"camera {c.name!r}: a skew of {c.K[0, 1]:.6g} px is not a camera's")
 
 
 def check_units(cameras: Sequence[Camera], path: Path, units: str, *, units_from: str = "--units") -> None:

@@ -44,10 +44,14 @@ def cmd_export(a) -> int:
     from .export import export_glb, export_obj, export_ply
     from .template import load
 
-    from .fileio import refuse_overwriting
+    from .fileio import refuse_colliding, refuse_overwriting
 
     if not (a.ply or a.glb or a.obj):
         raise SystemExit("recon export: give --ply, --glb and/or --obj")
+    obj = Path(a.obj) if a.obj else None
+    refuse_colliding([("--ply", a.ply), ("--glb", a.glb), ("--obj", a.obj),
+                      ("the OBJ's material file", obj.with_suffix(".mtl") if obj else None),
+                      ("the OBJ's texture", obj.with_name(obj.stem + "_texture.png") if obj else None)])
     if a.template != "default":
         refuse_overwriting([a.ply, a.glb, a.obj], [a.template])
     t = default_template() if a.template == "default" else load(a.template)
@@ -89,9 +93,11 @@ def cmd_calib(a) -> int:
 def cmd_build(a) -> int:
     """``recon build``: build a subject template from a capture and print the report's summary as JSON; returns 0."""
     from .build import build
+    from .fileio import folder_lock
 
-    report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
-                   nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet, frame=a.frame)
+    with folder_lock(a.out):      # one build into a path at a time (two would share the staging folder)
+        report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
+                       nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet, frame=a.frame)
     print(json.dumps({"template": report["template"], "seconds": report["seconds"]["total"],
                       "registration": report["registration"][-1],
                       "template_silhouette_iou": report["template_silhouette_iou"]}, indent=1))

@@ -58,6 +58,21 @@ def refuse_overwriting(outputs: Iterable[str | Path | None], protected: Iterable
                                         "write the output somewhere else")
 
 
+def refuse_colliding(outputs: Iterable[tuple[str, str | Path | None]]) -> None:
+    """InputError naming the path when two of a command's ``outputs`` (``(what, path)``; None
+    skipped) are the same file: the first would be lost under the second."""
+    from .errors import InputError
+
+    seen: dict[Path, str] = {}
+    for what, out in outputs:
+        if out is None or str(out) == "":
+            continue
+        p = Path(out).resolve()
+        if p in seen:
+            raise InputError(Path(out), f"is given as both {seen[p]} and {what}: one would be lost; give each its own name")
+        seen[p] = what
+
+
 SEQUENCE_INPUTS = ("meta.json", "intri.yml", "extri.yml", "images", "videos", "background", "tpose", "gt")
 
 

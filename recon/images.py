@@ -25,7 +25,8 @@ def read_image(path: str | Path):
         raise InputError(path, f"cannot be read ({e.strerror or e})") from None
     if truncated_image(data):
         raise InputError(path, TRUNCATED)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+    # as stored: an EXIF orientation tag is not applied (the calibration is of the sensor's pixels)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION) if data else None
     if img is None:
         raise InputError(path, "image cannot be decoded (corrupt or not an image)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

@@ -642,6 +642,178 @@ def c_overlay_into_another_sequences_frames(ws):
     return "track", ["overlay", str(ws / "run"), "--dest", str(ws / "other" / "images" / "cam1")], "cam1"
 
 
+def _batch_manifest(ws, take='sequence = "seq"\nsubject = "s"'):
+    path = ws / "batch.toml"
+    path.write_text(f'[subjects.s]\ntemplate = "subject.npz"\n\n[[takes]]\n{take}\n')
+    return path
+
+
+def c_batch_missing_manifest(ws):
+    return "track", ["batch", str(ws / "none.toml"), "-o", str(ws / "b")], "none.toml"
+
+
+def c_batch_manifest_names_no_subject(ws):
+    m = _batch_manifest(ws, 'sequence = "seq"\nsubject = "nobody"')
+    return "track", ["batch", str(m), "-o", str(ws / "b")], m
+
+
+def c_batch_manifest_missing_sequence(ws):
+    m = _batch_manifest(ws, 'sequence = "noseq"\nsubject = "s"')
+    return "track", ["batch", str(m), "-o", str(ws / "b")], "noseq"
+
+
+def c_batch_frames_past_the_end(ws):
+    m = _batch_manifest(ws, 'sequence = "seq"\nsubject = "s"\nframes = 99')
+    return "track", ["batch", str(m), "-o", str(ws / "b")], m
+
+
+def c_batch_overlap_not_below_chunk(ws):
+    m = _batch_manifest(ws)
+    return "track", ["batch", str(m), "-o", str(ws / "b"), "--chunk", "4", "--overlap", "4"], "command line"
+
+
+def c_batch_output_inside_its_sequence(ws):
+    m = _batch_manifest(ws)
+    return "track", ["batch", str(m), "-o", str(ws / "seq" / "images" / "b")], "b"
+
+
+def c_batch_into_a_folder_that_is_no_batch(ws):
+    m = _batch_manifest(ws)
+    return "track", ["batch", str(m), "-o", str(ws / "run")], "run"
+
+
+def _init_csv(ws, rows):
+    lines = (ws / "run" / "poses.csv").read_text().splitlines()
+    (ws / "init.csv").write_text("\n".join([lines[0]] + [",".join([f] + lines[1].split(",")[1:]) for f in rows]) + "\n")
+    return ws / "init.csv"
+
+
+def c_run_init_with_a_frame_twice(ws):
+    tool, argv = _run_args(ws, "--init", str(_init_csv(ws, ["0", "0"])))
+    return tool, argv, "init.csv"
+
+
+def c_run_init_with_a_fractional_frame(ws):
+    tool, argv = _run_args(ws, "--init", str(_init_csv(ws, ["0.5"])))
+    return tool, argv, "init.csv"
+
+
+def c_run_resume_with_a_stray_record(ws):
+    rec = json.loads((ws / "run" / "frames" / "000000.json").read_text())
+    rec["frame"] = 3
+    (ws / "run" / "frames" / "000003.json").write_text(json.dumps(rec))
+    argv = ["run", _seq(ws), "--template", _tpl(ws), "-o", str(ws / "run"), "--frames", "1", "--particles", "20",
+            "--layers", "2", "--config", str(ws / "quick.json"), "--quiet", "--resume"]
+    return "track", argv, "000003.json"
+
+
+def c_export_run_with_a_stray_record(ws):
+    rec = json.loads((ws / "run" / "frames" / "000000.json").read_text())
+    rec["frame"] = 50
+    (ws / "run" / "frames" / "000050.json").write_text(json.dumps(rec))
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "m.bvh")], "000050.json"
+
+
+def c_run_resume_without_run_json(ws):
+    (ws / "run" / "run.json").unlink()
+    argv = ["run", _seq(ws), "--template", _tpl(ws), "-o", str(ws / "run"), "--frames", "1", "--particles", "20",
+            "--layers", "2", "--config", str(ws / "quick.json"), "--quiet", "--resume"]
+    return "track", argv, "run"
+
+
+def c_run_scale_too_small(ws):
+    tool, argv = _run_args(ws, "--scale", "0.001")
+    return tool, argv, "command line"
+
+
+def c_run_config_sigma0_huge(ws):
+    return _bad_config(ws, json.dumps({"sigma0": {"root_tx": 1e308}}))
+
+
+def c_run_config_render_faces_tiny(ws):
+    return _bad_config(ws, json.dumps({"render_faces": 10}))
+
+
+def c_run_config_chunk_zero(ws):
+    return _bad_config(ws, json.dumps({"chunk": 0}))
+
+
+def _edit_K(ws, index, value):
+    import re
+
+    path = ws / "seq" / "intri.yml"
+    text = path.read_text()
+    m = re.search(r"(K_cam2: !!opencv-matrix\s+rows: 3\s+cols: 3\s+dt: d\s+data: \[)([^\]]*)\]", text)
+    assert m, "the test's calibration has no K_cam2 matrix"
+    vals = [v.strip() for v in m.group(2).split(",")]
+    vals[index] = value
+    path.write_text(text[:m.start()] + m.group(1) + ", ".join(vals) + "]" + text[m.end():])
+    return path
+
+
+def c_info_huge_vertical_focal_length(ws):
+    return "track", ["info", _seq(ws)], _edit_K(ws, 4, "10000000.")
+
+
+def c_info_principal_point_far_outside(ws):
+    return "track", ["info", _seq(ws)], _edit_K(ws, 2, "1000000.")
+
+
+def c_info_fps_of_no_camera(ws):
+    edit_json(ws / "seq" / "meta.json", fps=1e-9)
+    return "track", ["info", _seq(ws)], ws / "seq" / "meta.json"
+
+
+def c_info_nan_in_ground_truth(ws):
+    path = ws / "seq" / "gt" / "joints.csv"
+    lines = path.read_text().splitlines()
+    cells = lines[2].split(",")
+    cells[5] = "nan"
+    lines[2] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    return "track", ["info", _seq(ws)], path
+
+
+def c_retarget_bvh_with_fewer_frames_said_than_held(ws):
+    bvh = ws / "run" / "motion.bvh"
+    text = bvh.read_text()                      # one frame said, two held
+    (ws / "short.bvh").write_text(text + text.splitlines()[-1] + "\n")
+    return "track", ["retarget", str(ws / "short.bvh"), "-o", str(ws / "r.bvh")], "short.bvh"
+
+
+def c_retarget_bvh_frame_time_of_no_camera(ws):
+    text = (ws / "run" / "motion.bvh").read_text()
+    import re
+
+    (ws / "fast.bvh").write_text(re.sub(r"Frame Time: \S+", "Frame Time: 1e-9", text))
+    return "track", ["retarget", str(ws / "fast.bvh"), "-o", str(ws / "r.bvh")], "fast.bvh"
+
+
+def c_export_template_two_formats_one_path(ws):
+    return "recon", ["export", _tpl(ws), "--ply", str(ws / "same"), "--glb", str(ws / "same")], "same"
+
+
+def c_export_template_ply_onto_the_obj_texture(ws):
+    return "recon", ["export", _tpl(ws), "--obj", str(ws / "k.obj"), "--ply", str(ws / "k_texture.png")], "k_texture.png"
+
+
+def c_export_run_two_formats_one_path(ws):
+    return "track", ["export", str(ws / "run"), "--bvh", str(ws / "o"), "--trc", str(ws / "o")], "o"
+
+
+def c_overlay_video_not_mp4(ws):
+    return "track", ["overlay", str(ws / "run"), "--video", str(ws / "x.gif")], "x.gif"
+
+
+def c_import_gap_in_frame_numbers(ws):
+    src = ws / "src"
+    shutil.copytree(ws / "seq" / "images", src / "images")
+    for f in ("intri.yml", "extri.yml"):
+        shutil.copy(ws / "seq" / f, src / f)
+    sorted((src / "images" / "cam2").iterdir())[1].unlink()
+    return "track", ["import", str(src), "-o", str(ws / "imp"), "--quiet"], "cam2"
+
+
 def c_calib_onto_its_own_source(ws):
     return "recon", ["calib", _seq(ws), "-o", _seq(ws), "--up=-y"], "intri.yml"
 

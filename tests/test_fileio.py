@@ -68,3 +68,40 @@ def test_a_pipe_or_device_is_not_replaced_by_an_output(tmp_path):
     with pytest.raises(InputError, match="device or a pipe"):
         write_text(fifo, "ply")
     assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+
+
+def test_an_exif_orientation_tag_is_not_applied(tmp_path):
+    """A JPEG whose EXIF says "rotate 180" is read as its pixels are stored: the calibration is of
+    the sensor, so turning the picture would put every silhouette where no camera saw it."""
+    from PIL import Image
+
+    from recon.images import read_image
+
+    img = np.zeros((40, 60, 3), np.uint8)
+    img[:10, :20] = (250, 20, 20)                          # a red corner, top left
+    exif = Image.Exif()
+    exif[0x0112] = 3
+    Image.fromarray(img).save(tmp_path / "r.jpg", "JPEG", exif=exif, quality=95)
+    got = read_image(tmp_path / "r.jpg")
+    assert got.shape == (40, 60, 3) and got[:10, :20, 0].mean() > 200 and got[-10:, -20:, 0].mean() < 50
+
+
+def test_a_spreadsheets_pose_table_with_a_byte_order_mark_reads(tmp_path):
+    from recon.skeleton import DOF_NAMES
+    from track import posefile
+
+    posefile.write_poses(tmp_path / "p.csv", [0, 1], np.zeros((2, len(DOF_NAMES))))
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "p.csv").read_bytes())
+    frames, poses = posefile.read_poses(tmp_path / "bom.csv")
+    assert list(frames) == [0, 1] and poses.shape == (2, len(DOF_NAMES))
+
+
+def test_image_folders_are_ordered_by_frame_number_not_by_name(tmp_path):
+    from track.media import find_media
+
+    d = tmp_path / "images" / "c1"
+    d.mkdir(parents=True)
+    for k in range(1, 12):
+        (d / f"frame{k}.jpg").write_bytes(b"")
+    m = find_media(tmp_path, "c1")
+    assert [p.name for p in m.paths] == [f"frame{k}.jpg" for k in range(1, 12)]

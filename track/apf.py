@@ -94,7 +94,11 @@ class APFConfig:
         """ValueError naming the first setting that is out of range or not one of its choices."""
         for ok, why in ((2 <= self.particles <= 100_000 and 1 <= self.layers <= 200, "particles 2..100000, layers 1..200"),
                         (0 < self.alpha < 1, "alpha (survival rate) must be in (0, 1)"),
-                        (0 < self.scale <= 1, "scale must be in (0, 1]")):
+                        (0 < self.scale <= 1, "scale must be in (0, 1]"),
+                        (self.chunk >= 1, "chunk (particles rendered at once) must be >= 1"),
+                        (self.render_faces == 0 or self.render_faces >= 500,
+                         "render_faces must be 0 (render the template as it is) or at least 500 faces"),
+                        (0 < self.p0_scale <= 100, "p0_scale must be in (0, 100]")):
             if not ok:
                 raise ValueError(why)
         for name, choices in CHOICES.items():
@@ -147,6 +151,30 @@ def level_factor(blur: float) -> float:
     """How much coarser than the working level a layer of schedule ``blur`` px is compared:
     1 + blur / 2, rounded to quarters (so a few levels serve all layers)."""
     return round(4 * (1 + max(blur, 0.0) / 2)) / 4
+
+
+def config_from(over, where):
+    """The tracker's settings (``track.apf.APFConfig``): the defaults with ``over``'s (a dict read
+    from ``where``, a JSON config file or a batch manifest) put in, each checked by name and type;
+    InputError naming ``where`` otherwise."""
+    from recon.errors import InputError
+
+    cfg = APFConfig()
+    if not isinstance(over, dict):
+        raise InputError(where, "must hold a JSON object of settings (see track.apf.APFConfig)")
+    for k, v in over.items():
+        if not hasattr(cfg, k):
+            raise InputError(where, f"unknown setting {k!r}")
+        want = type(getattr(cfg, k))
+        ok = isinstance(v, want) or (want is float and isinstance(v, int) and not isinstance(v, bool))
+        if not ok or (want is int and isinstance(v, bool)):
+            raise InputError(where, f"setting {k!r} must be {want.__name__}, got {v!r}")
+        setattr(cfg, k, float(v) if want is float else v)
+    try:
+        cfg.check()
+    except ValueError as e:
+        raise InputError(where, f"bad tracker setting: {e}") from None
+    return cfg
 
 
 def partition_masks(spec: str) -> list[np.ndarray]:

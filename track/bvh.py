@@ -186,7 +186,7 @@ def read(path: str | Path) -> Bvh:
     rows = [l for l in tokens_by_line[i + 3:] if l]
     if n_frames < 1:
         raise InputError(path, f"has no motion (Frames: {n_frames})")
-    if len(rows) < n_frames:
+    if len(rows) != n_frames:
         raise InputError(path, f"says {n_frames} frames but has {len(rows)}")
     return Bvh(path, joints, frame_time, _motion(path, rows[:n_frames], n_ch, frame_time))
 
@@ -194,14 +194,17 @@ def read(path: str | Path) -> Bvh:
 def _motion(path: Path, rows: list, n_ch: int, frame_time: float) -> np.ndarray:
     """The MOTION rows as (F, n_ch) floats; InputError naming the file for a non-numeric or
     non-finite value, a row of the wrong length or a frame time that is not positive."""
+    wrong = next((k for k, r in enumerate(rows) if len(r) != n_ch), None)
+    if wrong is not None:
+        raise InputError(path, f"motion frame {wrong} has {len(rows[wrong])} values, the hierarchy's channels are {n_ch}")
     try:
         motion = np.array([[float(x) for x in r] for r in rows], dtype=np.float64)
     except ValueError:
         raise InputError(path, "non-numeric value in MOTION") from None
     if motion.ndim != 2 or motion.shape[1] != n_ch:
         raise InputError(path, f"motion rows should have {n_ch} values (one per channel)")
-    if not (np.isfinite(frame_time) and frame_time > 0):
-        raise InputError(path, f"frame time must be positive, got {frame_time}")
+    if not (np.isfinite(frame_time) and 1e-4 <= frame_time <= 100.0):
+        raise InputError(path, f"frame time must be a camera's (1e-4 to 100 seconds, 10000 to 0.01 fps), got {frame_time}")
     bad = np.argwhere(~np.isfinite(motion))
     if len(bad):
         raise InputError(path, f"frame {bad[0][0]} has a value that is not a finite number (nan or inf) "

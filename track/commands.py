@@ -116,6 +116,37 @@ def cmd_export(a) -> int:
     return 0
 
 
+def cmd_batch(a) -> int:
+    """``track batch``: every build and take of a manifest on Ray; prints the summary as JSON and returns 1 when a
+    take failed, else 0."""
+    from recon.errors import InputError
+    from recon.progress import teller
+
+    from .manifest import read_manifest
+
+    for name, v, low in (("--workers", a.workers, 1), ("--chunk", a.chunk, 1), ("--overlap", a.overlap, 0),
+                         ("--retries", a.retries, 0), ("--threads", a.threads, 1)):
+        if v is not None and v < low:
+            raise InputError("command line", f"{name} must be at least {low}, got {v}")
+    if a.chunk is not None and a.overlap >= a.chunk:
+        raise InputError("command line", f"--overlap ({a.overlap}) must be smaller than --chunk ({a.chunk})")
+    manifest = read_manifest(a.manifest)
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        raise InputError("command line", "track batch needs Ray: pip install 'ray>=2.9' (or the project's [batch] extra)")
+    from recon.fileio import folder_lock
+
+    from .batch import prepare, run_batch
+
+    prepare(manifest, Path(a.out).resolve(), a.chunk, a.overlap)     # every check before the lock file is made
+    with folder_lock(a.out):
+        summary = run_batch(manifest, a.out, address=a.ray, workers=a.workers, chunk=a.chunk, overlap=a.overlap,
+                            retries=a.retries, threads=a.threads, say=teller("track batch", quiet=a.quiet))
+    print(json.dumps(summary, indent=1))
+    return 1 if summary["failed"] else 0
+
+
 def cmd_retarget(a) -> int:
     """``track retarget``: retarget a BVH clip onto a template's skeleton, write it as our BVH and a .poses.csv
     beside it and print figures as JSON; returns 0."""
@@ -188,22 +219,9 @@ def cmd_run(a) -> int:
     if a.config:
         from recon.fileio import read_json
 
-        p = Path(a.config)
-        over = read_json(p, what="config file", expect=None)
-        if not isinstance(over, dict):
-            raise InputError(p, "must hold a JSON object of settings (see track.apf.APFConfig)")
-        for k, v in over.items():
-            if not hasattr(cfg, k):
-                raise InputError(p, f"unknown setting {k!r}")
-            want = type(getattr(cfg, k))
-            ok = isinstance(v, want) or (want is float and isinstance(v, int) and not isinstance(v, bool))
-            if not ok or (want is int and isinstance(v, bool)):
-                raise InputError(p, f"setting {k!r} must be {want.__name__}, got {v!r}")
-            setattr(cfg, k, float(v) if want is float else v)
-        try:
-            cfg.check()
-        except ValueError as e:
-            raise InputError(a.config, f"bad tracker setting: {e}") from None
+        from .apf import config_from
+
+        cfg = config_from(read_json(Path(a.config), what="config file", expect=None), Path(a.config))
     cfg.particles = a.particles if a.particles is not None else cfg.particles
     cfg.layers = a.layers if a.layers is not None else cfg.layers
     if a.scale is not None:
@@ -220,6 +238,11 @@ def cmd_run(a) -> int:
 
     check_writable_folder(a.out)
     seq = open_sequence(a.sequence)
+    from .levels import working_size_problem
+
+    small = working_size_problem(seq.cameras, cfg.scale)
+    if small:
+        raise InputError("command line" if a.scale is not None or not a.config else a.config, small)
     if not 0 <= a.start < seq.n_frames:
         raise InputError(seq.root, f"--start {a.start} is outside the sequence's frames 0..{seq.n_frames - 1}")
     if a.frames is not None and a.frames < 1:

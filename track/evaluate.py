@@ -153,6 +153,8 @@ def overlays(out: str | Path, seq: Sequence, *, template: Template | None = None
     if run_info:
         check_same_sequence(run_info, seq, out)
     refuse_overwriting([dest, video], [*sequence_inputs(seq.root), *run_inputs(out)])
+    if video is not None and Path(video).suffix.lower() != ".mp4":
+        raise InputError(Path(video), "the video is written as MP4: give a .mp4 name")
     if template is None:
         tp = run_info.get("template")
         if not tp or not Path(tp).is_file():

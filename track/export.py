@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 
 from recon.errors import InputError
-from recon.fileio import check_writable_path, refuse_overwriting
+from recon.fileio import check_writable_path, refuse_colliding, refuse_overwriting
 from recon.skeleton import JOINTS
 from recon.template import load
 
@@ -31,6 +31,7 @@ def export_run(run: str | Path, *, bvh=None, trc=None, glb=None, template: str |
             raise InputError(run_dir, f"{opt} was given an empty file name")
         if path:
             check_writable_path(path)
+    refuse_colliding([("--bvh", bvh), ("--trc", trc), ("--glb", glb)])
     if fps is not None and not (np.isfinite(fps) and 0 < fps <= 10_000):
         raise InputError(run_dir, f"--fps must be a positive number of frames a second, got {fps}")
     recs = [r for r in load_frames(run_dir) if not r.get("skipped")]

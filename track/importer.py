@@ -83,13 +83,13 @@ def _parse_offsets(text: str | None, names: list[str]) -> dict:
         try:
             k = int(n)
         except ValueError:
-            raise InputError(Path(cam or "--offsets"), f"--offsets wants cam=N, got {part!r}") from None
+            raise InputError("command line", f"--offsets wants cam=N, got {part!r}") from None
         if cam not in names:
-            raise InputError(Path(cam), f"--offsets names a camera the calibration does not have (cameras: {names})")
+            raise InputError("command line", f"--offsets names a camera the calibration does not have (cameras: {names})")
         if k < 0:
-            raise InputError(Path(cam), f"--offsets must be >= 0, got {k}")
+            raise InputError("command line", f"--offsets must be >= 0, got {k}")
         if cam in out:
-            raise InputError(Path(cam), f"--offsets gives camera {cam!r} twice")
+            raise InputError("command line", f"--offsets gives camera {cam!r} twice")
         out[cam] = k
     return out
 
@@ -151,8 +151,8 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
                      + f"): the take is the first {n_frames} of each")
     vfps = sorted({round(m.fps, 3) for m in media.values() if m.fps})
     if fps is not None:
-        if not (np.isfinite(fps) and fps > 0):
-            raise InputError(src, f"--fps must be a positive number, got {fps}")
+        if not (np.isfinite(fps) and 0.01 <= fps <= 10_000):
+            raise InputError("command line", f"--fps must be a frame rate (0.01 to 10000 a second), got {fps}")
         fps_source = "--fps"
     elif vfps:
         fps, fps_source = vfps[0], "the videos"

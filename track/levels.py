@@ -111,6 +111,20 @@ def blur_images(images: np.ndarray, blur: float) -> np.ndarray:
     return np.stack([cv2.GaussianBlur(im, (0, 0), blur) for im in images])
 
 
+MIN_WORKING_PX = 16
+
+
+def working_size_problem(cameras, scale: float) -> str | None:
+    """Why ``scale`` is too small for these cameras (a working image under ``MIN_WORKING_PX``
+    pixels a side, whose silhouettes would be a few pixels), or None."""
+    small = [c for c in cameras if min(round(c.width * scale), round(c.height * scale)) < MIN_WORKING_PX]
+    if not small:
+        return None
+    c = small[0]
+    return (f"scale {scale:g} makes camera {c.name!r}'s {c.width}x{c.height} images {round(c.width * scale)}x"
+            f"{round(c.height * scale)} to track on; give at least {MIN_WORKING_PX / min(c.width, c.height):.3g}")
+
+
 def working_images(images, scale: float) -> np.ndarray:
     """Full-resolution images ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level ``scale``."""
     return np.stack([scale_image(np.asarray(im), scale) for im in images]).astype(np.float32)

@@ -31,8 +31,29 @@ class Media:
 
 
 def _images_in(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
-                  and not p.name.startswith("."))
+    """The image files of ``folder`` in frame order: by the number in each name (its last run of
+    digits, so ``frame2`` comes before ``frame10``); InputError naming the folder when some names
+    have a number and others not, when two share one, or when a number is missing in the run
+    (a dropped frame would shift every later frame of that camera)."""
+    import re
+
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")]
+    numbers = {p: re.findall(r"\d+", p.stem) for p in files}
+    if not any(numbers.values()):
+        return sorted(files)
+    bare = sorted(p.name for p, n in numbers.items() if not n)
+    if bare:
+        raise InputError(folder, f"image names carry frame numbers, but {bare[:3]} have none: which frames are they?")
+    num = {p: int(n[-1]) for p, n in numbers.items()}
+    order = sorted(files, key=lambda p: (num[p], p.name))
+    seen = [num[p] for p in order]
+    for a, b, pa, pb in zip(seen, seen[1:], order, order[1:]):
+        if b == a:
+            raise InputError(folder, f"{pa.name} and {pb.name} carry the same frame number {a}")
+        if b != a + 1:
+            raise InputError(folder, f"frame numbers jump from {a} ({pa.name}) to {b} ({pb.name}): "
+                                     f"{b - a - 1} frame(s) missing, which would shift every later frame of this camera")
+    return order
 
 
 def _video(path: Path) -> Media:

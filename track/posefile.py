@@ -48,7 +48,10 @@ def _read(path, columns) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "file is missing")
-    lines = path.read_text().splitlines()
+    try:
+        lines = path.read_text(encoding="utf-8-sig").splitlines()     # a spreadsheet's byte-order mark is no header
+    except UnicodeDecodeError:
+        raise InputError(path, "is not text (UTF-8)") from None
     if not lines or tuple(lines[0].strip().split(",")) != columns:
         raise InputError(path, f"header should be {','.join(columns[:4])},... ({len(columns)} columns)")
     try:
@@ -59,7 +62,15 @@ def _read(path, columns) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(0, int), np.zeros((0, len(columns) - 1))
     if data.ndim != 2 or data.shape[1] != len(columns):
         raise InputError(path, f"every row needs {len(columns)} values")
-    return data[:, 0].astype(int), data[:, 1:]
+    frames = data[:, 0]
+    if not np.all(np.isfinite(frames)) or np.any(frames != np.round(frames)) or np.any(frames < 0):
+        bad = frames[~(np.isfinite(frames) & (frames == np.round(frames)) & (frames >= 0))][0]
+        raise InputError(path, f"frame numbers must be whole numbers >= 0, got {bad:g}")
+    frames = frames.astype(int)
+    if len(np.unique(frames)) != len(frames):
+        u, c = np.unique(frames, return_counts=True)
+        raise InputError(path, f"frame {int(u[c > 1][0])} has more than one row")
+    return frames, data[:, 1:]
 
 
 def write_poses(path, frames, poses) -> None:

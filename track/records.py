@@ -63,7 +63,24 @@ def recorded_frames(out: str | Path) -> list[int]:
     d = frames_dir(out)
     if not d.is_dir():
         return []
-    return sorted(int(m.group(1)) for m in (_NAME.match(p.name) for p in d.iterdir()) if m)
+    frames = sorted(int(m.group(1)) for m in (_NAME.match(p.name) for p in d.iterdir()) if m)
+    span = _run_span(out)
+    stray = [f for f in frames if span is not None and f not in span]
+    if stray:
+        raise InputError(record_path(out, stray[0]), f"frame {stray[0]} is outside this run's frames {span.start}.."
+                                                     f"{span.stop - 1} (run.json): a record from another run? "
+                                                     "Move it out of frames/")
+    return frames
+
+
+def _run_span(out: str | Path) -> range | None:
+    """The frames a run folder's run.json says it tracks; None without a readable one."""
+    path = Path(out) / "run.json"
+    try:
+        f = json.loads(path.read_text()).get("frames") if path.is_file() else None
+        return range(*(int(v) for v in f)) if isinstance(f, list) and len(f) == 3 else None
+    except (OSError, ValueError, TypeError):
+        return None
 
 
 def load_frames(out: str | Path) -> list[dict]:

@@ -266,7 +266,10 @@ def check_resumable(out: Path, digest: str, resume: bool) -> None:
     if not resume:
         raise InputError(out, "output folder is not empty; use --resume to continue a stopped run, or another folder")
     state = out / "run.json"
-    if not state.is_file() or run_settings(out).get("digest") != digest:
+    if not state.is_file():
+        raise InputError(out, "holds no run.json, so it is no stopped run to resume (was it deleted?): "
+                              "track into a new folder")
+    if run_settings(out).get("digest") != digest:
         raise InputError(state, "the stopped run used other settings; --resume needs the same ones")
     for f in recorded_frames(out):
         read_record(record_path(out, f))

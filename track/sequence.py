@@ -191,10 +191,10 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
     gt = root / "gt"
     if (gt / "joints.csv").is_file():
         frames, seq.gt_joints = posefile.read_joints(gt / "joints.csv")
-        _check_frames(gt / "joints.csv", frames, n_frames)
+        _check_frames(gt / "joints.csv", frames, n_frames, seq.gt_joints)
     if (gt / "poses.csv").is_file():
         frames, seq.gt_poses = posefile.read_poses(gt / "poses.csv")
-        _check_frames(gt / "poses.csv", frames, n_frames)
+        _check_frames(gt / "poses.csv", frames, n_frames, seq.gt_poses)
     return seq
 
 
@@ -267,9 +267,13 @@ def _video_frame_count(video: Path) -> int:
     return count
 
 
-def _check_frames(path: Path, frames: np.ndarray, n_frames: int) -> None:
+def _check_frames(path: Path, frames: np.ndarray, n_frames: int, values: np.ndarray) -> None:
     if len(frames) != n_frames or not np.array_equal(frames, np.arange(n_frames)):
         raise InputError(path, f"needs one row per frame 0..{n_frames - 1}, has {len(frames)} rows")
+    bad = np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))
+    if len(bad):
+        raise InputError(path, f"the row of frame {int(frames[bad[0]])} holds nan or inf ({len(bad)} such rows): "
+                               "ground truth must be given for every frame")
 
 
 def sequence_inputs(root: str | Path) -> list[Path]:

@@ -13,6 +13,8 @@ FORMAT = "gsmocap-sequence"
 IMAGE_EXTS = (".jpg", ".jpeg", ".png")
 
 
+MIN_FPS, MAX_FPS = 0.01, 10_000.0     # frame rates a camera can have (a time-lapse to a high-speed camera)
+
 def read_meta(root: Path) -> tuple[dict, Path, int, float]:
     """(meta, its path, frames, fps) of a sequence folder: meta.json checked (or, for a plain
     EasyMocap folder, what it would say), its ``image_ext`` filled in."""
@@ -37,6 +39,8 @@ def read_meta(root: Path) -> tuple[dict, Path, int, float]:
         raise InputError(meta_path, f"fps must be a number, got {meta['fps']!r}") from None
     if n_frames < 1 or not np.isfinite(fps) or fps <= 0:
         raise InputError(meta_path, f"frames ({n_frames}) and fps ({fps}) must be positive")
+    if isinstance(meta["fps"], bool) or not MIN_FPS <= fps <= MAX_FPS:
+        raise InputError(meta_path, f"fps must be a frame rate ({MIN_FPS:g} to {MAX_FPS:g} a second), got {meta['fps']!r}")
     names = meta["cameras"]
     if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
         raise InputError(meta_path, "'cameras' must be a non-empty list of camera names")

@@ -60,6 +60,10 @@ def sigma_vector(sigma0: dict) -> np.ndarray:
     v = np.array([float(sigma0.get(n, 0.0)) for n in DOF_NAMES])
     if not np.all(np.isfinite(v)) or np.any(v < 0):
         raise ValueError("sigma0 values must be finite and >= 0")
+    root_t = np.array([n.startswith("root_t") for n in DOF_NAMES])
+    if np.any(v[root_t] > 1000.0) or np.any(v[~root_t] > np.pi):
+        raise ValueError("sigma0 values are a frame's spread of each DOF: at most 1000 mm for the root's "
+                         "translations and pi radians for the angles")
     return v
 
 
