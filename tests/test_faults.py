@@ -814,6 +814,18 @@ def c_import_gap_in_frame_numbers(ws):
     return "track", ["import", str(src), "-o", str(ws / "imp"), "--quiet"], "cam2"
 
 
+def c_eval_into_a_users_folder(ws):
+    (ws / "mine").mkdir()
+    (ws / "mine" / "summary.json").write_text('{"my": "notes"}')
+    return "track", ["eval", str(ws / "run"), "--gt", _seq(ws), "--dest", str(ws / "mine")], "mine"
+
+
+def c_overlay_into_a_users_folder(ws):
+    (ws / "mine").mkdir()
+    (ws / "mine" / "quality.png").write_bytes(b"my picture")
+    return "track", ["overlay", str(ws / "run"), "--dest", str(ws / "mine")], "mine"
+
+
 def c_calib_onto_its_own_source(ws):
     return "recon", ["calib", _seq(ws), "-o", _seq(ws), "--up=-y"], "intri.yml"
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from recon.errors import InputError
-from recon.fileio import refuse_overwriting, write_image, write_text
+from recon.fileio import check_output_folder, claim_output_folder, refuse_overwriting, write_image, write_text
 from recon.raster import rasterize
 from recon.skeleton import JOINTS
 from recon.template import Template, load
@@ -64,6 +64,7 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
     if run_info:
         check_same_sequence(run_info, seq, out)
     refuse_overwriting([dest], [*sequence_inputs(seq.root), *run_inputs(out)])
+    check_output_folder(dest, owner=out)
     if template is None:
         tp = run_info.get("template")
         if not tp:
@@ -90,6 +91,7 @@ def evaluate(out: str | Path, seq: Sequence, *, template: Template | None = None
     buf.write("frame,mean_mm," + ",".join(JOINTS) + "\n")
     for f, e, row in zip(fr, per_frame, E, strict=True):
         buf.write(f"{f},{e:.2f}," + ",".join(f"{v:.2f}" for v in row) + "\n")
+    claim_output_folder(dest)
     write_text(dest / "errors_per_frame.csv", buf.getvalue())
     buf = io.StringIO()
     buf.write("joint,mean_mm,std_mm\n")
@@ -153,6 +155,7 @@ def overlays(out: str | Path, seq: Sequence, *, template: Template | None = None
     if run_info:
         check_same_sequence(run_info, seq, out)
     refuse_overwriting([dest, video], [*sequence_inputs(seq.root), *run_inputs(out)])
+    check_output_folder(dest, owner=out)
     if video is not None and Path(video).suffix.lower() != ".mp4":
         raise InputError(Path(video), "the video is written as MP4: give a .mp4 name")
     if template is None:
@@ -169,6 +172,7 @@ def overlays(out: str | Path, seq: Sequence, *, template: Template | None = None
     if unknown:
         raise InputError(out, f"frame(s) {unknown} were not tracked in this run")
     pick = frames if frames else sorted({fr[0], fr[len(fr) // 2], fr[-1]})
+    claim_output_folder(dest)
     written = []
     for f in pick:
         p = dest / f"overlay_{f:06d}.png"

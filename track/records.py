@@ -77,7 +77,8 @@ def _run_span(out: str | Path) -> range | None:
     """The frames a run folder's run.json says it tracks; None without a readable one."""
     path = Path(out) / "run.json"
     try:
-        f = json.loads(path.read_text()).get("frames") if path.is_file() else None
+        d = json.loads(path.read_text()) if path.is_file() else None
+        f = d.get("frames") if isinstance(d, dict) else None
         return range(*(int(v) for v in f)) if isinstance(f, list) and len(f) == 3 else None
     except (OSError, ValueError, TypeError):
         return None
