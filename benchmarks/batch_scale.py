@@ -11,9 +11,10 @@ is the batch's overheads and parallelism, not the tracker's accuracy).
 * throughput: the same takes with --workers 1 and --workers 2 (each run with its own local Ray
   instance, started and stopped inside the time); prints the wall times, frames per second and
   the ratio (median over --repeats), and checks the two runs' poses are byte-identical.
-* chunks: one take tracked as one chunk, then in chunks of --chunk frames overlapping by
-  --overlap (each chunk after the first starting from its own first frame's silhouettes, 2
-  workers); prints both mean joint errors, their ratio, and each seam's agreement.
+* chunks: one take tracked as one chunk (one task on both cores), then in chunks of --chunk
+  frames overlapping by --overlap (each chunk after the first starting from its own first
+  frame's silhouettes; 2 workers of one thread each); prints both mean joint errors, their
+  ratio, the wall times, and each seam's agreement.
 """
 from __future__ import annotations
 
@@ -89,12 +90,12 @@ def chunks(a) -> None:
     work = Path(a.work)
     (take,), tpl = make_takes(work, 1, a.frames, a.size)
     m = manifest(work, [take], tpl, a.particles, a.layers, "chunks.toml")
-    t_whole, whole = timed_batch(m, work / "out-whole", workers=1)
+    t_whole, whole = timed_batch(m, work / "out-whole", workers=2, threads=2)      # one task on both cores
     t_chunk, chunked = timed_batch(m, work / "out-chunked", workers=2, chunk=a.chunk, overlap=a.overlap)
     w, c = whole["takes"][take.name], chunked["takes"][take.name]
     print(json.dumps({"whole": w, "chunked": c}, indent=1))
     print(f"\n{a.frames} frames, 4 cameras at {a.size[0]}x{a.size[1]}, {a.particles} x {a.layers}: whole take "
-          f"{w['mean_mm']:.1f} mm in {t_whole:.0f} s (1 worker); in {c['chunks']} chunks of {a.chunk} (+{a.overlap}) "
+          f"{w['mean_mm']:.1f} mm in {t_whole:.0f} s (one task, 2 threads); in {c['chunks']} chunks of {a.chunk} (+{a.overlap}) "
           f"{c['mean_mm']:.1f} mm in {t_chunk:.0f} s (2 workers): ratio {c['mean_mm'] / w['mean_mm']:.3f}; seams "
           + ", ".join(f"frame {s['switch']}: best {s['best_mm']} mm, median {s['median_mm']} mm" for s in c.get("seams", [])))
 

@@ -28,8 +28,8 @@ ROOT = Path(__file__).resolve().parent.parent
 # (id, file, old snippet, new snippet, occurrences, tests: pytest node ids or -k expressions)
 MUTATIONS = [
     ("frozen-tracker", "track/apf.py",
-     "        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)",
-     "        return FrameResult(estimate, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)", 1,
+     "        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined, recovered)",
+     "        return FrameResult(estimate, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined, recovered)", 1,
      ["tests/test_tracking.py::test_tracking_follows_the_subject_and_resumes_identically"]),
     ("no-resampling", "track/apf.py",
      "    idx = systematic_resample(w, rng)", "    idx = np.arange(len(w))", 1,
@@ -129,6 +129,21 @@ MUTATIONS = [
      ["tests/test_faults.py", "-k", "json_edited"]),
     ("eval-any-sequence", "track/records.py", "    if differ:\n", "    if False:\n", 1,
      ["tests/test_faults.py", "-k", "another_take"]),
+    ("seam-switch-ignored", "track/chunks.py",
+     '    return {"frames": common, "agreement_mm": [round(v, 2) for v in d], "switch": common[k],',
+     '    return {"frames": common, "agreement_mm": [round(v, 2) for v in d], "switch": common[0],', 1,
+     ["tests/test_batch.py::test_a_seam_switches_where_the_chunks_agree_best_and_the_stitch_follows_it"]),
+    ("batch-chunks-not-resumed", "track/batch.py", "init=init, resume=True, progress=False,",
+     "init=init, resume=False, progress=False,", 1,
+     ["tests/test_batch.py::test_the_batch_equals_serial_runs_and_survives_a_killed_worker"]),
+    ("qualisys-camera-not-turned", "recon/mocap_calib.py", "_HALF_TURN_X @ M, centre", "M, centre", 1,
+     ["tests/test_calibration.py", "-k", "qca"]),
+    ("frames-in-name-order", "track/media.py", "    order = sorted(files, key=lambda p: (num[p], p.name))",
+     "    order = sorted(files)", 1, ["tests/test_fileio.py", "-k", "ordered"]),
+    ("hull-distance-to-samples", "recon/quality.py",
+     '    return {"template_to_hull_mean_mm": to_surface(a, hull_vertices, hull_faces),',
+     '    return {"template_to_hull_mean_mm": to_surface(a, hull_vertices, hull_faces) + 3.0,', 1,
+     ["tests/test_recon_build.py", "-k", "hull_distance"]),
 ]
 
 

@@ -83,6 +83,7 @@ class APFConfig:
     root_velocity: float = 0.7         # damped root velocity in the temporal model (0: none)
     p0_scale: float = 1.0              # multiplies sigma0
     limb_proposals: float = 0.0        # fraction of the first layer's particles that search one limb widely
+    limb_recovery: bool = False        # after each frame, a lost forearm or shin put back from the silhouettes (track.recovery)
     limb_scale: float = 4.0            # ... with this many times sigma0
     refine_iterations: int = 12        # local compass search after the last layer (0: none)
     refine_step: float = 0.5           # its first step per DOF, in units of sigma0
@@ -195,6 +196,7 @@ class FrameResult(NamedTuple):
     layers: list                  # per-layer diagnostics
     stages: dict                  # seconds per stage (skinning, rasterising, likelihood, sampling, ...)
     refine: dict | None = None    # the local search's start and end energies, evaluations (None: off)
+    recovery: dict | None = None  # the limbs found lost and put back (track.recovery; None: off)
 
 
 def _blas_on_one_thread(method):
@@ -283,7 +285,15 @@ class Tracker:
                                                sigma_px=cfg.sigma_px, stride=cfg.refine_stride)
             x = reflect(x + (ref.pose - est))          # the particle set moves with the estimate
             est = ref.pose
-        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined)
+        recovered = None
+        if cfg.limb_recovery:
+            from .recovery import recover_limbs
+
+            with self.energy.clock("recovery"):
+                new, recovered = recover_limbs(self.energy, images, est)
+            x = reflect(x + (new - est))
+            est = new
+        return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined, recovered)
 
 
 def body_points(energy: ParticleEnergy, x: np.ndarray, rng: np.random.Generator, k: int = 16) -> list[np.ndarray]:

@@ -250,7 +250,8 @@ def frame_record(tracker: Tracker, seq: Sequence, images: np.ndarray, f: int, re
     pose = res.pose
     rec = {"frame": f, "pose": pose.tolist(), "joints": tracker.template.skeleton.joint_centres(pose[None])[0].tolist(),
            "layers": res.layers, "seconds": round(time.perf_counter() - t0, 3), "stages": res.stages,
-           "silhouette_iou": silhouette_quality(tracker, images, pose), **({"refine": res.refine} if res.refine else {})}
+           "silhouette_iou": silhouette_quality(tracker, images, pose), **({"refine": res.refine} if res.refine else {}),
+           **({"recovery": res.recovery} if res.recovery else {})}
     if gt_poses is not None and f in gt_poses:
         rec["diagnostics"] = diagnose(tracker, images, {"estimate": pose, "truth": gt_poses[f], "prediction": predicted},
                                       seq.gt_joints[f], tracker.template.skeleton)

@@ -1,0 +1,42 @@
+"""Lost limbs found again from the silhouettes (track.recovery)."""
+from __future__ import annotations
+
+import numpy as np
+
+from recon.skeleton import DOF_INDEX, JOINT_INDEX
+
+
+def test_an_arm_thrown_off_the_body_is_put_back_and_a_held_one_is_left(synth_seq, built):
+    """Frame 0 of the walk from its true pose: with the left arm thrown up and out (its forearm on
+    the background in every view) the arm is found lost and put back near the truth; from the true
+    pose nothing is found lost and the pose is returned as it is."""
+    from track.apf import APFConfig, Tracker
+    from track.likelihood import make_likelihood
+    from track.motion import fit_poses
+    from track.recovery import recover_limbs
+    from track.sequence import open_sequence
+
+    root, _ = synth_seq
+    template, _ = built
+    seq = open_sequence(root)
+    truth = fit_poses(template.skeleton, seq.gt_joints[:1])[0][0]
+    tracker = Tracker(template, seq.cameras, np.stack([seq.background(i) for i in range(4)]), make_likelihood("mi"),
+                      APFConfig())
+    images = seq.frame(0)
+    same, record = recover_limbs(tracker.energy, images, truth)
+    assert np.array_equal(same, truth) and not any(r.get("recovered") for r in record.values()), record
+    wrong = truth.copy()
+    wrong[DOF_INDEX["l_shoulder_ry"]] = np.radians(-150.0)          # the arm raised over the head
+    wrong[DOF_INDEX["l_elbow"]] = np.radians(90.0)
+    wrist = JOINT_INDEX["l_wrist"]
+
+    def wrist_mm(p):
+        return float(np.linalg.norm(template.skeleton.joint_centres(p[None])[0][wrist] - seq.gt_joints[0][wrist]))
+
+    assert wrist_mm(wrong) > 300.0
+    fixed, record = recover_limbs(tracker.energy, images, wrong)
+    assert record["l_arm"].get("recovered"), record
+    assert wrist_mm(fixed) < 0.4 * wrist_mm(wrong) and wrist_mm(fixed) < 150.0, (wrist_mm(wrong), wrist_mm(fixed))
+    untouched = [i for i in range(25) if i not in (DOF_INDEX["l_shoulder_ry"], DOF_INDEX["l_shoulder_rz"],
+                                                   DOF_INDEX["l_shoulder_rx"], DOF_INDEX["l_elbow"])]
+    assert np.array_equal(fixed[untouched], wrong[untouched])

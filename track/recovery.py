@@ -1,0 +1,97 @@
+"""Lost limbs found again from the silhouettes (``APFConfig.limb_recovery``).
+
+When a forearm or a shin is misplaced, the whole-view MI hardly changes (it is a few per cent of a
+view's pixels), so the search has nothing to pull it back with and it stays lost for the rest of
+the take. The silhouettes say it plainly: the limb's own vertices project onto the background.
+
+``recover_limbs`` checks, after a frame is tracked, each limb's distal segment (forearm, shin): if
+in ``min_views`` or more views under half of its vertices fall inside the frame's foreground (the
+background subtraction at the working level, dilated by 2 px), the limb is lost. A lost limb is
+tried at the limb grid of ``recon.register.limb_grids`` (arms: abduction, flexion, twist, elbow;
+legs: hip flexion, knee) with the rest of the body held, each configuration scored by the whole
+body's silhouette IoU with the foreground, mean over views; the best is kept when it raises the
+IoU by at least ``min_gain`` and the limb is then no longer lost by the same test.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from recon.register import limb_grids
+from recon.silhouette import subtract_background
+from recon.skeleton import DOF_INDEX, SEGMENT_INDEX
+
+# a limb by its distal segment and the DOF columns its grid sets (as in limb_grids)
+LIMBS = {
+    "l_arm": ("l_forearm", ("l_shoulder_ry", "l_shoulder_rz", "l_shoulder_rx", "l_elbow")),
+    "r_arm": ("r_forearm", ("r_shoulder_ry", "r_shoulder_rz", "r_shoulder_rx", "r_elbow")),
+    "l_leg": ("l_shin", ("l_hip_rx", "l_knee")),
+    "r_leg": ("r_shin", ("r_hip_rx", "r_knee")),
+}
+
+
+def foreground(energy, images: np.ndarray) -> np.ndarray:
+    """(C, H, W) bool: each view's foreground at the working level, dilated by 2 px."""
+    import cv2
+
+    work = energy.working_images(images)
+    k = np.ones((5, 5), np.uint8)
+    return np.stack([cv2.dilate(subtract_background(work[c], energy.backgrounds[c], min_area_frac=0.0002)
+                                .astype(np.uint8), k) > 0 for c in range(len(work))])
+
+
+def _inside(energy, pose: np.ndarray, verts: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """(C,) the fraction of vertices ``verts`` of ``pose`` that project inside each view's mask."""
+    uv = energy.project(pose[None])[0][:, verts]             # (C, n, 2) px
+    C, H, W = masks.shape
+    out = np.zeros(C)
+    for c in range(C):
+        x, y = np.round(uv[c, :, 0]).astype(int), np.round(uv[c, :, 1]).astype(int)
+        ok = (x >= 0) & (x < W) & (y >= 0) & (y < H)
+        out[c] = masks[c, y[ok], x[ok]].sum() / max(len(x), 1)
+    return out
+
+
+def silhouette_iou(energy, poses: np.ndarray, masks: np.ndarray, chunk: int = 32) -> np.ndarray:
+    """(n,) the mean over views of each pose's silhouette IoU with ``masks`` (C, H, W)."""
+    from recon.raster import rasterize
+
+    out = np.zeros(len(poses))
+    for s in range(0, len(poses), chunk):
+        V = energy.template.posed_vertices(poses[s:s + chunk])
+        for c, cam in enumerate(energy.cameras):
+            m = rasterize(cam, V, energy.template.faces).mask                 # (n, H, W)
+            inter = np.logical_and(m, masks[c][None]).sum((1, 2))
+            union = np.logical_or(m, masks[c][None]).sum((1, 2))
+            out[s:s + chunk] += inter / np.maximum(union, 1)
+    return out / len(energy.cameras)
+
+
+def recover_limbs(energy, images: np.ndarray, pose: np.ndarray, *, min_views: int = 2,
+                  min_gain: float = 0.005) -> tuple[np.ndarray, dict]:
+    """The pose (25,) with each lost limb put back where the silhouettes say it is (see the module
+    docstring), and a record: per limb checked, whether it was lost and what was done."""
+    masks = foreground(energy, images)
+    seg = np.argmax(energy.template.weights, axis=1)
+    grids = {tuple(int(i) for i in k): v for k, v in limb_grids().items()}
+    pose = np.asarray(pose, np.float64).copy()
+    record = {}
+    for limb, (segment, dofs) in LIMBS.items():
+        verts = np.flatnonzero(seg == SEGMENT_INDEX[segment])
+        inside = _inside(energy, pose, verts, masks)
+        if int((inside < 0.5).sum()) < min_views:
+            continue
+        cols = [DOF_INDEX[d] for d in dofs]
+        grid = grids[tuple(cols)]
+        trial = np.repeat(pose[None], len(grid) + 1, axis=0)
+        trial[1:, cols] = grid
+        score = silhouette_iou(energy, trial, masks)
+        k = int(np.argmax(score))
+        entry = {"inside": [round(float(v), 3) for v in inside], "iou": round(float(score[0]), 4)}
+        if k > 0 and score[k] - score[0] >= min_gain:
+            after = _inside(energy, trial[k], verts, masks)
+            if int((after < 0.5).sum()) < min_views:
+                pose = trial[k]
+                entry.update({"recovered": True, "iou_after": round(float(score[k]), 4),
+                              "inside_after": [round(float(v), 3) for v in after]})
+        record[limb] = entry
+    return pose, record
