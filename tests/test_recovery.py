@@ -40,3 +40,8 @@ def test_an_arm_thrown_off_the_body_is_put_back_and_a_held_one_is_left(synth_seq
     untouched = [i for i in range(25) if i not in (DOF_INDEX["l_shoulder_ry"], DOF_INDEX["l_shoulder_rz"],
                                                    DOF_INDEX["l_shoulder_rx"], DOF_INDEX["l_elbow"])]
     assert np.array_equal(fixed[untouched], wrong[untouched])
+    # with the tracker's energy as the second opinion (as Tracker.track_frame asks): it agrees here
+    level = tracker.energy.level(images)
+    agreed, record = recover_limbs(tracker.energy, images, wrong, score=lambda P: tracker.energy.full(P, level).energies)
+    assert record["l_arm"].get("recovered") and record["l_arm"]["energy"][1] <= record["l_arm"]["energy"][0]
+    assert np.array_equal(agreed, fixed)

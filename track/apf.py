@@ -289,8 +289,11 @@ class Tracker:
         if cfg.limb_recovery:
             from .recovery import recover_limbs
 
+            if (1.0, 0.0) not in levels:
+                levels[(1.0, 0.0)] = self.energy.level(images)
             with self.energy.clock("recovery"):
-                new, recovered = recover_limbs(self.energy, images, est)
+                new, recovered = recover_limbs(self.energy, images, est,
+                                               score=lambda P: self.energy.full(P, levels[(1.0, 0.0)]).energies)
             x = reflect(x + (new - est))
             est = new
         return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined, recovered)

@@ -10,7 +10,8 @@ background subtraction at the working level, dilated by 2 px), the limb is lost.
 tried at the limb grid of ``recon.register.limb_grids`` (arms: abduction, flexion, twist, elbow;
 legs: hip flexion, knee) with the rest of the body held, each configuration scored by the whole
 body's silhouette IoU with the foreground, mean over views; the best is kept when it raises the
-IoU by at least ``min_gain`` and the limb is then no longer lost by the same test.
+IoU by at least ``min_gain``, the limb is then no longer lost by the same test, and the tracker's
+own full-image energy is no higher there (the two cues agree).
 """
 from __future__ import annotations
 
@@ -67,9 +68,11 @@ def silhouette_iou(energy, poses: np.ndarray, masks: np.ndarray, chunk: int = 32
 
 
 def recover_limbs(energy, images: np.ndarray, pose: np.ndarray, *, min_views: int = 2,
-                  min_gain: float = 0.005) -> tuple[np.ndarray, dict]:
+                  min_gain: float = 0.005, score=None) -> tuple[np.ndarray, dict]:
     """The pose (25,) with each lost limb put back where the silhouettes say it is (see the module
-    docstring), and a record: per limb checked, whether it was lost and what was done."""
+    docstring), and a record: per limb checked, whether it was lost and what was done. With
+    ``score(poses (n, 25)) -> (n,)`` (the tracker's full-image energy) a limb is moved only when
+    that energy agrees (is no higher at the new pose)."""
     masks = foreground(energy, images)
     seg = np.argmax(energy.template.weights, axis=1)
     grids = {tuple(int(i) for i in k): v for k, v in limb_grids().items()}
@@ -84,14 +87,17 @@ def recover_limbs(energy, images: np.ndarray, pose: np.ndarray, *, min_views: in
         grid = grids[tuple(cols)]
         trial = np.repeat(pose[None], len(grid) + 1, axis=0)
         trial[1:, cols] = grid
-        score = silhouette_iou(energy, trial, masks)
-        k = int(np.argmax(score))
-        entry = {"inside": [round(float(v), 3) for v in inside], "iou": round(float(score[0]), 4)}
-        if k > 0 and score[k] - score[0] >= min_gain:
+        score_iou = silhouette_iou(energy, trial, masks)
+        k = int(np.argmax(score_iou))
+        entry = {"inside": [round(float(v), 3) for v in inside], "iou": round(float(score_iou[0]), 4)}
+        if k > 0 and score_iou[k] - score_iou[0] >= min_gain:
             after = _inside(energy, trial[k], verts, masks)
-            if int((after < 0.5).sum()) < min_views:
+            e = None if score is None else score(np.stack([pose, trial[k]]))
+            if e is not None:
+                entry["energy"] = [round(float(v), 6) for v in e]
+            if int((after < 0.5).sum()) < min_views and (e is None or e[1] <= e[0]):
                 pose = trial[k]
-                entry.update({"recovered": True, "iou_after": round(float(score[k]), 4),
+                entry.update({"recovered": True, "iou_after": round(float(score_iou[k]), 4),
                               "inside_after": [round(float(v), 3) for v in after]})
         record[limb] = entry
     return pose, record
