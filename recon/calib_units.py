@@ -40,6 +40,24 @@ def check_optics(cameras: Sequence[Camera], path: Path) -> None:
                                    f"{c.width}x{c.height} image")
         if abs(c.K[0, 1]) > 0.5 * c.K[0, 0]:
             raise InputError(path, f"camera {c.name!r}: a skew of {c.K[0, 1]:.6g} px is not a camera's")
+        if np.any(np.abs(c.dist) > 1e4):
+            raise InputError(path, f"camera {c.name!r}: distortion coefficients {np.asarray(c.dist).tolist()} are not a lens's")
+
+
+def check_names(cameras: Sequence[Camera], path: Path) -> None:
+    """Refuse camera names that the sequence's own calibration files (EasyMocap YAML, whose keys
+    may hold only letters, digits, ``-``, ``_`` and spaces) and image folders cannot carry, and
+    names given twice; naming the file."""
+    import re
+
+    names = [c.name for c in cameras]
+    for n in names:
+        if not re.fullmatch(r"[A-Za-z0-9_\- ]+", n) or n.strip() != n:
+            raise InputError(path, f"camera name {n!r} holds characters the sequence's calibration files cannot "
+                                   "(letters, digits, '-', '_' and inner spaces only): rename the camera")
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise InputError(path, f"camera name(s) {dupes} appear more than once")
 
 
 def check_units(cameras: Sequence[Camera], path: Path, units: str, *, units_from: str = "--units") -> None:
@@ -49,7 +67,8 @@ def check_units(cameras: Sequence[Camera], path: Path, units: str, *, units_from
     if len(cameras) < 2:
         return
     C = np.array([c.centre for c in cameras])
-    spread = float(np.max(np.linalg.norm(C[:, None] - C[None], axis=2)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        spread = float(np.max(np.linalg.norm(C[:, None] - C[None], axis=2)))
     if _SPREAD_MM[0] <= spread <= _SPREAD_MM[1]:
         return
     fits = [u for u, s in UNIT_MM.items() if _SPREAD_MM[0] <= spread / UNIT_MM[units] * s <= _SPREAD_MM[1]

@@ -19,7 +19,7 @@ import numpy as np
 
 from .camera import Camera, rotation_is_valid
 from .errors import InputError
-from .calib_units import _unit, check_optics, check_units
+from .calib_units import _unit, check_names, check_optics, check_units
 from .easymocap import _orthonormalise, read_easymocap, write_easymocap
 from .mocap_calib import read_qca, read_xcp
 
@@ -96,10 +96,7 @@ def read_toml(path: str | Path, *, units: str = "m") -> list[Camera]:
             raise InputError(path, str(e)) from None
     if not cams:
         raise InputError(path, "contains no camera tables (with 'matrix', 'rotation', 'translation', 'size')")
-    names = [c.name for c in cams]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise InputError(path, f"camera name(s) {dupes} appear in more than one table")
+    check_names(cams, path)
     check_optics(cams, path)
     check_units(cams, path, units)
     return cams
@@ -151,6 +148,9 @@ def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = No
             cams.append(Camera(Path(name).stem, K / K[2, 2], _orthonormalise(R), t * scale, size[0], size[1]))
         except ValueError as e:
             raise InputError(path, f"line {i}: {e}") from None
+    check_names(cams, path)
+    check_optics(cams, path)
+    check_units(cams, path, units)
     return cams
 
 

@@ -149,6 +149,15 @@ def _load_mesh(path: Path, what: str):
         raise InputError(path, f"{what} is not a readable mesh ({e.__class__.__name__}: {e})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(path, f"{what} is not a triangle mesh")
+    import numpy as np
+
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    if F.min() < 0 or F.max() >= len(V):
+        raise InputError(path, f"{what} has faces that index vertices it does not have")
+    if not np.all(np.isfinite(V)) or np.abs(V).max() > 1e9:
+        raise InputError(path, f"{what} has vertices that are nan, inf or absurdly far (over 1000 km in mm)")
+    if not mesh.area > 0:
+        raise InputError(path, f"{what} has no area (every face is degenerate)")
     return mesh
 
 

@@ -14,3 +14,7 @@ class InputError(ValueError):
         self.path = None if path is None else Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)
+
+    def __reduce__(self):
+        # picklable as itself (a batch task's error crosses from a Ray worker to the driver)
+        return (InputError, (self.path, self.problem))

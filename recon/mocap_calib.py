@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calib_units import _unit, check_optics, check_units
+from .calib_units import _unit, check_names, check_optics, check_units
 from .camera import Camera, rotation_is_valid
 from .easymocap import _orthonormalise
 from .errors import InputError
@@ -75,7 +75,7 @@ def _nums(path: Path, el: ET.Element, key: str, where: str, count: int | None = 
         xs = [float(t) for t in v.split()]
     except ValueError:
         raise InputError(path, f"{where}: {key} must be numbers, got {v!r}") from None
-    if (count is not None and len(xs) != count) or not np.all(np.isfinite(xs)):
+    if (count is not None and len(xs) != count) or not xs or not np.all(np.isfinite(xs)):
         raise InputError(path, f"{where}: {key} must be {count or 'some'} finite numbers, got {v!r}")
     return xs
 
@@ -83,10 +83,7 @@ def _nums(path: Path, el: ET.Element, key: str, where: str, count: int | None = 
 def _finish(path: Path, cams: list[Camera], units: str) -> list[Camera]:
     if not cams:
         raise InputError(path, "holds no camera")
-    names = [c.name for c in cams]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise InputError(path, f"camera name(s) {dupes} appear more than once")
+    check_names(cams, path)
     check_optics(cams, path)
     check_units(cams, path, units)
     return cams
@@ -122,8 +119,11 @@ def read_qca(path: str | Path, *, units: str = "mm") -> list[Camera]:
         fov, intr, tr = el.find("fov_video"), el.find("intrinsic"), el.find("transform")
         if fov is None or intr is None or tr is None:
             raise InputError(path, f"{where}: needs <fov_video>, <intrinsic> and <transform>")
-        left, top = _num(path, fov, "left", where), _num(path, fov, "top", where)
-        size = (_num(path, fov, "right", where) - left + 1, _num(path, fov, "bottom", where) - top + 1)
+        window = [_num(path, fov, k, where) for k in ("left", "top", "right", "bottom")]
+        if any(v != int(v) for v in window):
+            raise InputError(path, f"{where}: the fov_video window must be whole pixels, got {window}")
+        left, top = window[0], window[1]
+        size = (window[2] - left + 1, window[3] - top + 1)
         f = [_num(path, intr, k, where) / 64.0 for k in ("focalLengthU", "focalLengthV")]
         c = (_num(path, intr, "centerPointU", where) / 64.0 - left, _num(path, intr, "centerPointV", where) / 64.0 - top)
         K = np.array([[f[0], _num(path, intr, "skew", where, 0.0), c[0]], [0.0, f[1], c[1]], [0.0, 0.0, 1.0]])
@@ -137,7 +137,8 @@ def read_qca(path: str | Path, *, units: str = "mm") -> list[Camera]:
 
 def _quaternion_matrix(q: list[float]) -> np.ndarray:
     """The rotation of a unit quaternion ``(x, y, z, w)``."""
-    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
+    q = np.asarray(q, float) / np.abs(q).max()          # scaled first: a norm of huge values would overflow
+    x, y, z, w = q / np.linalg.norm(q)
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
@@ -159,7 +160,9 @@ def read_xcp(path: str | Path, *, units: str = "mm") -> list[Camera]:
         if key is None:
             raise InputError(path, f"{where}: has no <KeyFrames><KeyFrame>")
         size = _nums(path, el, "SENSOR_SIZE", where, 2)
-        fu = _nums(path, key, "FOCAL_LENGTH", where)[0]
+        if any(v != int(v) for v in size):
+            raise InputError(path, f"{where}: SENSOR_SIZE must be whole pixels, got {el.get('SENSOR_SIZE')!r}")
+        fu = _nums(path, key, "FOCAL_LENGTH", where, 1)[0]
         aspect = _num(path, el, "PIXEL_ASPECT_RATIO", where, 1.0)
         if aspect <= 0:
             raise InputError(path, f"{where}: PIXEL_ASPECT_RATIO must be > 0, got {aspect}")
@@ -178,7 +181,7 @@ def read_xcp(path: str | Path, *, units: str = "mm") -> list[Camera]:
             k = []
         k = (k + [0.0, 0.0, 0.0])[:3]
         q = _nums(path, key, "ORIENTATION", where, 4)
-        if not np.linalg.norm(q) > 0:
+        if not np.abs(q).max() > 0:
             raise InputError(path, f"{where}: ORIENTATION is not a quaternion")
         centre = np.array(_nums(path, key, "POSITION", where, 3)) * scale
         cams.append(_camera(path, where, name, K, _quaternion_matrix(q), centre, size, [k[0], k[1], 0.0, 0.0, k[2]]))

@@ -247,6 +247,13 @@ def test_vicon_xcp_from_the_format_description(tmp_path, cams):
     for a, c in zip(got, cams):
         assert np.allclose(a.centre, c.centre, atol=1e-6)
         assert np.allclose(a.project(X), _opencv_projection(c, X), atol=1e-4)
+    # a quaternion scaled by 1e200 is the same rotation (its norm would overflow)
+    import re
+
+    big = re.sub(r'ORIENTATION="([^"]*)"', lambda m: 'ORIENTATION="' + " ".join(str(float(v) * 1e200) for v in m.group(1).split()) + '"',
+                 (tmp_path / "session.xcp").read_text())
+    (tmp_path / "big.xcp").write_text(big)
+    assert all(np.allclose(a.R, b.R, atol=1e-12) for a, b in zip(read_any(tmp_path / "big.xcp"), got))
     (tmp_path / "cm.xcp").write_text((tmp_path / "session.xcp").read_text())
     assert np.allclose(read_any(tmp_path / "cm.xcp", units="cm")[1].centre, cams[1].centre * 10, atol=1e-5)
     (tmp_path / "bad.xcp").write_text("<Cameras><Camera DEVICEID='a'/></Cameras>")

@@ -826,6 +826,97 @@ def c_overlay_into_a_users_folder(ws):
     return "track", ["overlay", str(ws / "run"), "--dest", str(ws / "mine")], "mine"
 
 
+def c_batch_garbage_template(ws):
+    (ws / "subject.npz").write_bytes(b"not a template")
+    m = _batch_manifest(ws)
+    return "track", ["batch", str(m), "-o", str(ws / "b")], "subject.npz"
+
+
+def c_batch_subject_name_leaves_the_output(ws):
+    path = ws / "batch.toml"
+    path.write_text('[subjects."../../escaped"]\ncapture = "seq"\n\n[[takes]]\nsequence = "seq"\nsubject = "../../escaped"\n')
+    return "track", ["batch", str(path), "-o", str(ws / "b")], path
+
+
+def c_batch_threads_over_workers(ws):
+    m = _batch_manifest(ws)
+    return "track", ["batch", str(m), "-o", str(ws / "b"), "--workers", "1", "--threads", "2"], "command line"
+
+
+def c_batch_a_camera_twice(ws):
+    m = _batch_manifest(ws, 'sequence = "seq"\nsubject = "s"\ncameras = ["cam1", "cam1"]')
+    return "track", ["batch", str(m), "-o", str(ws / "b")], m
+
+
+def c_batch_subjects_not_a_table(ws):
+    path = ws / "batch.toml"
+    path.write_text('subjects = "x"\n\n[[takes]]\nsequence = "seq"\nsubject = "s"\n')
+    return "track", ["batch", str(path), "-o", str(ws / "b")], path
+
+
+def c_batch_init_without_the_start_row(ws):
+    m = _batch_manifest(ws, 'sequence = "seq"\nsubject = "s"\nstart = 2\ninit = "init.csv"')
+    _init_csv(ws, ["0", "1"])
+    return "track", ["batch", str(m), "-o", str(ws / "b")], "init.csv"
+
+
+def _xcp(ws, edit=lambda s: s):
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from recon.calibration import read_any
+
+    rows = []
+    for c in read_any(ws / "seq"):
+        q = " ".join(str(float(v)) for v in Rotation.from_matrix(np.asarray(c.R)).as_quat())
+        rows.append(f'<Camera DEVICEID="{c.name}" SENSOR_SIZE="{c.width} {c.height}" PIXEL_ASPECT_RATIO="1">'
+                    f'<KeyFrames><KeyFrame FOCAL_LENGTH="{float(c.K[0, 0])}" PRINCIPAL_POINT="{float(c.K[0, 2])} '
+                    f'{float(c.K[1, 2])}" ORIENTATION="{q}" POSITION="{" ".join(str(float(v)) for v in c.centre)}"/>'
+                    "</KeyFrames></Camera>")
+    path = ws / "vicon.xcp"
+    path.write_text(edit("<Cameras>" + "\n".join(rows) + "</Cameras>"))
+    return path
+
+
+def c_calib_xcp_camera_name_with_a_dot(ws):
+    path = _xcp(ws, lambda s: s.replace('DEVICEID="cam2"', 'DEVICEID="cam.2"'))
+    return "recon", ["calib", str(path), "-o", str(ws / "cal")], path
+
+
+def c_calib_xcp_empty_focal_length(ws):
+    import re
+
+    path = _xcp(ws, lambda s: re.sub(r'FOCAL_LENGTH="[^"]*"', 'FOCAL_LENGTH=""', s, count=1))
+    return "recon", ["calib", str(path), "-o", str(ws / "cal")], path
+
+
+def c_calib_middlebury_focal_length_of_no_lens(ws):
+    path = ws / "scene_par.txt"
+    img = first_image(ws)
+    shutil.copy(img, ws / "cam0.jpg")
+    row = ["cam0.jpg"] + [str(v) for v in (0.05, 0, 80, 0, 0.05, 60, 0, 0, 1, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 2)]
+    path.write_text("1\n" + " ".join(row) + "\n")
+    return "recon", ["calib", str(path), "-o", str(ws / "cal")], path
+
+
+def _bad_ply(ws, vertices, faces):
+    lines = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}", "property float x", "property float y",
+             "property float z", f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
+    lines += [" ".join(str(v) for v in p) for p in vertices] + [f"3 {a} {b} {c}" for a, b, c in faces]
+    (ws / "hull.ply").write_text("\n".join(lines) + "\n")
+    return ws / "hull.ply"
+
+
+def c_check_hull_face_out_of_range(ws):
+    path = _bad_ply(ws, [(0, 0, 0), (100, 0, 0), (0, 100, 0)], [(0, 1, 7)])
+    return "recon", ["check", _tpl(ws), "--hull", str(path)], path
+
+
+def c_check_hull_nan_vertex(ws):
+    path = _bad_ply(ws, [(0, 0, 0), ("nan", 0, 0), (0, 100, 0)], [(0, 1, 2)])
+    return "recon", ["check", _tpl(ws), "--hull", str(path)], path
+
+
 def c_calib_onto_its_own_source(ws):
     return "recon", ["calib", _seq(ws), "-o", _seq(ws), "--up=-y"], "intri.yml"
 

@@ -90,19 +90,39 @@ def _is_pose_file(init: str | None) -> bool:
     return init is not None and init not in ("auto", "tpose")
 
 
-def _check_pose_file_rows(p: dict) -> None:
-    """InputError naming a take's ``init`` poses file when it lacks a row for one of its chunks'
-    first frames (every chunk of such a take starts from that file's pose)."""
-    from . import posefile
+def check_inputs(p: dict) -> None:
+    """What a task would find wrong, found before any task runs: each given template loads; a
+    subject built from a sequence's frame has that frame; a take's ``init`` poses file has a
+    finite row for the first frame of every chunk (one row is taken for the first chunk's start,
+    as ``track run --init`` does). InputError naming the file."""
+    from recon.template import load
 
+    from . import posefile
+    from .sequence_meta import read_meta
+
+    for name, sub in p["subjects"].items():
+        if not sub["capture"]:
+            load(sub["template"])
+        elif sub["frame"] is not None and (Path(sub["capture"]) / "meta.json").is_file():
+            n = read_meta(Path(sub["capture"]))[2]
+            if sub["frame"] >= n:
+                raise InputError(Path(sub["capture"]), f"subject {name!r} is to be built from frame {sub['frame']}, "
+                                                       f"but the sequence has {n} frames")
     for name, t in p["takes"].items():
         init = t["take"]["init"]
-        if _is_pose_file(init) and len(t["chunks"]) > 1:
-            frames = set(int(f) for f in posefile.read_poses(init)[0])
-            missing = [c["frames"][0] for c in t["chunks"] if c["frames"][0] not in frames]
-            if missing:
-                raise InputError(Path(init), f"take {name!r} is cut into chunks starting at frames {missing}, for which "
-                                             "this poses file has no row (each chunk starts from its row)")
+        if not _is_pose_file(init):
+            continue
+        frames, poses = posefile.read_poses(init)
+        if len(poses) == 0:
+            raise InputError(Path(init), "no poses")
+        for k, c in enumerate(t["chunks"]):
+            f = c["frames"][0]
+            rows = np.flatnonzero(frames == f)
+            if len(rows) and not np.all(np.isfinite(poses[rows[0]])):
+                raise InputError(Path(init), f"its row for frame {f}, where take {name!r} starts a chunk, has no estimate")
+            if not len(rows) and (k > 0 or len(poses) > 1):
+                raise InputError(Path(init), f"has no row for frame {f}, where take {name!r} starts "
+                                             f"{'a chunk' if len(t['chunks']) > 1 else 'tracking'}")
 
 
 def _take_dict(t: Take) -> dict:
@@ -114,7 +134,7 @@ def prepare(manifest: Manifest, out: Path, chunk: int | None, overlap: int) -> d
     """The plan, checked against ``out`` before anything is written: ``out`` must be empty, missing
     or a batch of the same plan (then it resumes); it must not lie in any input."""
     p = plan(manifest, out, chunk, overlap)
-    _check_pose_file_rows(p)
+    check_inputs(p)
     inputs = [manifest.path] + [Path(t["take"]["sequence"]) for t in p["takes"].values()]
     inputs += [Path(s["capture"]) for s in p["subjects"].values() if s["capture"]]
     inputs += [Path(s["template"]) for s in p["subjects"].values() if not s["capture"]]
@@ -191,9 +211,10 @@ def _collect(ray, pending: dict, p: dict, say) -> tuple[dict, dict]:
         try:
             r = ray.get(ready[0])
         except Exception as e:      # the task's own error (an InputError), or its worker lost after every retry
-            cause = getattr(e, "cause", None) or e
-            failures[name] = f"chunk {k}: {cause}"
-            say(f"[{done}/{total}] {name} chunk {k + 1}/{len(chunks)} FAILED: {str(cause).splitlines()[0]}")
+            cause = getattr(e, "cause", None)
+            why = str(cause) if isinstance(cause, InputError) else f"{type(e).__name__}: {str(e).splitlines()[0]}"
+            failures[name] = f"chunk {k}: {why}"
+            say(f"[{done}/{total}] {name} chunk {k + 1}/{len(chunks)} FAILED: error: {why}")
             continue
         results[name][k] = r
         say(f"[{done}/{total}] {name} chunk {k + 1}/{len(chunks)}: frames {r['frames'][0]}..{r['frames'][1] - 1}, "

@@ -128,6 +128,12 @@ def cmd_batch(a) -> int:
                          ("--retries", a.retries, 0), ("--threads", a.threads, 1)):
         if v is not None and v < low:
             raise InputError("command line", f"{name} must be at least {low}, got {v}")
+    import os
+
+    cpus = a.workers or os.cpu_count() or 1
+    if not a.ray and a.threads > cpus:
+        raise InputError("command line", f"--threads {a.threads} is more than the {cpus} CPUs the local Ray instance has "
+                                         "(--workers): no task could start")
     if a.chunk is not None and a.overlap >= a.chunk:
         raise InputError("command line", f"--overlap ({a.overlap}) must be smaller than --chunk ({a.chunk})")
     manifest = read_manifest(a.manifest)

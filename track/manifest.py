@@ -84,8 +84,19 @@ def _file(path: Path, where: str, key: str, v, *, folder: bool) -> Path:
     return p
 
 
+def _plain_name(path: Path, where: str, name) -> str:
+    """``name`` when it can be a folder name of the batch's output (no path, no control character,
+    not hidden, at most 100 characters); InputError naming the manifest otherwise."""
+    if (not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith(".")
+            or len(name) > 100 or any(ord(ch) < 32 for ch in name)):
+        raise InputError(path, f"{where}: the name {name!r} must be a plain folder name (no '/', not hidden, "
+                               "at most 100 characters)")
+    return name
+
+
 def _subject(path: Path, name: str, tab) -> Subject:
     where = f"[subjects.{name}]"
+    _plain_name(path, where, name)
     if not isinstance(tab, dict):
         raise InputError(path, f"{where} must be a table")
     unknown = sorted(set(tab) - SUBJECT_KEYS)
@@ -110,7 +121,7 @@ def _take(path: Path, k: int, tab: dict, defaults: dict, subjects: dict) -> Take
     for key in ("sequence", "subject"):
         if key not in t:
             raise InputError(path, f"{where}: needs a {key}")
-    if t["subject"] not in subjects:
+    if not isinstance(t["subject"], str) or t["subject"] not in subjects:
         raise InputError(path, f"{where}: subject {t['subject']!r} is not among [subjects] ({sorted(subjects)})")
     seq_dir = _file(path, where, "sequence", t["sequence"], folder=True)
     seq = open_sequence(seq_dir)
@@ -148,11 +159,12 @@ def _take(path: Path, k: int, tab: dict, defaults: dict, subjects: dict) -> Take
     if init is not None and init not in ("auto", "tpose"):
         init = str(_file(path, where, "init", init, folder=False))
     cameras = t.get("cameras")
-    if cameras is not None and (not isinstance(cameras, list) or not all(c in seq.camera_names for c in cameras)):
-        raise InputError(path, f"{where}: cameras must be a list of {seq_dir.name}'s cameras {seq.camera_names}")
-    name = t.get("name", seq_dir.name)
-    if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
-        raise InputError(path, f"{where}: name must be a plain folder name, got {name!r}")
+    if cameras is not None and (not isinstance(cameras, list) or not cameras
+                                or not all(isinstance(c, str) and c in seq.camera_names for c in cameras)
+                                or len(set(cameras)) != len(cameras)):
+        raise InputError(path, f"{where}: cameras must be a list of {seq_dir.name}'s cameras {seq.camera_names}, "
+                               "each once")
+    name = _plain_name(path, where, t.get("name", seq_dir.name))
     return Take(name, seq_dir, t["subject"], start, stop, _int(path, where, "seed", t.get("seed", 0)), likelihood,
                 init, cameras, cfg)
 
@@ -172,6 +184,8 @@ def read_manifest(path: str | Path) -> Manifest:
     defaults = doc.get("settings", {})
     if not isinstance(defaults, dict) or set(defaults) - (TAKE_KEYS - {"name"}):
         raise InputError(path, f"[settings] may hold only {sorted(TAKE_KEYS - {'name'})}")
+    if not isinstance(doc.get("subjects", {}), dict):
+        raise InputError(path, "subjects must be tables: [subjects.NAME] with template = ... or capture = ...")
     subjects = {n: _subject(path, n, tab) for n, tab in doc.get("subjects", {}).items()}
     takes_doc = doc.get("takes", [])
     if not isinstance(takes_doc, list) or not takes_doc or not all(isinstance(t, dict) for t in takes_doc):

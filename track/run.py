@@ -151,6 +151,10 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 "seed": seed, "frames": [frames.start, frames.stop, frames.step],
                 "cameras": [seq.camera_names[i] for i in cam_idx], "config": asdict(config),
                 "diagnostics": diagnostics, "init": init, "state": 5, **content_digest(seq, template_path)}
+    if init is not None and init not in AUTO_INITS and Path(init).is_file():   # a poses file: its content, not its path
+        import hashlib
+
+        settings["init_sha1"] = hashlib.sha1(Path(init).read_bytes()).hexdigest()
     digest = settings_digest(settings)
     state = out / "run.json"
     first = frames.start if len(frames) else 0
