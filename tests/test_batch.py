@@ -111,9 +111,21 @@ def test_a_manifest_is_checked_before_anything_runs(batch_ws, tmp_path):
         read_manifest(ws / "nosub.toml")
 
 
-def _kill_a_worker_once(take_dir: Path, done: threading.Event, killed: list) -> None:
-    """When the take has 2 frames, SIGKILL the Ray worker running a chunk (its process title is
-    ``ray::_track_task``)."""
+def _descends_from(pid: int, ancestor: int) -> bool:
+    while pid > 1:
+        if pid == ancestor:
+            return True
+        try:
+            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            return False
+    return False
+
+
+def _kill_a_worker_once(take_dir: Path, batch: subprocess.Popen, done: threading.Event, killed: list) -> None:
+    """When the take has 2 frames, SIGKILL a Ray worker of this batch running a chunk (its process
+    title is ``ray::_track_task``; the workers descend from the batch's process, so another Ray on
+    the machine is left alone)."""
     while not done.is_set():
         if (take_dir / "frames" / "000001.json").is_file():
             for pid in os.listdir("/proc"):
@@ -121,7 +133,7 @@ def _kill_a_worker_once(take_dir: Path, done: threading.Event, killed: list) -> 
                     cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
                 except (OSError, ValueError):
                     continue
-                if cmd.startswith(b"ray::_track_task"):
+                if cmd.startswith(b"ray::_track_task") and _descends_from(int(pid), batch.pid):
                     os.kill(int(pid), signal.SIGKILL)
                     killed.append(int(pid))
                     return
@@ -138,12 +150,14 @@ def test_the_batch_equals_serial_runs_and_survives_a_killed_worker(batch_ws, tmp
     manifest = _manifest(ws, tpl, [{"name": "a"}, {"name": "b", "seed": 1}], name="eq.toml")
     out = tmp_path / "out"
     done, killed = threading.Event(), []
-    watcher = threading.Thread(target=_kill_a_worker_once, args=(out / "takes" / "a", done, killed), daemon=True)
-    watcher.start()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-m", "track.cli", "batch", str(manifest), "-o", str(out), "--workers", "2",
-                           "--quiet"], capture_output=True, text=True, env=env, timeout=600)
+    batch = subprocess.Popen([sys.executable, "-m", "track.cli", "batch", str(manifest), "-o", str(out), "--workers", "2",
+                              "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    watcher = threading.Thread(target=_kill_a_worker_once, args=(out / "takes" / "a", batch, done, killed), daemon=True)
+    watcher.start()
+    stdout, stderr = batch.communicate(timeout=600)
     done.set()
+    proc = subprocess.CompletedProcess(batch.args, batch.returncode, stdout, stderr)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert killed, "the batch finished before a worker could be killed (make the takes longer)"
     summary = json.loads((out / "summary.json").read_text())
