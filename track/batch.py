@@ -169,6 +169,13 @@ def run_batch(manifest: Manifest, out: str | Path, *, address: str | None = None
     else:
         ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, runtime_env=env, log_to_driver=False,
                  configure_logging=False)
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():   # Ray's own SIGTERM handler dumps its stacks:
+        from recon.cli import _terminate                          # stop as Ctrl-C does, Ray shut down below
+
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         build = ray.remote(num_cpus=threads, max_retries=retries, retry_exceptions=False)(_build_task)
         track = ray.remote(num_cpus=threads, max_retries=retries, retry_exceptions=False)(_track_task)
