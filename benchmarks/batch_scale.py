@@ -1,7 +1,7 @@
 """`track batch` on Ray: throughput with 1 and 2 workers, and one long take tracked whole and in chunks.
 
     .venv/bin/python benchmarks/batch_scale.py throughput [--takes 4] [--frames 30] [--repeats 1] [--work DIR]
-    .venv/bin/python benchmarks/batch_scale.py chunks [--frames 600] [--chunk 150] [--overlap 10] [--work DIR]
+    .venv/bin/python benchmarks/batch_scale.py chunks [--frames 600] [--track-frames N] [--chunk 150] [--overlap 10] [--work DIR]
 
 Both make their synthetic takes (4 cameras at --size, the procedural walk) and one template (`recon
 build` from the first take's T-pose capture) once in --work, then time `track batch` runs of a
@@ -44,8 +44,10 @@ def make_takes(work: Path, n: int, frames: int, size: tuple[int, int]) -> tuple[
     return takes, tpl
 
 
-def manifest(work: Path, takes: list[Path], tpl: Path, particles: int, layers: int, name: str) -> Path:
-    lines = ["[settings]", f"particles = {particles}", f"layers = {layers}", "", "[subjects.s]", f'template = "{tpl}"', ""]
+def manifest(work: Path, takes: list[Path], tpl: Path, particles: int, layers: int, name: str,
+             frames: int | None = None) -> Path:
+    lines = ["[settings]", f"particles = {particles}", f"layers = {layers}", *([f"frames = {frames}"] if frames else []),
+             "", "[subjects.s]", f'template = "{tpl}"', ""]
     for t in takes:
         lines += ["[[takes]]", f'sequence = "{t}"', 'subject = "s"', ""]
     path = work / name
@@ -89,12 +91,12 @@ def throughput(a) -> None:
 def chunks(a) -> None:
     work = Path(a.work)
     (take,), tpl = make_takes(work, 1, a.frames, a.size)
-    m = manifest(work, [take], tpl, a.particles, a.layers, "chunks.toml")
+    m = manifest(work, [take], tpl, a.particles, a.layers, "chunks.toml", frames=a.track_frames)
     t_whole, whole = timed_batch(m, work / "out-whole", workers=2, threads=2)      # one task on both cores
     t_chunk, chunked = timed_batch(m, work / "out-chunked", workers=2, chunk=a.chunk, overlap=a.overlap)
     w, c = whole["takes"][take.name], chunked["takes"][take.name]
     print(json.dumps({"whole": w, "chunked": c}, indent=1))
-    print(f"\n{a.frames} frames, 4 cameras at {a.size[0]}x{a.size[1]}, {a.particles} x {a.layers}: whole take "
+    print(f"\n{a.track_frames or a.frames} frames of a {a.frames}-frame take, 4 cameras at {a.size[0]}x{a.size[1]}, {a.particles} x {a.layers}: whole take "
           f"{w['mean_mm']:.1f} mm in {t_whole:.0f} s (one task, 2 threads); in {c['chunks']} chunks of {a.chunk} (+{a.overlap}) "
           f"{c['mean_mm']:.1f} mm in {t_chunk:.0f} s (2 workers): ratio {c['mean_mm'] / w['mean_mm']:.3f}; seams "
           + ", ".join(f"frame {s['switch']}: best {s['best_mm']} mm, median {s['median_mm']} mm" for s in c.get("seams", [])))
@@ -109,6 +111,7 @@ def main() -> int:
     ap.add_argument("--particles", type=int, default=100)
     ap.add_argument("--layers", type=int, default=6)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--track-frames", type=int, default=None, help="chunks: track only the take's first N frames")
     ap.add_argument("--chunk", type=int, default=150)
     ap.add_argument("--overlap", type=int, default=10)
     ap.add_argument("--work", default=str(ROOT / "out" / "bench-batch"))
