@@ -917,6 +917,11 @@ def c_check_hull_nan_vertex(ws):
     return "recon", ["check", _tpl(ws), "--hull", str(path)], path
 
 
+def c_batch_ray_address_nobody_answers(ws):
+    m = _batch_manifest(ws)
+    return "track", ["batch", str(m), "-o", str(ws / "b"), "--ray", "127.0.0.1:1"], "command line"
+
+
 def c_calib_onto_its_own_source(ws):
     return "recon", ["calib", _seq(ws), "-o", _seq(ws), "--up=-y"], "intri.yml"
 

@@ -141,6 +141,15 @@ def cmd_batch(a) -> int:
 
     if importlib.util.find_spec("ray") is None:
         raise InputError("command line", "track batch needs Ray: pip install 'ray>=2.9' (or the project's [batch] extra)")
+    if a.ray and a.ray != "auto":
+        import socket
+
+        host, _, port = a.ray.split("://", 1)[-1].rpartition(":")     # HOST:PORT or ray://HOST:PORT
+        try:
+            socket.create_connection((host or "127.0.0.1", int(port)), timeout=5).close()
+        except (ValueError, OSError) as e:
+            raise InputError("command line", f"--ray {a.ray}: no Ray cluster answers there ({e}); give HOST:PORT of a "
+                                             "running head node, 'auto', or leave --ray out for a local instance") from None
     from recon.fileio import folder_lock
 
     from .batch import prepare, run_batch
