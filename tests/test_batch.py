@@ -70,6 +70,11 @@ def test_a_seam_switches_where_the_chunks_agree_best_and_the_stitch_follows_it(t
     before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "take" / "frames").iterdir()}
     stitch(dirs, tmp_path / "take", default_template(), 30.0)        # again: no record rewritten
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "take" / "frames").iterdir()} == before
+    # a frame the chosen chunk skipped and the other tracked comes from the other
+    write_record(dirs[1], {"frame": 8, "skipped": "unreadable", "pose": b[2]["pose"]})
+    stitch(dirs, tmp_path / "take2", default_template(), 30.0)
+    frames, poses = posefile.read_poses(tmp_path / "take2" / "poses.csv")
+    assert np.isclose(poses[8, 0], 0.0)
 
 
 @pytest.fixture(scope="module")

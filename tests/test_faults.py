@@ -922,6 +922,25 @@ def c_batch_ray_address_nobody_answers(ws):
     return "track", ["batch", str(m), "-o", str(ws / "b"), "--ray", "127.0.0.1:1"], "command line"
 
 
+def c_batch_chunks_without_overlap(ws):
+    m = _batch_manifest(ws)
+    return "track", ["batch", str(m), "-o", str(ws / "b"), "--chunk", "2", "--overlap", "0"], "command line"
+
+
+def c_batch_frame_given_with_a_template(ws):
+    path = ws / "batch.toml"
+    path.write_text('[subjects.s]\ntemplate = "subject.npz"\nframe = 1\n\n[[takes]]\nsequence = "seq"\nsubject = "s"\n')
+    return "track", ["batch", str(path), "-o", str(ws / "b")], path
+
+
+def c_batch_chunk_starts_on_a_broken_frame(ws):
+    img = sorted((ws / "seq" / "images" / "cam2").iterdir())[1]
+    truncate(img)
+    m = _batch_manifest(ws, 'sequence = "seq"\nsubject = "s"\ninit = "init.csv"')
+    _init_csv(ws, ["0", "1", "2", "3"])
+    return "track", ["batch", str(m), "-o", str(ws / "b"), "--chunk", "2", "--overlap", "1"], img
+
+
 def c_calib_onto_its_own_source(ws):
     return "recon", ["calib", _seq(ws), "-o", _seq(ws), "--up=-y"], "intri.yml"
 

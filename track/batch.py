@@ -108,7 +108,20 @@ def check_inputs(p: dict) -> None:
             if sub["frame"] >= n:
                 raise InputError(Path(sub["capture"]), f"subject {name!r} is to be built from frame {sub['frame']}, "
                                                        f"but the sequence has {n} frames")
+    from recon.images import image_file_problem
+
+    from .sequence import open_sequence
+
     for name, t in p["takes"].items():
+        seq = open_sequence(t["take"]["sequence"], check_all_frames=False)
+        for c in t["chunks"][1:]:       # a chunk starts from its first frame: that one cannot be skipped
+            cams = [seq.camera(n) for n in (t["take"]["cameras"] or seq.camera_names)]
+            for cam in cams:
+                if cam.name not in seq._videos:
+                    why = image_file_problem(seq.image_path(cam.name, c["frames"][0]), (cam.width, cam.height))
+                    if why:
+                        raise InputError(seq.image_path(cam.name, c["frames"][0]),
+                                         f"{why}; take {name!r} starts a chunk at this frame (give another --chunk)")
         init = t["take"]["init"]
         if not _is_pose_file(init):
             continue
@@ -160,8 +173,6 @@ def run_batch(manifest: Manifest, out: str | Path, *, address: str | None = None
     say = say or (lambda _: None)
     out = Path(out).resolve()
     p = prepare(manifest, out, chunk, overlap)
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(out / STATE, json.dumps(p, indent=1))
     t0 = time.perf_counter()
     env = {"env_vars": {"OMP_WAIT_POLICY": "PASSIVE", "OPENBLAS_NUM_THREADS": "1", "TQDM_DISABLE": "1"}}
     if address:
@@ -169,6 +180,8 @@ def run_batch(manifest: Manifest, out: str | Path, *, address: str | None = None
     else:
         ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, runtime_env=env, log_to_driver=False,
                  configure_logging=False)
+    out.mkdir(parents=True, exist_ok=True)          # Ray is up: the batch's state, to resume by
+    write_text(out / STATE, json.dumps(p, indent=1))
     import signal
     import threading
 
@@ -219,8 +232,12 @@ def _collect(ray, pending: dict, p: dict, say) -> tuple[dict, dict]:
             r = ray.get(ready[0])
         except Exception as e:      # the task's own error (an InputError), or its worker lost after every retry
             cause = getattr(e, "cause", None)
-            why = str(cause) if isinstance(cause, InputError) else f"{type(e).__name__}: {str(e).splitlines()[0]}"
-            failures[name] = f"chunk {k}: {why}"
+            if isinstance(cause, InputError):
+                why = str(cause)
+            else:
+                c = cause if cause is not None else e
+                why = f"{type(c).__name__}: {(str(c).splitlines() or [''])[0]}"
+            failures[name] = f"chunk {k + 1}/{len(chunks)}: {why}"
             say(f"[{done}/{total}] {name} chunk {k + 1}/{len(chunks)} FAILED: error: {why}")
             continue
         results[name][k] = r
@@ -229,8 +246,13 @@ def _collect(ray, pending: dict, p: dict, say) -> tuple[dict, dict]:
         if len(results[name]) == len(chunks) and len(chunks) > 1 and name not in failures:
             t = p["takes"][name]
             tpl = p["subjects"][t["take"]["subject"]]["template"]
-            seams = stitch([Path(c["out"]) for c in chunks], Path(chunks[0]["out"]).parent.parent, load(tpl),
-                           open_sequence(t["take"]["sequence"]).fps)
+            try:
+                seams = stitch([Path(c["out"]) for c in chunks], Path(chunks[0]["out"]).parent.parent, load(tpl),
+                               open_sequence(t["take"]["sequence"], check_all_frames=False).fps)
+            except (InputError, OSError) as e:
+                failures[name] = f"stitch: {e}"
+                say(f"{name}: stitching FAILED: error: {e}")
+                continue
             for s in seams:
                 if s["disagree"]:
                     say(f"warning: {name}: the chunks meeting at frame {s['switch']} never agree within 50 mm "

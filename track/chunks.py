@@ -27,8 +27,8 @@ DISAGREE_MM = 50.0   # a seam whose two runs are never closer than this: one of 
 def plan_chunks(start: int, stop: int, size: int | None, overlap: int) -> list[range]:
     """The frame ranges of the chunks of ``[start, stop)``: one range when ``size`` is None or
     covers it; else chunk ``k`` is ``[start + k size - overlap, start + (k + 1) size)`` (no overlap
-    before the first, the last cut at ``stop``). A last chunk shorter than the overlap is merged
-    into the one before it."""
+    before the first, the last cut at ``stop``). A last chunk that would add no more new frames
+    than the overlap is merged into the one before it."""
     if size is None or stop - start <= size:
         return [range(start, stop)]
     if size < 1 or not 0 <= overlap < size:
@@ -71,6 +71,11 @@ def stitch(chunk_dirs: list[Path], out: Path, template: Template, fps: float) ->
         for r in recs:
             if (lo is None or r["frame"] >= lo) and (hi is None or r["frame"] < hi):
                 chosen[r["frame"]] = {**r, "chunk": k}
+    for k in range(1, len(runs)):          # a frame one chunk skipped and its neighbour tracked: the tracked one
+        near = {r["frame"]: {**r, "chunk": j} for j in (k - 1, k) for r in runs[j] if not r.get("skipped")}
+        for f, r in chosen.items():
+            if r.get("skipped") and f in near:
+                chosen[f] = near[f]
     frames_dir(out).mkdir(parents=True, exist_ok=True)
     have = {r["frame"]: r for r in load_frames(out)}
     for f in sorted(chosen):

@@ -134,6 +134,9 @@ def cmd_batch(a) -> int:
     if not a.ray and a.threads > cpus:
         raise InputError("command line", f"--threads {a.threads} is more than the {cpus} CPUs the local Ray instance has "
                                          "(--workers): no task could start")
+    if a.chunk is not None and a.overlap < 1:
+        raise InputError("command line", "--overlap must be at least 1 frame with --chunk: the seams are chosen where "
+                                         "two chunks agree on the frames they share")
     if a.chunk is not None and a.overlap >= a.chunk:
         raise InputError("command line", f"--overlap ({a.overlap}) must be smaller than --chunk ({a.chunk})")
     manifest = read_manifest(a.manifest)

@@ -105,6 +105,8 @@ def _subject(path: Path, name: str, tab) -> Subject:
     if ("template" in tab) == ("capture" in tab):
         raise InputError(path, f"{where}: give either template (a .npz) or capture (a folder to build it from)")
     if "template" in tab:
+        if "frame" in tab:
+            raise InputError(path, f"{where}: frame goes with capture (the frame to build from), not with template")
         return Subject(name, template=_file(path, where, "template", tab["template"], folder=False))
     frame = _int(path, where, "frame", tab["frame"]) if "frame" in tab else None
     return Subject(name, capture=_file(path, where, "capture", tab["capture"], folder=True), frame=frame)
@@ -183,7 +185,8 @@ def read_manifest(path: str | Path) -> Manifest:
         raise InputError(path, f"unknown table(s) {unknown} (use [settings], [subjects.NAME], [[takes]])")
     defaults = doc.get("settings", {})
     if not isinstance(defaults, dict) or set(defaults) - (TAKE_KEYS - {"name"}):
-        raise InputError(path, f"[settings] may hold only {sorted(TAKE_KEYS - {'name'})}")
+        bad = sorted(set(defaults) - (TAKE_KEYS - {"name"})) if isinstance(defaults, dict) else defaults
+        raise InputError(path, f"[settings] may hold only {sorted(TAKE_KEYS - {'name'})}, not {bad}")
     if not isinstance(doc.get("subjects", {}), dict):
         raise InputError(path, "subjects must be tables: [subjects.NAME] with template = ... or capture = ...")
     subjects = {n: _subject(path, n, tab) for n, tab in doc.get("subjects", {}).items()}

@@ -10,8 +10,10 @@ background subtraction at the working level, dilated by 2 px), the limb is lost.
 tried at the limb grid of ``recon.register.limb_grids`` (arms: abduction, flexion, twist, elbow;
 legs: hip flexion, knee) with the rest of the body held, each configuration scored by the whole
 body's silhouette IoU with the foreground, mean over views; the best is kept when it raises the
-IoU by at least ``min_gain``, the limb is then no longer lost by the same test, and the tracker's
-own full-image energy is no higher there (the two cues agree).
+IoU by at least ``min_gain`` and covers more of the foreground (not merely a smaller union: a limb
+hidden over the torso), the limb is then no longer lost by the same test, and the tracker's own
+full-image energy is no higher there (the two cues agree). Views that see under half of the
+segment's vertices in their image give no evidence either way.
 """
 from __future__ import annotations
 
@@ -41,30 +43,34 @@ def foreground(energy, images: np.ndarray) -> np.ndarray:
 
 
 def _inside(energy, pose: np.ndarray, verts: np.ndarray, masks: np.ndarray) -> np.ndarray:
-    """(C,) the fraction of vertices ``verts`` of ``pose`` that project inside each view's mask."""
+    """(C,) the fraction of the vertices ``verts`` of ``pose`` inside each view's image that fall
+    inside its mask; 1 (no evidence) for a view that sees fewer than half of them in its image."""
     uv = energy.project(pose[None])[0][:, verts]             # (C, n, 2) px
     C, H, W = masks.shape
-    out = np.zeros(C)
+    out = np.ones(C)
     for c in range(C):
         x, y = np.round(uv[c, :, 0]).astype(int), np.round(uv[c, :, 1]).astype(int)
         ok = (x >= 0) & (x < W) & (y >= 0) & (y < H)
-        out[c] = masks[c, y[ok], x[ok]].sum() / max(len(x), 1)
+        if ok.sum() >= 0.5 * len(x):
+            out[c] = masks[c, y[ok], x[ok]].sum() / ok.sum()
     return out
 
 
-def silhouette_iou(energy, poses: np.ndarray, masks: np.ndarray, chunk: int = 32) -> np.ndarray:
-    """(n,) the mean over views of each pose's silhouette IoU with ``masks`` (C, H, W)."""
+def silhouette_iou(energy, poses: np.ndarray, masks: np.ndarray, chunk: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) the mean over views of each pose's silhouette IoU with ``masks`` (C, H, W), and (n,)
+    the foreground pixels its silhouettes cover, summed over views."""
     from recon.raster import rasterize
 
-    out = np.zeros(len(poses))
+    iou, covered = np.zeros(len(poses)), np.zeros(len(poses))
     for s in range(0, len(poses), chunk):
         V = energy.template.posed_vertices(poses[s:s + chunk])
         for c, cam in enumerate(energy.cameras):
             m = rasterize(cam, V, energy.template.faces).mask                 # (n, H, W)
             inter = np.logical_and(m, masks[c][None]).sum((1, 2))
             union = np.logical_or(m, masks[c][None]).sum((1, 2))
-            out[s:s + chunk] += inter / np.maximum(union, 1)
-    return out / len(energy.cameras)
+            iou[s:s + chunk] += inter / np.maximum(union, 1)
+            covered[s:s + chunk] += inter
+    return iou / len(energy.cameras), covered
 
 
 def recover_limbs(energy, images: np.ndarray, pose: np.ndarray, *, min_views: int = 2,
@@ -80,6 +86,8 @@ def recover_limbs(energy, images: np.ndarray, pose: np.ndarray, *, min_views: in
     record = {}
     for limb, (segment, dofs) in LIMBS.items():
         verts = np.flatnonzero(seg == SEGMENT_INDEX[segment])
+        if len(verts) < 10:          # a template whose segment has (almost) no vertices of its own: no evidence
+            continue
         inside = _inside(energy, pose, verts, masks)
         if int((inside < 0.5).sum()) < min_views:
             continue
@@ -87,10 +95,12 @@ def recover_limbs(energy, images: np.ndarray, pose: np.ndarray, *, min_views: in
         grid = grids[tuple(cols)]
         trial = np.repeat(pose[None], len(grid) + 1, axis=0)
         trial[1:, cols] = grid
-        score_iou = silhouette_iou(energy, trial, masks)
+        score_iou, covered = silhouette_iou(energy, trial, masks)
         k = int(np.argmax(score_iou))
         entry = {"inside": [round(float(v), 3) for v in inside], "iou": round(float(score_iou[0]), 4)}
-        if k > 0 and score_iou[k] - score_iou[0] >= min_gain:
+        # the limb must cover foreground it did not: a better IoU from a smaller union alone (the
+        # limb hidden over the torso) is no evidence of where it is
+        if k > 0 and score_iou[k] - score_iou[0] >= min_gain and covered[k] > covered[0]:
             after = _inside(energy, trial[k], verts, masks)
             e = None if score is None else score(np.stack([pose, trial[k]]))
             if e is not None:
