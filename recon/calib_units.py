@@ -27,7 +27,7 @@ def check_optics(cameras: Sequence[Camera], path: Path) -> None:
     """Refuse a camera whose horizontal field of view is not a lens's (under 0.5 or over 175
     degrees: a focal length in the wrong units, or a typo), naming it and its focal length."""
     for c in cameras:
-        for axis, (fov, f, n) in enumerate(zip(c.fov_deg(), (c.K[0, 0], c.K[1, 1]), (c.width, c.height))):
+        for axis, (fov, f, n) in enumerate(zip(c.fov_deg(), (c.K[0, 0], c.K[1, 1]), (c.width, c.height), strict=True)):
             if not 0.5 <= fov <= 175.0:
                 raise InputError(path, f"camera {c.name!r}: a {'horizontal' if axis == 0 else 'vertical'} focal length of "
                                        f"{f:.6g} px gives a {fov:.3g} degree field of view over {n} px: not a camera's")

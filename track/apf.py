@@ -42,6 +42,7 @@ from recon.template import Template
 
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
 from .energy import ParticleEnergy
+from .recovery import recover
 from .refine import refine_estimate
 from .sampling import GradualSampler, SamplingConfig
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
@@ -93,26 +94,7 @@ class APFConfig:
 
     def check(self) -> None:
         """ValueError naming the first setting that is out of range or not one of its choices."""
-        for ok, why in ((2 <= self.particles <= 100_000 and 1 <= self.layers <= 200, "particles 2..100000, layers 1..200"),
-                        (0 < self.alpha < 1, "alpha (survival rate) must be in (0, 1)"),
-                        (0 < self.scale <= 1, "scale must be in (0, 1]"),
-                        (self.chunk >= 1, "chunk (particles rendered at once) must be >= 1"),
-                        (self.render_faces == 0 or self.render_faces >= 500,
-                         "render_faces must be 0 (render the template as it is) or at least 500 faces"),
-                        (0 < self.p0_scale <= 100, "p0_scale must be in (0, 100]")):
-            if not ok:
-                raise ValueError(why)
-        for name, choices in CHOICES.items():
-            if getattr(self, name) not in choices:
-                raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
-        if self.refine_iterations < 0 or not self.refine_step > 0 or self.refine_stride < 1:
-            raise ValueError("refine_iterations must be >= 0, refine_step > 0 and refine_stride >= 1")
-        if not (self.spread_factor > 0 and self.spread_floor >= 0):
-            raise ValueError("spread_factor must be > 0 and spread_floor >= 0")
-        self.sampling().check()
-        self.temporal().check()
-        partition_masks(self.partitions)
-        sigma_vector(self.sigma0)
+        check_config(self)
 
     def sigma_vector(self) -> np.ndarray:
         """(25,) the temporal model's per-DOF standard deviations (rad, mm for the root)."""
@@ -154,28 +136,28 @@ def level_factor(blur: float) -> float:
     return round(4 * (1 + max(blur, 0.0) / 2)) / 4
 
 
-def config_from(over, where):
-    """The tracker's settings (``track.apf.APFConfig``): the defaults with ``over``'s (a dict read
-    from ``where``, a JSON config file or a batch manifest) put in, each checked by name and type;
-    InputError naming ``where`` otherwise."""
-    from recon.errors import InputError
-
-    cfg = APFConfig()
-    if not isinstance(over, dict):
-        raise InputError(where, "must hold a JSON object of settings (see track.apf.APFConfig)")
-    for k, v in over.items():
-        if not hasattr(cfg, k):
-            raise InputError(where, f"unknown setting {k!r}")
-        want = type(getattr(cfg, k))
-        ok = isinstance(v, want) or (want is float and isinstance(v, int) and not isinstance(v, bool))
-        if not ok or (want is int and isinstance(v, bool)):
-            raise InputError(where, f"setting {k!r} must be {want.__name__}, got {v!r}")
-        setattr(cfg, k, float(v) if want is float else v)
-    try:
-        cfg.check()
-    except ValueError as e:
-        raise InputError(where, f"bad tracker setting: {e}") from None
-    return cfg
+def check_config(cfg: "APFConfig") -> None:
+    """ValueError naming the first setting of ``cfg`` that is out of range or not one of its choices."""
+    for ok, why in ((2 <= cfg.particles <= 100_000 and 1 <= cfg.layers <= 200, "particles 2..100000, layers 1..200"),
+                    (0 < cfg.alpha < 1, "alpha (survival rate) must be in (0, 1)"),
+                    (0 < cfg.scale <= 1, "scale must be in (0, 1]"),
+                    (cfg.chunk >= 1, "chunk (particles rendered at once) must be >= 1"),
+                    (cfg.render_faces == 0 or cfg.render_faces >= 500,
+                     "render_faces must be 0 (render the template as it is) or at least 500 faces"),
+                    (0 < cfg.p0_scale <= 100, "p0_scale must be in (0, 100]")):
+        if not ok:
+            raise ValueError(why)
+    for name, choices in CHOICES.items():
+        if getattr(cfg, name) not in choices:
+            raise ValueError(f"{name} must be one of {choices}, got {getattr(cfg, name)!r}")
+    if cfg.refine_iterations < 0 or not cfg.refine_step > 0 or cfg.refine_stride < 1:
+        raise ValueError("refine_iterations must be >= 0, refine_step > 0 and refine_stride >= 1")
+    if not (cfg.spread_factor > 0 and cfg.spread_floor >= 0):
+        raise ValueError("spread_factor must be > 0 and spread_floor >= 0")
+    cfg.sampling().check()
+    cfg.temporal().check()
+    partition_masks(cfg.partitions)
+    sigma_vector(cfg.sigma0)
 
 
 def partition_masks(spec: str) -> list[np.ndarray]:
@@ -287,15 +269,7 @@ class Tracker:
             est = ref.pose
         recovered = None
         if cfg.limb_recovery:
-            from .recovery import recover_limbs
-
-            if (1.0, 0.0) not in levels:
-                levels[(1.0, 0.0)] = self.energy.level(images)
-            with self.energy.clock("recovery"):
-                new, recovered = recover_limbs(self.energy, images, est,
-                                               score=lambda P: self.energy.full(P, levels[(1.0, 0.0)]).energies)
-            x = reflect(x + (new - est))
-            est = new
+            est, x, recovered = recover(self.energy, images, est, x, levels)
         return FrameResult(est, ParticleSet(x, last.weights), diags, self.energy.clock.take(), refined, recovered)
 
 

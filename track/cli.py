@@ -6,7 +6,7 @@ import sys
 
 from recon.cli import run
 
-from . import commands
+from . import batch_command, commands
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -201,7 +201,7 @@ def _add_batch(sub) -> None:
     s.add_argument("--retries", type=int, default=2, help="times a task whose worker died is tried again (default 2)")
     s.add_argument("--threads", type=int, default=1, help="CPU threads (and Ray CPUs) per task (default 1)")
     s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=commands.cmd_batch)
+    s.set_defaults(func=batch_command.cmd_batch)
 
 
 def build_parser() -> argparse.ArgumentParser:

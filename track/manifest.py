@@ -30,7 +30,8 @@ from pathlib import Path
 
 from recon.errors import InputError
 
-from .apf import APFConfig, config_from
+from .apf import APFConfig
+from .config_file import config_from
 
 TAKE_KEYS = {"sequence", "subject", "name", "start", "frames", "seed", "likelihood", "init", "cameras", "config",
              "particles", "layers"}

@@ -47,7 +47,7 @@ def _images_in(folder: Path) -> list[Path]:
     num = {p: int(n[-1]) for p, n in numbers.items()}
     order = sorted(files, key=lambda p: (num[p], p.name))
     seen = [num[p] for p in order]
-    for a, b, pa, pb in zip(seen, seen[1:], order, order[1:]):
+    for a, b, pa, pb in zip(seen, seen[1:], order, order[1:], strict=False):
         if b == a:
             raise InputError(folder, f"{pa.name} and {pb.name} carry the same frame number {a}")
         if b != a + 1:

@@ -23,6 +23,8 @@ from recon.register import limb_grids
 from recon.silhouette import subtract_background
 from recon.skeleton import DOF_INDEX, SEGMENT_INDEX
 
+from .temporal import reflect
+
 # a limb by its distal segment and the DOF columns its grid sets (as in limb_grids)
 LIMBS = {
     "l_arm": ("l_forearm", ("l_shoulder_ry", "l_shoulder_rz", "l_shoulder_rx", "l_elbow")),
@@ -111,3 +113,14 @@ def recover_limbs(energy, images: np.ndarray, pose: np.ndarray, *, min_views: in
                               "inside_after": [round(float(v), 3) for v in after]})
         record[limb] = entry
     return pose, record
+
+
+def recover(energy, images: np.ndarray, est: np.ndarray, x: np.ndarray, levels: dict):
+    """(estimate, particles, record) after ``recover_limbs`` (the full-image energy at
+    the working level, from ``levels`` or made into it, as its second opinion): the particle set
+    moves with the estimate."""
+    if (1.0, 0.0) not in levels:
+        levels[(1.0, 0.0)] = energy.level(images)
+    with energy.clock("recovery"):
+        new, record = recover_limbs(energy, images, est, score=lambda P: energy.full(P, levels[(1.0, 0.0)]).energies)
+    return new, reflect(x + (new - est)), record
