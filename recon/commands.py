@@ -95,7 +95,12 @@ def cmd_build(a) -> int:
     from .build import build
     from .fileio import folder_lock
 
-    with folder_lock(a.out):      # one build into a path at a time (two would share the staging folder)
+    import contextlib
+
+    # one build into a path at a time (two would share the staging folder); the lock lies beside the
+    # output, so a folder that does not exist yet is not made for it (a refused build leaves nothing)
+    lock = folder_lock(a.out) if Path(a.out).resolve().parent.is_dir() else contextlib.nullcontext()
+    with lock:
         report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
                        nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet, frame=a.frame)
     print(json.dumps({"template": report["template"], "seconds": report["seconds"]["total"],
