@@ -76,10 +76,8 @@ MUTATIONS = [
      "r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d,", "r, g, bl = _shade(w0, w1, w2,", 1,
      ["tests/test_raster.py"]),
     ("toml-units-ignored", "recon/calibration.py",
-     "    scale = _unit(units)\n    if not path.is_file():\n        raise InputError(path, \"calibration file is missing\")\n"
-     "    try:\n        doc = tomllib.loads",
-     "    scale = 1000.0\n    if not path.is_file():\n        raise InputError(path, \"calibration file is missing\")\n"
-     "    try:\n        doc = tomllib.loads", 1, ["tests/test_calibration.py"]),
+     "    scale = _unit(units)\n    doc = read_toml_file(path, what=\"calibration file\")",
+     "    scale = 1000.0\n    doc = read_toml_file(path, what=\"calibration file\")", 1, ["tests/test_calibration.py"]),
     ("eval-previous-truth", "track/evaluate.py",
      "    E = joint_errors(J, seq.gt_joints[fr])", "    E = joint_errors(J, seq.gt_joints[np.maximum(fr - 1, 0)])", 1,
      ["tests/test_tracking.py::test_eval_scores_known_poses_exactly"]),

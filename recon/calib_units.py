@@ -44,6 +44,14 @@ def check_optics(cameras: Sequence[Camera], path: Path) -> None:
             raise InputError(path, f"camera {c.name!r}: distortion coefficients {np.asarray(c.dist).tolist()} are not a lens's")
 
 
+def check_calibration(cameras: Sequence[Camera], path: Path, units: str) -> None:
+    """Every reader's checks of the cameras it read from ``path``: their names (``check_names``),
+    optics (``check_optics``) and the spread of their centres in ``units`` (``check_units``)."""
+    check_names(cameras, path)
+    check_optics(cameras, path)
+    check_units(cameras, path, units)
+
+
 def check_names(cameras: Sequence[Camera], path: Path) -> None:
     """Refuse camera names that the sequence's own calibration files (EasyMocap YAML, whose keys
     may hold only letters, digits, ``-``, ``_`` and spaces) and image folders cannot carry, and

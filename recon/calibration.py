@@ -10,7 +10,6 @@ Anipose / Pose2Sim / FreeMoCap / Caliscope ``calibration.toml``, Qualisys ``.qca
 """
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Sequence
 
@@ -19,7 +18,7 @@ import numpy as np
 
 from .camera import Camera, rotation_is_valid
 from .errors import InputError
-from .calib_units import _unit, check_names, check_optics, check_units
+from .calib_units import _unit, check_calibration, check_units
 from .easymocap import _orthonormalise, read_easymocap, write_easymocap
 from .mocap_calib import read_qca, read_xcp
 
@@ -60,14 +59,11 @@ def read_toml(path: str | Path, *, units: str = "m") -> list[Camera]:
     ``fisheye = true`` is refused (the pinhole model would misplace every point off-centre).
     Other tables (``[metadata]``) are ignored.
     """
+    from .fileio import read_toml as read_toml_file
+
     path = Path(path)
     scale = _unit(units)
-    if not path.is_file():
-        raise InputError(path, "calibration file is missing")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise InputError(path, f"not valid TOML ({e})") from None
+    doc = read_toml_file(path, what="calibration file")
     cams = []
     for key, tab in doc.items():
         if not isinstance(tab, dict) or key == "metadata" or "matrix" not in tab:
@@ -96,9 +92,7 @@ def read_toml(path: str | Path, *, units: str = "m") -> list[Camera]:
             raise InputError(path, str(e)) from None
     if not cams:
         raise InputError(path, "contains no camera tables (with 'matrix', 'rotation', 'translation', 'size')")
-    check_names(cams, path)
-    check_optics(cams, path)
-    check_units(cams, path, units)
+    check_calibration(cams, path, units)
     return cams
 
 
@@ -148,9 +142,7 @@ def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = No
             cams.append(Camera(Path(name).stem, K / K[2, 2], _orthonormalise(R), t * scale, size[0], size[1]))
         except ValueError as e:
             raise InputError(path, f"line {i}: {e}") from None
-    check_names(cams, path)
-    check_optics(cams, path)
-    check_units(cams, path, units)
+    check_calibration(cams, path, units)
     return cams
 
 

@@ -73,33 +73,6 @@ def refuse_colliding(outputs: Iterable[tuple[str, str | Path | None]]) -> None:
         seen[p] = what
 
 
-OUTPUT_MARK = ".gsmocap-output"
-
-
-def check_output_folder(dest: str | Path, owner: str | Path | None = None) -> None:
-    """InputError naming ``dest`` when it is a folder that holds files a command of this toolkit
-    did not write there (no ``OUTPUT_MARK`` in it): writing pictures or tables of the same names
-    would replace the user's. A folder inside ``owner`` (a run folder: the default destination)
-    is the toolkit's own. Checks only; ``claim_output_folder`` makes the folder once every check passed."""
-    from .errors import InputError
-
-    d = Path(dest)
-    if owner is not None and d.resolve().is_relative_to(Path(owner).resolve()):
-        return
-    if d.is_dir() and any(d.iterdir()) and not (d / OUTPUT_MARK).is_file():
-        raise InputError(d, "holds files this toolkit did not write, which outputs of the same names would replace: "
-                            "give an empty or new folder")
-
-
-def claim_output_folder(dest: str | Path) -> Path:
-    """``dest`` made (with its parents) and marked as this toolkit's output folder."""
-    d = Path(dest)
-    d.mkdir(parents=True, exist_ok=True)
-    if not (d / OUTPUT_MARK).is_file():
-        (d / OUTPUT_MARK).write_text("written by gsmocap (recon/track); outputs here may be replaced by a rerun\n")
-    return d
-
-
 SEQUENCE_INPUTS = ("meta.json", "intri.yml", "extri.yml", "images", "videos", "background", "tpose", "gt")
 
 
@@ -268,6 +241,24 @@ def read_json(path: str | Path, *, what: str = "file", expect: type | None = dic
     if expect is not None and not isinstance(data, expect):
         raise InputError(path, f"must hold a JSON {'object' if expect is dict else expect.__name__}")
     return data
+
+
+def read_toml(path: str | Path, *, what: str = "file") -> dict:
+    """The TOML document in ``path``; InputError naming the file when it is missing, unreadable or
+    not valid TOML (as ``read_json``)."""
+    import tomllib
+
+    from .errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, f"{what} is missing")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(path, f"not valid TOML ({e})") from None
+    except OSError as e:
+        raise InputError(path, f"cannot be read ({e.strerror or e})") from None
 
 
 def staging_folder(stage: str | Path, mark: str, owner: str) -> Path:

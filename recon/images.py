@@ -96,6 +96,21 @@ def is_grey(img: np.ndarray) -> bool:
     return bool(np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2]))
 
 
+def check_same_colour_mode(frame: Path | None, still: Path | None, camera: str, still_file: Path) -> None:
+    """InputError naming ``still_file`` when a camera's still (background, T-pose) is stored greyscale
+    and its frames in colour, or the other way round: every colour would then differ between the
+    two. ``frame`` and ``still`` are image files (their PNG/JPEG headers are read), or None for a
+    video (colour); a file whose mode its header does not tell is not judged."""
+    from .errors import InputError
+
+    a = False if frame is None else is_greyscale_file(frame)
+    b = False if still is None else is_greyscale_file(still)
+    if a is not None and b is not None and a != b:
+        raise InputError(still_file, f"is {'greyscale' if b else 'in colour'} but camera {camera!r}'s frames are "
+                                     f"{'greyscale' if a else 'in colour'}: give the still and the frames in the same "
+                                     "colour mode")
+
+
 def is_greyscale_file(path: str | Path) -> bool | None:
     """Whether a PNG or JPEG file is stored as greyscale, from its header; None when unknown."""
     try:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calib_units import _unit, check_names, check_optics, check_units
+from .calib_units import _unit, check_calibration
 from .camera import Camera, rotation_is_valid
 from .easymocap import _orthonormalise
 from .errors import InputError
@@ -83,9 +83,7 @@ def _nums(path: Path, el: ET.Element, key: str, where: str, count: int | None = 
 def _finish(path: Path, cams: list[Camera], units: str) -> list[Camera]:
     if not cams:
         raise InputError(path, "holds no camera")
-    check_names(cams, path)
-    check_optics(cams, path)
-    check_units(cams, path, units)
+    check_calibration(cams, path, units)
     return cams
 
 

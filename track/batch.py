@@ -144,11 +144,18 @@ def _take_dict(t: Take) -> dict:
 
 
 def prepare(manifest: Manifest, out: Path, chunk: int | None, overlap: int) -> dict:
-    """The plan, checked against ``out`` before anything is written: ``out`` must be empty, missing
-    or a batch of the same plan (then it resumes); it must not lie in any input."""
+    """The plan, checked before anything is written: every input (``check_inputs``) and ``out``
+    (``check_out``)."""
     p = plan(manifest, out, chunk, overlap)
     check_inputs(p)
-    inputs = [manifest.path] + [Path(t["take"]["sequence"]) for t in p["takes"].values()]
+    check_out(p, out)
+    return p
+
+
+def check_out(p: dict, out: Path) -> None:
+    """InputError unless ``out`` can take the batch ``p``: empty, missing or a batch of the same plan
+    (then it resumes), and in none of the plan's inputs."""
+    inputs = [Path(p["manifest"])] + [Path(t["take"]["sequence"]) for t in p["takes"].values()]
     inputs += [Path(s["capture"]) for s in p["subjects"].values() if s["capture"]]
     inputs += [Path(s["template"]) for s in p["subjects"].values() if not s["capture"]]
     refuse_overwriting([out], inputs)
@@ -161,18 +168,24 @@ def prepare(manifest: Manifest, out: Path, chunk: int | None, overlap: int) -> d
         if read_json(state, what="batch state") != p:
             raise InputError(state, "the batch in this folder had another manifest, chunking or settings; "
                                     "give another folder")
-    return p
 
 
 def run_batch(manifest: Manifest, out: str | Path, *, address: str | None = None, workers: int | None = None,
-              chunk: int | None = None, overlap: int = 10, retries: int = 2, threads: int = 1, say=None) -> dict:
+              chunk: int | None = None, overlap: int = 10, retries: int = 2, threads: int = 1, say=None,
+              prepared: dict | None = None) -> dict:
     """Run every build and chunk of ``manifest`` into ``out`` on Ray (see the module docstring);
-    returns the summary (also ``out/summary.json``). ``say(line)`` hears the progress."""
+    returns the summary (also ``out/summary.json``). ``say(line)`` hears the progress. ``prepared``:
+    the plan ``prepare`` gave for these arguments (its inputs are then not checked again; ``out``
+    is, as another batch may have written there since)."""
     import ray
 
     say = say or (lambda _: None)
     out = Path(out).resolve()
-    p = prepare(manifest, out, chunk, overlap)
+    if prepared is None:
+        p = prepare(manifest, out, chunk, overlap)
+    else:
+        p = prepared
+        check_out(p, out)
     t0 = time.perf_counter()
     env = {"env_vars": {"OMP_WAIT_POLICY": "PASSIVE", "OPENBLAS_NUM_THREADS": "1", "TQDM_DISABLE": "1"}}
     if address:

@@ -46,9 +46,10 @@ def cmd_batch(a) -> int:
 
     from .batch import prepare, run_batch
 
-    prepare(manifest, Path(a.out).resolve(), a.chunk, a.overlap)     # every check before the lock file is made
+    prepared = prepare(manifest, Path(a.out).resolve(), a.chunk, a.overlap)   # every check before the lock file is made
     with folder_lock(a.out):
         summary = run_batch(manifest, a.out, address=a.ray, workers=a.workers, chunk=a.chunk, overlap=a.overlap,
-                            retries=a.retries, threads=a.threads, say=teller("track batch", quiet=a.quiet))
+                            retries=a.retries, threads=a.threads, say=teller("track batch", quiet=a.quiet),
+                            prepared=prepared)
     print(json.dumps(summary, indent=1))
     return 1 if summary["failed"] else 0

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from recon.errors import InputError
-from recon.fileio import check_output_folder, claim_output_folder, refuse_overwriting, write_image, write_text
+from recon.fileio import refuse_overwriting, write_image, write_text
+from recon.output_folder import check_output_folder, claim_output_folder
 from recon.raster import rasterize
 from recon.skeleton import JOINTS
 from recon.template import Template, load

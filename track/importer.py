@@ -34,7 +34,7 @@ from recon.calibration import find_calibration, image_sizes, read_any, write_eas
 from recon.camera import Camera
 from recon.errors import InputError
 from recon.fileio import staging_folder, write_image
-from recon.images import image_file_problem, read_image
+from recon.images import check_same_colour_mode, image_file_problem, read_image
 
 from .media import Media, read_still, find_media, mean_image, median_background_problem, take_frames, temporal_background
 from .sequence_meta import FORMAT
@@ -175,7 +175,8 @@ def plan_import(src: str | Path, *, calib: str | Path | None = None, units: str 
         for what, m in (("background is", bgs[c.name]), ("T-pose is", tps[c.name])):
             if m is not None:
                 _check_media(m, c, what)
-                _check_colour_mode(media[c.name], m, c.name)
+                check_same_colour_mode(media[c.name].paths[0] if media[c.name].kind == "images" else None,
+                                       m.paths[0] if m.kind == "images" else None, c.name, m.paths[0])
     return ImportPlan(src, cal, cams, media, offs, n_frames, float(fps), fps_source, bgs, tps, notes)
 
 
@@ -193,21 +194,6 @@ def _check_media(m: Media, cam: Camera, what: str) -> None:
     if (w, h) != (cam.width, cam.height):
         raise InputError(m.paths[0], f"{what} {w}x{h} but the calibration of camera {cam.name!r} says "
                                      f"{cam.width}x{cam.height}")
-
-
-def _check_colour_mode(frames: Media, still: Media, cam: str) -> None:
-    """InputError when a camera's still is a greyscale image file and its frames colour, or the other
-    way round (PNG/JPEG headers; videos count as colour)."""
-    from recon.images import is_greyscale_file
-
-    def grey(m: Media):
-        return is_greyscale_file(m.paths[0]) if m.kind == "images" else False
-
-    a, b = grey(frames), grey(still)
-    if a is not None and b is not None and a != b:
-        raise InputError(still.paths[0] if still.kind == "images" else still.where,
-                         f"is {'greyscale' if b else 'in colour'} but camera {cam!r}'s frames are "
-                         f"{'greyscale' if a else 'in colour'}: give the still and the frames in the same colour mode")
 
 
 def _place(src: Path, dst: Path) -> None:

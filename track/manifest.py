@@ -24,7 +24,6 @@ Paths are relative to the manifest's folder. Every problem is an InputError nami
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -174,13 +173,10 @@ def _take(path: Path, k: int, tab: dict, defaults: dict, subjects: dict) -> Take
 
 def read_manifest(path: str | Path) -> Manifest:
     """The manifest at ``path``, every subject, take, sequence and setting checked (see the module docstring)."""
+    from recon.fileio import read_toml
+
     path = Path(path).resolve()
-    if not path.is_file():
-        raise InputError(path, "manifest file is missing")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise InputError(path, f"not valid TOML ({e})") from None
+    doc = read_toml(path, what="manifest file")
     unknown = sorted(set(doc) - {"settings", "subjects", "takes"})
     if unknown:
         raise InputError(path, f"unknown table(s) {unknown} (use [settings], [subjects.NAME], [[takes]])")

@@ -22,7 +22,7 @@ import numpy as np
 from recon.calibration import read_easymocap
 from recon.camera import Camera
 from recon.errors import InputError
-from recon.images import cv_path, read_image
+from recon.images import check_same_colour_mode, cv_path, read_image
 
 from . import posefile
 from .sequence_meta import read_meta
@@ -185,9 +185,10 @@ def open_sequence(root: str | Path, *, check_all_frames: bool = True) -> Sequenc
             raise InputError(bg / f"{c.name}.png", f"camera {c.name!r} has no background image (`track import` "
                                                    "makes one from the take when there is none)")
         frame0 = None if c.name in videos else seq.image_path(i, 0)
-        _check_colour(frame0, c.name, bg / f"{c.name}.png")
-        if (root / "tpose" / f"{c.name}.png").is_file():
-            _check_colour(frame0, c.name, root / "tpose" / f"{c.name}.png")
+        check_same_colour_mode(frame0, bg / f"{c.name}.png", c.name, bg / f"{c.name}.png")
+        tpose = root / "tpose" / f"{c.name}.png"
+        if tpose.is_file():
+            check_same_colour_mode(frame0, tpose, c.name, tpose)
     gt = root / "gt"
     if (gt / "joints.csv").is_file():
         frames, seq.gt_joints = posefile.read_joints(gt / "joints.csv")
@@ -241,20 +242,6 @@ def _frame_sources(root: Path, cameras: list[Camera], meta: dict, meta_path: Pat
         else:
             raise InputError(folder, f"camera {c.name!r} has no images (no {folder} and no {video})")
     return videos
-
-
-def _check_colour(frame: Path | None, cam: str, still: Path) -> None:
-    """InputError when one of a camera's stills (background, T-pose) is stored greyscale and its frame
-    images in colour, or the other way round (read from the PNG/JPEG headers; a video's frames
-    are colour): every colour would then differ between the two."""
-    from recon.images import is_greyscale_file
-
-    a = False if frame is None else is_greyscale_file(frame)
-    b = is_greyscale_file(still)
-    if a is not None and b is not None and a != b:
-        kinds = ("greyscale", "in colour") if b else ("in colour", "greyscale")
-        raise InputError(still, f"image is {kinds[0]} but camera {cam!r}'s frames are {kinds[1]}: "
-                                "give the still and the frames in the same colour mode")
 
 
 def _video_frame_count(video: Path) -> int:
