@@ -62,6 +62,27 @@ def test_mi_rejects_mismatched_inputs(rng):
                            grid_obs=g, grid_syn=g)
 
 
+def test_mi_told_where_the_surfaces_fall_equals_mi_that_compares_the_particles(rng):
+    """``touched`` (where each particle's surface covers a pixel) spares the comparison of the
+    particles' values; with the background elsewhere the MI is the same, bit for bit."""
+    K, P = 3000, 7
+    obs = rng.normal(50, 15, (K, 3))
+    bg = rng.normal(40, 10, (K, 3))
+    touched = np.zeros((P, K), bool)
+    for p in range(P):                       # each particle covers a patch of its own
+        touched[p, 200 * p:200 * p + 900] = True
+    syn = np.where(touched[..., None], rng.normal(60, 20, (P, K, 3)), bg[None])
+    g_o = make_grid(obs.min(0), obs.max(0), [6, 3, 3])
+    g_s = make_grid(syn.min((0, 1)), syn.max((0, 1)), [6, 3, 3])
+    kw = dict(sigma_lab=[6, 3, 3], grid_obs=g_o, grid_syn=g_s)
+    compared = mutual_information(obs, syn, **kw)
+    told = mutual_information(obs, syn, touched=touched, **kw)
+    assert np.array_equal(told, compared) and compared.std(0).min() > 1e-4      # the particles differ
+    wrong = mutual_information(obs, syn, touched=np.zeros((P, K), bool), **kw)  # a broken mask is not the same
+    assert not np.allclose(wrong, compared)
+    with pytest.raises(ValueError):
+        mutual_information(obs, syn, touched=touched[:, :-1], **kw)
+
 def test_each_channel_weight_matters(rng):
     """The energy depends on L, a and b through kL, ka, kb: a particle that matches in a and b but
     not in L is preferred when L's weight is small, and not when it is large."""

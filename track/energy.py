@@ -125,28 +125,57 @@ class ParticleEnergy:
             n = min(self.chunk, P) * C
             buffers = PointRaster(np.empty((n, K, 3), np.float32), np.empty((n, K), bool), np.empty((n, K), np.float32))
             synth = lambda x, blur, work: self.views.sampled(x, targets, buffers)     # noqa: E731
+            empty = untouched_colours(targets, members, self.colour_space)
         else:
             synth = functools.partial(whole_image_views, self.views)
+            empty = [None] * C    # blurred views differ off the body too: no shortcut
         for s in range(0, P, self.chunk):
             for c, (lab, mask) in enumerate(synth(poses[s:s + self.chunk], level.blur, work)):
                 if len(lpix[c]) == 0:
                     continue
+                touched = mask
                 if members is not None:     # area means over each level pixel's working pixels
-                    lab, mask = group_means(lab, mask, members[c][1])
-                per_view[s:s + len(lab), c], e = self._score(level, c, lab, mask, lpix[c], errors)
+                    lab, mask, touched = group_means(lab, mask, members[c][1], touched=True)
+                per_view[s:s + len(lab), c], e = self._score(level, c, lab, mask, lpix[c], errors,
+                                                             None if empty[c] is None else (touched, empty[c]))
                 err[c] += e
         return EnergyResult(per_view.mean(1), per_view, [e[i] / P for e, i in zip(err, inverse, strict=True)])
 
     def _score(self, level: Level, c: int, lab: np.ndarray, mask: np.ndarray, px: np.ndarray,
-               errors: bool = True) -> tuple[np.ndarray, np.ndarray | float]:
+               errors: bool = True, untouched=None) -> tuple[np.ndarray, np.ndarray | float]:
         """(n,) energies and (K,) summed Lab errors (0 when not ``errors``) of view ``c`` from
-        synthesised colours ``(n, K, 3)`` (CIELab, or RGB in the "rgb" colour space)."""
+        synthesised colours ``(n, K, 3)`` (CIELab, or RGB in the "rgb" colour space); ``untouched``
+        (touched (n, K), Lab (K, 3)): where each pose's surface falls, and the colour elsewhere."""
+        touched = None if untouched is None else untouched[0]
         with self.clock("likelihood"):
             if self.colour_space == "rgb":
-                lab = rgb_to_lab(lab)
-            e = level.likelihood.view_energy(c, lab, mask, px)
+                lab = rgb_to_lab(lab) if untouched is None else touched_to_lab(lab, *untouched)
+            e = level.likelihood.view_energy(c, lab, mask, px, touched=touched)
             return e, (lab_distance_sums(lab, level.obs.lab[c][px]) if errors else 0.0)
 
     def full(self, poses: np.ndarray, level: Level) -> EnergyResult:
         """Energies on every pixel of every view (no sampling)."""
         return self(poses, level, self.all_pixels())
+
+
+def untouched_colours(targets, members, colour_space: str) -> list[np.ndarray]:
+    """Per view, the synthesised colour ``(K_c, 3)`` of each level pixel that no surface covers
+    (the background's, or its mean over the level pixel's working pixels ``members``, computed
+    as the particles' are), in CIELab."""
+    out = []
+    for c in range(len(targets.sizes)):
+        bg = targets.background[targets.starts[c]:targets.starts[c + 1]]
+        if members is not None:
+            bg = group_means(bg[None], np.zeros((1, len(bg)), bool), members[c][1])[0][0]
+        out.append(rgb_to_lab(bg) if colour_space == "rgb" else bg)
+    return out
+
+
+def touched_to_lab(rgb: np.ndarray, touched: np.ndarray, untouched_lab: np.ndarray) -> np.ndarray:
+    """``rgb (n, K, 3)`` in CIELab, converting only where ``touched (n, K)``; elsewhere the colour
+    is the background's, whose CIELab ``untouched_lab (K, 3)`` is known (the same values:
+    the conversion is per pixel)."""
+    lab = np.empty_like(rgb)
+    lab[:] = untouched_lab
+    lab[touched] = rgb_to_lab(rgb[touched])
+    return lab

@@ -61,7 +61,7 @@ class LevelMap(NamedTuple):
 
 
 @nb.njit(parallel=True, cache=True)
-def _group_means(rgb, mask, first, out_rgb, out_mask):
+def _group_means(rgb, mask, first, out_rgb, out_mask, out_touched):
     for p in nb.prange(rgb.shape[0]):
         for k in range(len(first) - 1):
             a, b = first[k], first[k + 1]
@@ -74,12 +74,15 @@ def _group_means(rgb, mask, first, out_rgb, out_mask):
             n = b - a
             out_rgb[p, k, 0], out_rgb[p, k, 1], out_rgb[p, k, 2] = r / n, g / n, bl / n
             out_mask[p, k] = cov >= 0.5 * n
+            out_touched[p, k] = cov > 0.0
 
 
-def group_means(rgb: np.ndarray, mask: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def group_means(rgb: np.ndarray, mask: np.ndarray, first: np.ndarray, *, touched: bool = False):
     """Synthesised ``rgb (n, M, 3)`` and silhouette ``mask (n, M)`` at working pixels grouped by
     level pixel (group ``k`` is ``first[k]:first[k + 1]``) -> the groups' mean colours
-    ``(n, K, 3)`` float32 and whether at least half of each group is covered ``(n, K)``."""
+    ``(n, K, 3)`` float32 and whether at least half of each group is covered ``(n, K)``; with
+    ``touched``, also whether any of it is ``(n, K)`` (a group nothing covers is the background's
+    mean, the same for every pose)."""
     rgb = np.ascontiguousarray(rgb, np.float32)
     mask = np.ascontiguousarray(mask, np.bool_)
     first = np.ascontiguousarray(first, np.int64)
@@ -87,8 +90,9 @@ def group_means(rgb: np.ndarray, mask: np.ndarray, first: np.ndarray) -> tuple[n
         raise ValueError("groups must be non-empty and cover the pixels in order")
     out_rgb = np.empty((rgb.shape[0], len(first) - 1, 3), np.float32)
     out_mask = np.empty((rgb.shape[0], len(first) - 1), np.bool_)
-    _group_means(rgb, mask, first, out_rgb, out_mask)
-    return out_rgb, out_mask
+    out_touched = np.empty_like(out_mask)
+    _group_means(rgb, mask, first, out_rgb, out_mask, out_touched)
+    return (out_rgb, out_mask, out_touched) if touched else (out_rgb, out_mask)
 
 
 def level_map(height: int, width: int, factor: float) -> LevelMap:

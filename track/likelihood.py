@@ -2,10 +2,11 @@
 
 A likelihood is built once per frame and image level from an ``Observation`` (the observed
 images, their CIELab and the mean backgrounds at that level): ``likelihood.frame(obs)`` returns
-an object whose ``view_energy(c, syn_lab (P, K, 3), syn_mask (P, K), pixels (K,))`` gives the
+an object whose ``view_energy(c, syn_lab (P, K, 3), syn_mask (P, K), pixels (K,), touched=None)`` gives the
 ``(P,)`` energies of view ``c`` (lower is better); ``pixels`` are the flat indices evaluated
-(all of them, or gradual sampling's choice) and ``syn_*`` the synthesised CIELab colours and
-silhouette there.
+(all of them, or gradual sampling's choice), ``syn_*`` the synthesised CIELab colours and
+silhouette there, and ``touched (P, K)`` (optional) where any of each particle's surface falls
+(elsewhere its colour is the background's, which spares the MI comparing the particles).
 
 * ``MutualInformation`` — the paper's eq. (3): per CIELab channel, the mutual information between
   observed and synthesised pixels with Parzen-window densities whose Gaussian kernels have fixed
@@ -91,14 +92,15 @@ class _MIFrame:
                 lo, hi = np.minimum(lo, mi.template_lab.min(0)), np.maximum(hi, mi.template_lab.max(0))
             self.grid_syn.append(make_grid(lo, hi, mi.sigma_lab, max_points=mi.max_points))
 
-    def view_mi(self, c: int, syn_lab: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-        """(P, 3) MI per channel of view ``c``."""
+    def view_mi(self, c: int, syn_lab: np.ndarray, pixels: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
+        """(P, 3) MI per channel of view ``c`` (``touched``: see ``track.mi.mutual_information``)."""
         return mutual_information(self.obs.lab[c][pixels], syn_lab, sigma_lab=self.mi.sigma_lab,
-                                  grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
+                                  grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c], touched=touched)
 
-    def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray, *,
+                    touched: np.ndarray | None = None) -> np.ndarray:
         """(P,) 1 / (kL I_L + ka I_a + kb I_b) of view ``c``."""
-        return 1.0 / np.maximum(self.view_mi(c, syn_lab, pixels) @ self.mi.k, 1e-6)
+        return 1.0 / np.maximum(self.view_mi(c, syn_lab, pixels, touched) @ self.mi.k, 1e-6)
 
 
 class SilhouetteOverlap:
@@ -136,7 +138,8 @@ class _SilhouetteFrame:
         extra = (m & ~o[None]).sum(1) / np.maximum(m.sum(1), 1)
         return miss, extra
 
-    def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray, *,
+                    touched: np.ndarray | None = None) -> np.ndarray:
         miss, extra = self.terms(c, syn_mask, pixels)
         return 0.5 * (miss + extra)
 
@@ -168,9 +171,10 @@ class _SumFrame:
     def __init__(self, a, b, weight: float):
         self.a, self.b, self.weight = a, b, weight
 
-    def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-        return self.a.view_energy(c, syn_lab, syn_mask, pixels) + self.weight * self.b.view_energy(c, syn_lab, syn_mask,
-                                                                                                     pixels)
+    def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray, *,
+                    touched: np.ndarray | None = None) -> np.ndarray:
+        return (self.a.view_energy(c, syn_lab, syn_mask, pixels, touched=touched)
+                + self.weight * self.b.view_energy(c, syn_lab, syn_mask, pixels, touched=touched))
 
 
 LIKELIHOODS = ("mi", "silhouette", "mi+silhouette")

@@ -106,6 +106,24 @@ def _shared_histograms(cell, frac, syn, lo_s, h_s, n_o, n_s, varying, base, base
     return m
 
 
+@nb.njit(cache=True)
+def _untouched_histograms(cell, frac, syn, touched_any, lo_s, h_s, n_s, varying, base, base_rows):
+    """``_shared_histograms`` when the caller knows which pixels some particle's surface covers
+    (``touched_any (K,)``): the others hold the background for every particle, spread once."""
+    m = 0
+    for k in range(syn.shape[1]):
+        if touched_any[k]:
+            varying[m] = k
+            m += 1
+            continue
+        for ch in range(3):
+            i = cell[k, ch]
+            _add_sample(base[ch], i, frac[k, ch], syn[0, k, ch], lo_s[ch], h_s[ch], n_s[ch])
+            base_rows[ch, i] = True
+            base_rows[ch, i + 1] = True
+    return m
+
+
 @nb.njit(parallel=True, cache=True)
 def _mi_kernel(cell, frac, syn, varying, base, base_rows, lo_s, h_s, n_o, n_s, k_o, R_o, k_s, R_s, out):
     """Observed cells ``cell, frac (K, 3)`` and synthesised ``syn (P, K, 3)`` Lab -> out (P, 3) MI
@@ -177,11 +195,13 @@ def _mi_kernel(cell, frac, syn, varying, base, base_rows, lo_s, h_s, n_o, n_s, k
 
 
 def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma_lab, grid_obs: Grid,
-                       grid_syn: Grid) -> np.ndarray:
+                       grid_syn: Grid, touched: np.ndarray | None = None) -> np.ndarray:
     """Parzen MI per channel (nats): observed ``(K, 3)`` and synthesised ``(P, K, 3)`` Lab -> ``(P, 3)``.
 
     ``sigma_lab (3,)`` kernel widths (Lab units); ``grid_*`` the density grids of each side
-    (``make_grid``); values outside a grid count at its edge."""
+    (``make_grid``); values outside a grid count at its edge. ``touched (P, K)`` (optional): where
+    each particle's surface covers the pixel; elsewhere its value must be the same for every
+    particle (the background), which is then found without comparing the particles' values."""
     dims: dict = {}
     o = checked("observed", observed_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
     s = checked("synthesised", synth_lab, ("P", "K", 3), dtype=np.float32, contiguous=True, sizes=dims)
@@ -199,7 +219,12 @@ def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma
     _observed_cells(o, grid_obs.lo, grid_obs.h, grid_obs.n, cell, frac)
     G0, G1 = int(grid_obs.n.max()), int(grid_syn.n.max())
     base, base_rows, varying = np.zeros((3, G0, G1)), np.zeros((3, G0), np.bool_), np.empty(len(o), np.int64)
-    m = _shared_histograms(cell, frac, s, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, varying, base, base_rows)
+    if touched is None:
+        m = _shared_histograms(cell, frac, s, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, varying, base, base_rows)
+    else:
+        any_touched = checked("touched", touched, ("P", "K"), dtype=np.bool_, sizes=dims).any(0)
+        m = _untouched_histograms(cell, frac, s, any_touched, grid_syn.lo, grid_syn.h, grid_syn.n, varying, base,
+                                  base_rows)
     _mi_kernel(cell, frac, s, varying[:m], base, base_rows, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n,
                k_o, R_o, k_s, R_s, out)
     return out
