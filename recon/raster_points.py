@@ -1,9 +1,10 @@
-"""The rasteriser at chosen pixels only (the tracker's path): ``rasterize_points``.
+"""The rasteriser at chosen pixels only (the tracker's path): ``rasterize_points``; and the pixels
+a mesh covers in whole images, as lists: ``rasterize_covered`` (full-image energies).
 
 The same triangles, z-buffer test and shading as ``recon.raster`` (its inlined ``_triangle``,
 ``_weights`` and ``_shade``), evaluated only at the pixels of each view that ``point_targets``
 prepared, so a batch of many particles needs no whole-image buffers. ``recon.raster``'s whole-image
-kernel is its reference (tests check that both draw the same pixels).
+kernel is the reference of both (tests check that they draw the same pixels).
 """
 from __future__ import annotations
 
@@ -150,3 +151,115 @@ def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: n
         _points_kernel()(uv, z, faces, col, cuv, tex, textured, view, t.lookup, t.starts, t.background,
                          1.0 if cull_back_faces else 0.0, out.colour, out.depth, out.mask)
     return out
+
+
+class Covered(NamedTuple):
+    """What a mesh covers in whole images, as lists (``rasterize_covered``): batch item ``b``
+    covers ``count[b]`` pixels, their flat indices ``pixel[start[b]:start[b] + count[b]]``
+    (``y * width + x``, in order) and colours ``colour[...]`` at the same places (the slots
+    between one item's last pixel and the next item's start are unused)."""
+    count: np.ndarray     # (B,) int64
+    start: np.ndarray     # (B,) int64
+    pixel: np.ndarray     # (S,) int32
+    colour: np.ndarray    # (S, 3) float32
+
+    def of(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """(pixels (n,), colours (n, 3)) of item ``b``."""
+        a, n = self.start[b], self.count[b]
+        return self.pixel[a:a + n], self.colour[a:a + n]
+
+    def items(self, which) -> "Covered":
+        """The items ``which`` (indices or a slice) alone, their lists packed end to end."""
+        count, start = self.count[which], self.start[which]
+        first = np.r_[0, np.cumsum(count)].astype(np.int64)
+        idx = np.repeat(start - first[:-1], count) + np.arange(first[-1])
+        return Covered(count, first[:-1], self.pixel[idx], self.colour[idx])
+
+
+def _boxes(uv: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(B, 4) int64 [x0, x1, y0, y1] of each item's projected vertices, clamped to the image
+    (empty where x1 < x0 or y1 < y0); non-finite vertices are left out (the kernel skips them)."""
+    with np.errstate(invalid="ignore"):
+        lo = np.ceil(np.nanmin(np.where(np.isfinite(uv), uv, np.nan), axis=1))
+        hi = np.floor(np.nanmax(np.where(np.isfinite(uv), uv, np.nan), axis=1))
+    lo, hi = np.nan_to_num(lo, nan=1.0), np.nan_to_num(hi, nan=0.0)     # no finite vertex: empty
+    x0, y0 = np.clip(lo[:, 0], 0, width), np.clip(lo[:, 1], 0, height)
+    x1, y1 = np.clip(hi[:, 0], -1, width - 1), np.clip(hi[:, 1], -1, height - 1)
+    return np.stack([x0, x1, y0, y1], 1).astype(np.int64)
+
+
+@functools.cache
+def _covered_kernel():
+    """Compile the covered-pixel kernel on first use."""
+    @nb.njit(parallel=True, cache=True, fastmath=False)
+    def raster_covered(uv, z, faces, colors, corner_uv, tex, textured, boxes, starts, H, W, cull, count, pixel, colour):
+        B = uv.shape[0]
+        F = faces.shape[0]
+        for b in nb.prange(B):
+            bx0, bx1, by0, by1 = boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]
+            bw, bh = bx1 - bx0 + 1, by1 - by0 + 1
+            n = 0
+            if bw > 0 and bh > 0:
+                # a z-buffer over the item's own box only (the body, not the image)
+                depth = np.full(bw * bh, np.inf, np.float32)
+                col = np.empty((bw * bh, 3), np.float32)
+                for f in range(F):
+                    i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+                    ok, xmin, xmax, ymin, ymax, inv, iz0, iz1, iz2, x0, y0, x1, y1, x2, y2 = \
+                        _triangle(uv, z, b, i0, i1, i2, cull, H, W)
+                    if not ok:
+                        continue
+                    for py in range(max(ymin, by0), min(ymax, by1) + 1):
+                        q0 = (py - by0) * bw - bx0
+                        for px in range(max(xmin, bx0), min(xmax, bx1) + 1):
+                            w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
+                            if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                                continue
+                            d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
+                            q = q0 + px
+                            if d < depth[q]:
+                                depth[q] = d
+                                r, g, bl = _shade(w0 * iz0 * d, w1 * iz1 * d, w2 * iz2 * d, f, i0, i1, i2, colors,
+                                                  corner_uv, tex, textured)
+                                col[q, 0] = r
+                                col[q, 1] = g
+                                col[q, 2] = bl
+                o = starts[b]
+                for q in range(bw * bh):
+                    if depth[q] < np.inf:
+                        pixel[o + n] = (by0 + q // bw) * W + bx0 + q % bw
+                        colour[o + n, 0] = col[q, 0]
+                        colour[o + n, 1] = col[q, 1]
+                        colour[o + n, 2] = col[q, 2]
+                        n += 1
+            count[b] = n
+
+    return raster_covered
+
+
+def rasterize_covered(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray, height: int, width: int, *,
+                      cull_back_faces: bool = False, texture=None) -> Covered:
+    """The pixels of whole ``height x width`` images that the mesh covers, listed per batch item
+    (``Covered``), with the same triangles, depths and colours as ``rasterize_projected``
+    (its reference; projected vertices ``uv (B, V, 2)``, ``z (B, V)`` as there): each item's
+    z-buffer spans only the box of its projected vertices, so the cost follows the body's size,
+    not the image's."""
+    dims: dict = {}
+    uv = checked("uv", uv, ("B", "V", 2), dtype=np.float64, contiguous=True, sizes=dims)
+    z = checked("z", z, ("B", "V"), dtype=np.float64, contiguous=True, sizes=dims)
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
+        raise ValueError("faces must be (F, 3) indices into the vertices")
+    col = checked("colors", colors, ("V", 3), dtype=np.float32, contiguous=True, sizes=dims)
+    B = uv.shape[0]
+    boxes = _boxes(uv, height, width) if B else np.zeros((0, 4), np.int64)
+    area = np.maximum(boxes[:, 1] - boxes[:, 0] + 1, 0) * np.maximum(boxes[:, 3] - boxes[:, 2] + 1, 0)
+    starts = np.r_[0, np.cumsum(area)].astype(np.int64)
+    count = np.zeros(B, np.int64)
+    pixel = np.zeros(int(starts[-1]), np.int32)
+    colour = np.zeros((int(starts[-1]), 3), np.float32)
+    if B:
+        cuv, tex, textured = _texture_args(texture, len(faces))
+        _covered_kernel()(uv, z, faces, col, cuv, tex, textured, boxes, starts, height, width,
+                          1.0 if cull_back_faces else 0.0, count, pixel, colour)
+    return Covered(count, starts[:-1], pixel, colour)

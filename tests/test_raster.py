@@ -132,6 +132,37 @@ def test_textured_raster_matches_its_reference_and_the_chosen_pixel_kernel(templ
         rasterize(cam, V, template.faces, texture=(uvs[uv_faces][:10], image))
 
 
+def test_covered_pixel_lists_equal_the_whole_image_raster(template, rng):
+    """``rasterize_covered`` lists exactly the pixels the whole-image raster covers, in order, with
+    its colours (textured, back faces culled), for poses inside, partly outside and wholly
+    outside the image; ``items`` packs some items' lists end to end."""
+    from recon.raster import rasterize_projected
+    from recon.raster_points import rasterize_covered
+    from recon.texture import make_atlas
+
+    uvs, uv_faces = make_atlas(template.vertices, template.faces, size=256)
+    tex = (uvs[uv_faces], rng.uniform(0, 255, (256, 256, 3)).astype(np.float32))
+    cams = ring(3, width=160, height_px=120)
+    poses = np.repeat(template.skeleton.rest_pose()[None], 3, 0)
+    poses[1, 0] += 700.0                                       # half out of the images
+    poses[2, 2] -= 50000.0                                     # 50 m below the floor: in no image
+    V = template.posed_vertices(poses)
+    uv = np.stack([c.project(V, return_depth=True)[0] for c in cams], 1).reshape(9, -1, 2)
+    z = np.stack([c.project(V, return_depth=True)[1] for c in cams], 1).reshape(9, -1)
+    cols = template.colors.astype(np.float32)
+    for texture in (None, tex):
+        full = rasterize_projected(uv, z, template.faces, cols, 120, 160, cull_back_faces=True, texture=texture)
+        cov = rasterize_covered(uv, z, template.faces, cols, 120, 160, cull_back_faces=True, texture=texture)
+        for b in range(9):
+            px, col = cov.of(b)
+            assert np.array_equal(px, np.flatnonzero(full.mask[b])), b
+            assert np.array_equal(col, full.image[b].reshape(-1, 3)[px]), b
+        assert cov.count[:3].min() > 300 and 0 < cov.count[3:6].max() and cov.count[6:].sum() == 0
+        some = cov.items([4, 1])
+        assert np.array_equal(some.of(0)[0], cov.of(4)[0]) and np.array_equal(some.of(1)[1], cov.of(1)[1])
+        assert some.start[1] == cov.count[4] and len(some.pixel) == cov.count[[4, 1]].sum()
+
+
 def test_prepared_targets_and_reused_buffers_give_the_same_raster(template, rng):
     """Chosen pixels prepared once (``point_targets``) and output buffers reused across batches
     give what the one-off call gives; a buffer too small is refused."""
@@ -170,7 +201,7 @@ def test_both_kernels_skip_a_triangle_with_a_non_finite_or_far_vertex():
     """A NaN, infinite or absurdly far vertex: the whole-image and chosen-pixel kernels agree
     (the triangle is skipped, or drawn clipped to the image without integer overflow)."""
     from recon.raster import rasterize_projected
-    from recon.raster_points import PointRaster, rasterize_points
+    from recon.raster_points import PointRaster, rasterize_covered, rasterize_points
 
     faces = np.array([[0, 1, 2]])
     pix = [np.arange(20 * 20)]
@@ -180,6 +211,8 @@ def test_both_kernels_skip_a_triangle_with_a_non_finite_or_far_vertex():
         full = rasterize_projected(uv, z, faces, None, 20, 20)
         pts = rasterize_points(uv, z, faces, np.zeros((3, 3), np.float32), pix, 20, 20)
         assert np.array_equal(full.mask[0].ravel(), pts.mask[0]), bad
+        cov = rasterize_covered(uv, z, faces, np.zeros((3, 3), np.float32), 20, 20)
+        assert np.array_equal(np.flatnonzero(full.mask[0]), cov.of(0)[0]), bad
         if not np.isfinite(bad):
             assert not full.mask.any()
     with pytest.raises(ValueError, match="at least"):

@@ -83,6 +83,32 @@ def test_mi_told_where_the_surfaces_fall_equals_mi_that_compares_the_particles(r
     with pytest.raises(ValueError):
         mutual_information(obs, syn, touched=touched[:, :-1], **kw)
 
+def test_mi_from_the_covered_pixels_equals_mi_over_the_whole_view(rng):
+    """``mutual_information_covered`` (the background's histogram made once, each particle's
+    covered pixels swapped in) gives the MI of every pixel of the view."""
+    from track.mi_covered import full_image, mutual_information_covered
+
+    K, P = 5000, 6
+    obs = rng.normal(50, 15, (K, 3)).astype(np.float32)
+    bg = rng.normal(40, 10, (K, 3)).astype(np.float32)
+    lists = [np.sort(rng.choice(K, n, replace=False)) for n in (0, 10, 400, 1200, 2500, K)]
+    syn = np.repeat(bg[None], P, 0)
+    lab = [(0.8 * obs[px] + rng.normal(0, 3, (len(px), 3))).astype(np.float32) for px in lists]   # follows the view
+    for p, px in enumerate(lists):
+        syn[p, px] = lab[p]
+    g_o = make_grid(obs.min(0), obs.max(0), [6, 3, 3])
+    g_s = make_grid(syn.min((0, 1)), syn.max((0, 1)), [6, 3, 3])
+    kw = dict(sigma_lab=[6, 3, 3], grid_obs=g_o, grid_syn=g_s)
+    dense = mutual_information(obs, syn, **kw)
+    count = np.array([len(px) for px in lists])
+    start = np.r_[0, np.cumsum(count)[:-1]]
+    full = full_image(obs, bg, grid_obs=g_o, grid_syn=g_s)
+    covered = mutual_information_covered(full, count, start, np.concatenate(lists), np.concatenate(lab), **kw)
+    assert np.allclose(covered, dense, rtol=1e-9, atol=1e-12) and dense.std(0).min() > 0.05
+    with pytest.raises(ValueError, match="index"):
+        mutual_information_covered(full, count, start, np.concatenate(lists) + 1, np.concatenate(lab), **kw)
+
+
 def test_each_channel_weight_matters(rng):
     """The energy depends on L, a and b through kL, ka, kb: a particle that matches in a and b but
     not in L is preferred when L's weight is small, and not when it is large."""
@@ -252,6 +278,29 @@ def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, 
         assert ea.shape == px.shape and np.allclose(ea, eb, atol=1e-3)
     with pytest.raises(ValueError, match="images path"):
         fast.level(frame, blur=1.0)
+
+
+@pytest.mark.parametrize("name,space,appearance", [("mi", "rgb", "texture"), ("mi", "lab", "vertex"),
+                                                  ("silhouette", "rgb", "texture"), ("mi+silhouette:0.5", "rgb", "vertex")])
+def test_full_image_energy_from_the_covered_pixels_equals_the_reference(synth_seq, built, name, space, appearance):
+    """``ParticleEnergy.full`` (each pose's covered pixels, the background elsewhere) gives the
+    energies of every pixel of every view as the sampled path computes them on all pixels."""
+    from track.energy import ParticleEnergy
+
+    root, _ = synth_seq
+    seq = open_sequence(root)
+    template, _ = built
+    pose = _true_pose(seq, template)
+    bgs = np.stack([seq.background(i) for i in range(4)])
+    poses = pose[None] + np.random.default_rng(5).normal(0, 0.05, (7, 25)) * (np.arange(25) >= 3)
+    E = ParticleEnergy(template, seq.cameras, bgs, make_likelihood(name), chunk=3, colour_space=space,
+                       appearance=appearance)
+    level = E.level(seq.frame(0))
+    fast = E.full(poses, level)
+    ref = E(poses, level, E.all_pixels(), errors=False)
+    assert np.allclose(fast.per_view, ref.per_view, rtol=1e-9) and ref.energies.std() > 1e-4
+    coarse = E.level(seq.frame(0), factor=2.0)               # other levels: the reference itself
+    assert np.array_equal(E.full(poses, coarse).energies, E(poses, coarse, E.all_pixels()).energies)
 
 
 def test_the_tracker_paints_the_texture_at_a_mip_level_near_one_pixel(synth_seq, built):

@@ -238,7 +238,7 @@ class Tracker:
             body = body_points(self.energy, x, rng) if cfg.gradual else None
             with self.energy.clock("sampling"):
                 pixels = self.sampler.pixels(beta, body, rng) if cfg.gradual else self.energy.all_pixels()
-            res = self.energy(x, levels[key], pixels)
+            res = self.energy(x, levels[key], pixels) if cfg.gradual else self.energy.full(x, levels[key])
             if cfg.gradual:
                 with self.energy.clock("sampling"):
                     self.sampler.update(pixels, res.pixel_errors)

@@ -42,7 +42,7 @@ from recon.template import Template
 
 from .clock import StageClock
 from .levels import FrameLevels, Level, group_means, working_images
-from .views import ViewSynthesiser, whole_image_views
+from .views import ViewSynthesiser, covered_views, whole_image_views
 
 
 class EnergyResult(NamedTuple):
@@ -154,8 +154,8 @@ class ParticleEnergy:
             return e, (lab_distance_sums(lab, level.obs.lab[c][px]) if errors else 0.0)
 
     def full(self, poses: np.ndarray, level: Level) -> EnergyResult:
-        """Energies on every pixel of every view (no sampling)."""
-        return self(poses, level, self.all_pixels())
+        """Energies on every pixel of every view (no sampling; no pixel errors): ``full_energies``."""
+        return full_energies(self, poses, level)
 
 
 def untouched_colours(targets, members, colour_space: str) -> list[np.ndarray]:
@@ -179,3 +179,20 @@ def touched_to_lab(rgb: np.ndarray, touched: np.ndarray, untouched_lab: np.ndarr
     lab[:] = untouched_lab
     lab[touched] = rgb_to_lab(rgb[touched])
     return lab
+
+
+def full_energies(energy: ParticleEnergy, poses: np.ndarray, level: Level) -> EnergyResult:
+    """``energy.full``: on the sampled path at the working level, from the pixels each pose
+    covers (``track.mi_covered``; the cost follows the body, not the image), else as
+    ``energy(poses, level, every pixel)`` (its reference). No pixel errors (zeros)."""
+    if energy.path != "sampled" or level.factor != 1.0 or not hasattr(level.likelihood, "view_energy_covered"):
+        return energy(poses, level, energy.all_pixels())
+    poses = np.atleast_2d(np.asarray(poses, float))
+    C, H, W = energy.shape
+    per_view = np.zeros((len(poses), C))
+    for s in range(0, len(poses), energy.chunk):
+        for c, cov in enumerate(covered_views(energy.views, poses[s:s + energy.chunk])):
+            with energy.clock("likelihood"):
+                lab = rgb_to_lab(cov.colour) if energy.colour_space == "rgb" else cov.colour
+                per_view[s:s + len(cov.count), c] = level.likelihood.view_energy_covered(c, cov._replace(colour=lab))
+    return EnergyResult(per_view.mean(1), per_view, [np.zeros(H * W) for _ in range(C)])

@@ -6,7 +6,9 @@ an object whose ``view_energy(c, syn_lab (P, K, 3), syn_mask (P, K), pixels (K,)
 ``(P,)`` energies of view ``c`` (lower is better); ``pixels`` are the flat indices evaluated
 (all of them, or gradual sampling's choice), ``syn_*`` the synthesised CIELab colours and
 silhouette there, and ``touched (P, K)`` (optional) where any of each particle's surface falls
-(elsewhere its colour is the background's, which spares the MI comparing the particles).
+(elsewhere its colour is the background's, which spares the MI comparing the particles);
+``view_energy_covered(c, covered)`` gives the same on every pixel of the view from the pixels each
+particle covers (``recon.raster_points.Covered``, CIELab colours), the rest being the background.
 
 * ``MutualInformation`` — the paper's eq. (3): per CIELab channel, the mutual information between
   observed and synthesised pixels with Parzen-window densities whose Gaussian kernels have fixed
@@ -31,6 +33,7 @@ import numpy as np
 from recon.colour import rgb_to_lab
 
 from .mi import make_grid, mutual_information
+from .mi_covered import full_image, mutual_information_covered
 
 
 class Observation(NamedTuple):
@@ -82,6 +85,7 @@ class _MIFrame:
     def __init__(self, mi: MutualInformation, obs: Observation):
         self.mi, self.obs = mi, obs
         self.grid_obs, self.grid_syn = [], []
+        self._full: dict = {}                   # per view, the whole image prepared on first use
         for c in range(len(obs.lab)):
             o = obs.lab[c][::3]
             self.grid_obs.append(make_grid(np.quantile(o, 0.002, axis=0), np.quantile(o, 0.998, axis=0),
@@ -91,6 +95,16 @@ class _MIFrame:
             if mi.template_lab is not None:
                 lo, hi = np.minimum(lo, mi.template_lab.min(0)), np.maximum(hi, mi.template_lab.max(0))
             self.grid_syn.append(make_grid(lo, hi, mi.sigma_lab, max_points=mi.max_points))
+
+    def view_energy_covered(self, c: int, covered) -> np.ndarray:
+        """(P,) the energy of view ``c`` over all its pixels, from what each particle covers
+        (``recon.raster_points.Covered`` with CIELab colours; the background elsewhere)."""
+        if c not in self._full:
+            self._full[c] = full_image(self.obs.lab[c], self.obs.background_lab[c], grid_obs=self.grid_obs[c],
+                                       grid_syn=self.grid_syn[c])
+        mi = mutual_information_covered(self._full[c], covered.count, covered.start, covered.pixel, covered.colour,
+                                        sigma_lab=self.mi.sigma_lab, grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
+        return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)
 
     def view_mi(self, c: int, syn_lab: np.ndarray, pixels: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(P, 3) MI per channel of view ``c`` (``touched``: see ``track.mi.mutual_information``)."""
@@ -138,6 +152,17 @@ class _SilhouetteFrame:
         extra = (m & ~o[None]).sum(1) / np.maximum(m.sum(1), 1)
         return miss, extra
 
+    def view_energy_covered(self, c: int, covered) -> np.ndarray:
+        """(P,) ``view_energy`` on every pixel of view ``c`` from the pixels each particle covers."""
+        sil = self.sil[c]
+        n_o = int(sil.sum())
+        out = np.empty(len(covered.count))
+        for p in range(len(out)):
+            px, _ = covered.of(p)
+            both = int(sil[px].sum())
+            out[p] = 0.5 * ((n_o - both) / max(n_o, 1) + (len(px) - both) / max(len(px), 1))
+        return out
+
     def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray, *,
                     touched: np.ndarray | None = None) -> np.ndarray:
         miss, extra = self.terms(c, syn_mask, pixels)
@@ -170,6 +195,9 @@ class MISilhouette:
 class _SumFrame:
     def __init__(self, a, b, weight: float):
         self.a, self.b, self.weight = a, b, weight
+
+    def view_energy_covered(self, c: int, covered) -> np.ndarray:
+        return self.a.view_energy_covered(c, covered) + self.weight * self.b.view_energy_covered(c, covered)
 
     def view_energy(self, c: int, syn_lab: np.ndarray, syn_mask: np.ndarray, pixels: np.ndarray, *,
                     touched: np.ndarray | None = None) -> np.ndarray:

@@ -7,7 +7,8 @@ Gaussian kernels of fixed widths in Lab units, evaluated on a grid over each sid
 by linear interpolation (``_spread``) and the grid smoothed by the kernel; MI is computed from the
 entropies. ``mutual_information`` is the batched kernel (particles x pixels), with the observed cells
 found once per call and the pixels every particle shares (the uncovered background) spread once
-(``_shared_histograms``); ``mi_parzen_reference`` is the exact O(N^2) estimate it is tested against.
+(``_shared_histograms``); ``mi_parzen_reference`` is the exact O(N^2) estimate it is tested against
+(whole images from the pixels each particle covers: ``track.mi_covered``).
 """
 from __future__ import annotations
 
@@ -124,6 +125,56 @@ def _untouched_histograms(cell, frac, syn, touched_any, lo_s, h_s, n_s, varying,
     return m
 
 
+@nb.njit(cache=True, inline="always")
+def _smoothed_mi(hst, tmp, rows, pa, pb, a, b, k_o, R_o, Co, k_s, R_s, Cs):
+    """MI (nats) of one channel's joint histogram ``hst[:a, :b]`` (rows holding samples flagged in
+    ``rows``): smoothed by the kernels along each axis (zero outside), then the entropies;
+    ``tmp``, ``pa``, ``pb`` are scratch. ``hst`` is overwritten by the smoothed joint."""
+    # along the observed axis, whole rows at a time (only rows that hold samples spread)
+    tmp[:a, :b] = 0.0
+    for i in range(a):
+        if not rows[i]:
+            continue
+        for d in range(-R_o, R_o + 1):
+            r = i + d
+            if 0 <= r < a:
+                w = k_o[Co + d]
+                for j in range(b):
+                    tmp[r, j] += w * hst[i, j]
+    # along the synthesised axis, with the marginals and the total on the way
+    pb[:b] = 0.0
+    total = 0.0
+    for i in range(a):
+        hst[i, :b] = 0.0
+        for d in range(-R_s, R_s + 1):
+            w = k_s[Cs + d]
+            for j in range(max(0, d), min(b, b + d)):
+                hst[i, j] += w * tmp[i, j - d]
+        row = 0.0
+        for j in range(b):
+            row += hst[i, j]
+            pb[j] += hst[i, j]
+        pa[i] = row
+        total += row
+    if total <= 0.0:
+        return 0.0
+    # MI = (sum v ln v - sum pa ln pa - sum pb ln pb) / T + ln T over the unnormalised joint
+    eps = 1e-12 * total
+    mi = 0.0
+    for i in range(a):
+        if pa[i] <= eps:
+            continue
+        for j in range(b):
+            v = hst[i, j]
+            if v > eps:
+                mi += v * np.log(v)
+        mi -= pa[i] * np.log(pa[i])
+    for j in range(b):
+        if pb[j] > eps:
+            mi -= pb[j] * np.log(pb[j])
+    return max(mi / total + np.log(total), 0.0)
+
+
 @nb.njit(parallel=True, cache=True)
 def _mi_kernel(cell, frac, syn, varying, base, base_rows, lo_s, h_s, n_o, n_s, k_o, R_o, k_s, R_s, out):
     """Observed cells ``cell, frac (K, 3)`` and synthesised ``syn (P, K, 3)`` Lab -> out (P, 3) MI
@@ -148,50 +199,7 @@ def _mi_kernel(cell, frac, syn, varying, base, base_rows, lo_s, h_s, n_o, n_s, k
                 _add_sample(hst, i, frac[k, ch], syn[p, k, ch], lo_s[ch], h_s[ch], b)
                 rows[i] = True
                 rows[i + 1] = True
-            # along the observed axis, whole rows at a time (only rows that hold samples spread)
-            tmp[:a, :b] = 0.0
-            for i in range(a):
-                if not rows[i]:
-                    continue
-                for d in range(-R_o[ch], R_o[ch] + 1):
-                    r = i + d
-                    if 0 <= r < a:
-                        w = k_o[ch, Co + d]
-                        for j in range(b):
-                            tmp[r, j] += w * hst[i, j]
-            # along the synthesised axis, with the marginals and the total on the way
-            pb[:b] = 0.0
-            total = 0.0
-            for i in range(a):
-                hst[i, :b] = 0.0
-                for d in range(-R_s[ch], R_s[ch] + 1):
-                    w = k_s[ch, Cs + d]
-                    for j in range(max(0, d), min(b, b + d)):
-                        hst[i, j] += w * tmp[i, j - d]
-                row = 0.0
-                for j in range(b):
-                    row += hst[i, j]
-                    pb[j] += hst[i, j]
-                pa[i] = row
-                total += row
-            if total <= 0.0:
-                out[p, ch] = 0.0
-                continue
-            # MI = (sum v ln v - sum pa ln pa - sum pb ln pb) / T + ln T over the unnormalised joint
-            eps = 1e-12 * total
-            mi = 0.0
-            for i in range(a):
-                if pa[i] <= eps:
-                    continue
-                for j in range(b):
-                    v = hst[i, j]
-                    if v > eps:
-                        mi += v * np.log(v)
-                mi -= pa[i] * np.log(pa[i])
-            for j in range(b):
-                if pb[j] > eps:
-                    mi -= pb[j] * np.log(pb[j])
-            out[p, ch] = max(mi / total + np.log(total), 0.0)
+            out[p, ch] = _smoothed_mi(hst, tmp, rows, pa, pb, a, b, k_o[ch], R_o[ch], Co, k_s[ch], R_s[ch], Cs)
 
 
 def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma_lab, grid_obs: Grid,

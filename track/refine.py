@@ -80,11 +80,13 @@ def refine_estimate(energy, grid, level, est: np.ndarray, *, step: np.ndarray, i
         uv = energy.project(est)[0]                              # (C, V, 2)
         region = [body_region(grid, uv[c], sigma_px) for c in range(len(uv))]
     else:
-        region = energy.all_pixels()
+        region = None if stride == 1 else energy.all_pixels()   # None: the whole image (ParticleEnergy.full)
     if stride > 1:
         W = energy.shape[2]
         region = [p[((p // W) % stride == 0) & ((p % W) % stride == 0)] for p in region]
     t0 = time.perf_counter()
-    ref = pattern_search(lambda p: energy(p, level, region, errors=False).energies, est, step, iterations)
+    score = ((lambda p: energy.full(p, level).energies) if region is None else
+             (lambda p: energy(p, level, region, errors=False).energies))
+    ref = pattern_search(score, est, step, iterations)
     return ref, {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
                  "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4)}

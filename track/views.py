@@ -22,7 +22,7 @@ import numpy as np
 
 from recon.camera import Camera, project_all
 from recon.colour import rgb_to_lab
-from recon.raster_points import PointRaster, PointTargets, point_targets, rasterize_points
+from recon.raster_points import Covered, PointRaster, PointTargets, point_targets, rasterize_covered, rasterize_points
 from recon.skinning import blend_matrix, skin_blended
 from recon.template import Template
 
@@ -180,3 +180,18 @@ def whole_image_views(views: ViewSynthesiser, poses: np.ndarray, blur: float, pi
                 col = rgb_to_lab(col)
         out.append((col.astype(np.float32), m))
     return out
+
+
+def covered_views(views: ViewSynthesiser, poses: np.ndarray) -> list[Covered]:
+    """Per view, the pixels each pose's surface covers in the whole working-level image and
+    their colours (in the colour space; ``recon.raster_points.rasterize_covered``)."""
+    C, H, W = views.shape
+    with views.clock("skinning"):
+        V = views.posed_vertices(poses)
+    n = len(V)
+    with views.clock("projection"):
+        uv, z = project_all(views.cameras, V)
+    with views.clock("rasterising"):
+        r = rasterize_covered(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), views.template.faces, views.synth_colors,
+                              H, W, cull_back_faces=views.cull, texture=views.synth_texture)
+    return [r.items(slice(c, None, C)) for c in range(C)]

@@ -1,0 +1,108 @@
+"""Whole-image MI from the pixels each particle covers: the rest of its view is the background.
+
+A particle's synthesised view differs from the mean background only where its surface falls
+(a few thousand pixels of a view's 80,000 at 328x245), so the joint histogram of a whole view is
+the bare background's, made once per frame and view (``full_image``), with the covered pixels'
+background samples taken out and their synthesised ones put in (``mutual_information_covered``):
+the cost follows the body, not the image. The same binned Parzen estimate as
+``track.mi.mutual_information`` on every pixel (its reference, tested against it).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from recon.arrays import checked
+
+from .mi import Grid, _add_sample, _kernels, _observed_cells, _smoothed_mi, _untouched_histograms
+
+
+class FullImage(NamedTuple):
+    """One view's observed image and mean background prepared once for whole-image MI
+    (``full_image``): each pixel's observed cell ``cell, frac (K, 3)`` and background cell on the
+    synthesised grid ``bg_cell, bg_frac (K, 3)``, and the histogram of the view drawn as the bare
+    background ``base (3, G0, G1)``, its rows ``base_rows (3, G0)``."""
+    cell: np.ndarray
+    frac: np.ndarray
+    bg_cell: np.ndarray
+    bg_frac: np.ndarray
+    base: np.ndarray
+    base_rows: np.ndarray
+
+
+def full_image(observed_lab: np.ndarray, background_lab: np.ndarray, *, grid_obs: Grid, grid_syn: Grid) -> FullImage:
+    """``FullImage`` of a view's observed ``(K, 3)`` and background ``(K, 3)`` CIELab (all its pixels)."""
+    dims: dict = {}
+    o = checked("observed", observed_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
+    bg = checked("background", background_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
+    K = len(o)
+    cell, frac = np.empty((K, 3), np.int64), np.empty((K, 3))
+    bg_cell, bg_frac = np.empty((K, 3), np.int64), np.empty((K, 3))
+    _observed_cells(o, grid_obs.lo, grid_obs.h, grid_obs.n, cell, frac)
+    _observed_cells(bg, grid_syn.lo, grid_syn.h, grid_syn.n, bg_cell, bg_frac)
+    G0, G1 = int(grid_obs.n.max()), int(grid_syn.n.max())
+    base, base_rows = np.zeros((3, G0, G1)), np.zeros((3, G0), np.bool_)
+    _untouched_histograms(cell, frac, bg[None], np.zeros(K, np.bool_), grid_syn.lo, grid_syn.h, grid_syn.n,
+                          np.empty(0, np.int64), base, base_rows)
+    return FullImage(cell, frac, bg_cell, bg_frac, base, base_rows)
+
+
+def mutual_information_covered(full: FullImage, count: np.ndarray, start: np.ndarray, pixel: np.ndarray,
+                               lab: np.ndarray, *, sigma_lab, grid_obs: Grid, grid_syn: Grid) -> np.ndarray:
+    """``mutual_information`` over every pixel of a view (``full``) for ``P`` particles whose
+    synthesised view is the background except at their covered pixels: particle ``p`` covers
+    ``pixel[start[p]:start[p] + count[p]]`` (flat indices, distinct) with CIELab ``lab`` there
+    (``recon.raster_points.Covered``'s layout) -> ``(P, 3)``. The cost follows the covered
+    pixels, not the image (the background's histogram is made once, in ``full``)."""
+    count = np.ascontiguousarray(count, np.int64)
+    start = np.ascontiguousarray(start, np.int64)
+    pixel = np.ascontiguousarray(pixel, np.int64)
+    lab = checked("lab", lab, (len(pixel), 3), dtype=np.float32, contiguous=True)
+    if count.shape != start.shape or (len(count) and (np.any(count < 0) or np.any(start + count > len(pixel)))):
+        raise ValueError("count and start must give each particle a range of the covered pixels")
+    if len(pixel) and (pixel.min() < 0 or pixel.max() >= len(full.cell)):
+        raise ValueError(f"covered pixels must index the view's {len(full.cell)} pixels")
+    if not np.isfinite(lab).all():
+        raise ValueError("Lab values must be finite")
+    sig = np.asarray(sigma_lab, float)
+    k_o, R_o = _kernels(sig, grid_obs.h)
+    k_s, R_s = _kernels(sig, grid_syn.h)
+    out = np.zeros((len(count), 3))
+    if len(count):
+        _mi_covered_kernel(full.cell, full.frac, full.bg_cell, full.bg_frac, full.base, full.base_rows, count, start,
+                           pixel, lab, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, k_o, R_o, k_s, R_s, out)
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def _mi_covered_kernel(cell, frac, bg_cell, bg_frac, base, base_rows, count, start, pixel, lab, lo_s, h_s, n_o, n_s,
+                       k_o, R_o, k_s, R_s, out):
+    """``_mi_kernel`` for whole images whose synthesised side is the background except at each
+    particle's covered pixels (``pixel[start[p]:start[p] + count[p]]``, colours ``lab`` there):
+    each particle's histogram is the background's ``base`` with those pixels' background samples
+    taken out and their synthesised ones put in."""
+    P = count.shape[0]
+    G0, G1 = n_o.max(), n_s.max()
+    Co, Cs = (k_o.shape[1] - 1) // 2, (k_s.shape[1] - 1) // 2
+    for p in nb.prange(P):
+        hst = np.zeros((G0, G1))
+        tmp = np.zeros((G0, G1))
+        rows = np.zeros(G0, np.bool_)
+        pa = np.zeros(G0)
+        pb = np.zeros(G1)
+        for ch in range(3):
+            a, b = n_o[ch], n_s[ch]
+            hst[:a, :b] = base[ch, :a, :b]
+            rows[:a] = base_rows[ch, :a]      # every observed pixel is in the base: no new rows
+            for q in range(start[p], start[p] + count[p]):
+                k = pixel[q]
+                i, fi = cell[k, ch], frac[k, ch]
+                j, fj = bg_cell[k, ch], bg_frac[k, ch]
+                hst[i, j] -= (1.0 - fi) * (1.0 - fj)
+                hst[i + 1, j] -= fi * (1.0 - fj)
+                hst[i, j + 1] -= (1.0 - fi) * fj
+                hst[i + 1, j + 1] -= fi * fj
+                _add_sample(hst, i, fi, lab[q, ch], lo_s[ch], h_s[ch], b)
+            out[p, ch] = _smoothed_mi(hst, tmp, rows, pa, pb, a, b, k_o[ch], R_o[ch], Co, k_s[ch], R_s[ch], Cs)
