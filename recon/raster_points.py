@@ -176,16 +176,30 @@ class Covered(NamedTuple):
         return Covered(count, first[:-1], self.pixel[idx], self.colour[idx])
 
 
+@nb.njit(parallel=True, cache=True)
+def _boxes_kernel(uv, H, W, boxes):
+    for b in nb.prange(uv.shape[0]):
+        x0 = y0 = np.inf
+        x1 = y1 = -np.inf
+        for i in range(uv.shape[1]):
+            u, v = uv[b, i, 0], uv[b, i, 1]
+            if np.isfinite(u) and np.isfinite(v):
+                x0, x1, y0, y1 = min(x0, u), max(x1, u), min(y0, v), max(y1, v)
+        if x0 > x1:                                    # no finite vertex: an empty box
+            boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3] = 0, -1, 0, -1
+        else:
+            boxes[b, 0] = int(max(np.ceil(x0), 0.0)) if x0 < W else W
+            boxes[b, 1] = int(min(np.floor(x1), W - 1.0)) if x1 >= 0 else -1
+            boxes[b, 2] = int(max(np.ceil(y0), 0.0)) if y0 < H else H
+            boxes[b, 3] = int(min(np.floor(y1), H - 1.0)) if y1 >= 0 else -1
+
+
 def _boxes(uv: np.ndarray, height: int, width: int) -> np.ndarray:
     """(B, 4) int64 [x0, x1, y0, y1] of each item's projected vertices, clamped to the image
     (empty where x1 < x0 or y1 < y0); non-finite vertices are left out (the kernel skips them)."""
-    with np.errstate(invalid="ignore"):
-        lo = np.ceil(np.nanmin(np.where(np.isfinite(uv), uv, np.nan), axis=1))
-        hi = np.floor(np.nanmax(np.where(np.isfinite(uv), uv, np.nan), axis=1))
-    lo, hi = np.nan_to_num(lo, nan=1.0), np.nan_to_num(hi, nan=0.0)     # no finite vertex: empty
-    x0, y0 = np.clip(lo[:, 0], 0, width), np.clip(lo[:, 1], 0, height)
-    x1, y1 = np.clip(hi[:, 0], -1, width - 1), np.clip(hi[:, 1], -1, height - 1)
-    return np.stack([x0, x1, y0, y1], 1).astype(np.int64)
+    boxes = np.empty((len(uv), 4), np.int64)
+    _boxes_kernel(uv, height, width, boxes)
+    return boxes
 
 
 @functools.cache
