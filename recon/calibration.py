@@ -21,9 +21,11 @@ from .errors import InputError
 from .calib_units import _unit, check_calibration, check_units
 from .easymocap import _orthonormalise, read_easymocap, write_easymocap
 from .mocap_calib import read_qca, read_xcp
+from .opencap import FILE as OPENCAP_FILE
+from .opencap import opencap_files, read_opencap
 
 __all__ = ["UP_AXES", "check_units", "find_calibration", "image_sizes", "read_any", "read_easymocap",
-           "read_middlebury", "read_qca", "read_toml", "read_xcp", "reorient", "write_easymocap"]
+           "read_middlebury", "read_opencap", "read_qca", "read_toml", "read_xcp", "reorient", "write_easymocap"]
 
 
 def image_sizes(folder: str | Path):
@@ -149,12 +151,14 @@ def read_middlebury(path: str | Path, *, image_size: tuple[int, int] | None = No
 def read_any(path: str | Path, *, units: str | None = None) -> list[Camera]:
     """Read a calibration by its kind: a folder with intri/extri.yml (image sizes from the images
     beside them when the files lack them), a .toml, a Qualisys .qca.txt or Vicon .xcp
-    (``recon.mocap_calib``; translations in mm unless ``units``), or a Middlebury _par.txt."""
+    (``recon.mocap_calib``) or OpenCap's camera pickles (``recon.opencap``; these three in mm
+    unless ``units``), or a Middlebury _par.txt."""
     path = Path(path)
     if path.is_dir() and not (path / "intri.yml").is_file():
         found = find_calibration(path)
         if found is None:
-            raise InputError(path, "holds no calibration (intri.yml/extri.yml, *.toml, *.qca.txt, *.xcp or *_par.txt)")
+            raise InputError(path, "holds no calibration (intri.yml/extri.yml, *.toml, *.qca.txt, *.xcp, "
+                                   f"OpenCap's <Cam>/{OPENCAP_FILE} or *_par.txt)")
         path = found
     if path.is_dir() or path.name in ("intri.yml", "extri.yml"):
         root = path if path.is_dir() else path.parent
@@ -167,13 +171,16 @@ def read_any(path: str | Path, *, units: str | None = None) -> list[Camera]:
         return read_qca(path, units=units or "mm")
     if path.suffix.lower() == ".xcp":
         return read_xcp(path, units=units or "mm")
+    if path.name == OPENCAP_FILE:         # one camera's: read the session's cameras together
+        return read_opencap(path.parent.parent, units=units or "mm")
     raise InputError(path, "unknown calibration kind (want a folder with intri.yml/extri.yml, a .toml, a Qualisys "
-                           ".qca.txt, a Vicon .xcp or a Middlebury *_par.txt)")
+                           f".qca.txt, a Vicon .xcp, OpenCap's <Cam>/{OPENCAP_FILE} or a Middlebury *_par.txt)")
 
 
 def find_calibration(folder: str | Path) -> Path | None:
     """The calibration in ``folder``: its intri.yml (EasyMocap), else its one .toml (Anipose,
-    Pose2Sim, FreeMoCap, Caliscope), .qca.txt (Qualisys) or .xcp (Vicon), else its *_par.txt
+    Pose2Sim, FreeMoCap, Caliscope), .qca.txt (Qualisys) or .xcp (Vicon), else OpenCap's camera
+    pickles (``recon.opencap``: the first camera's file stands for them), else its *_par.txt
     (Middlebury); None when there is none."""
     folder = Path(folder)
     if (folder / "intri.yml").is_file():
@@ -183,6 +190,9 @@ def find_calibration(folder: str | Path) -> Path | None:
         raise InputError(folder, f"holds several calibrations ({', '.join(p.name for p in found)}): give one with --calib")
     if found:
         return found[0]
+    opencap = opencap_files(folder)
+    if opencap:
+        return opencap[0]
     pars = sorted(folder.glob("*_par.txt"))
     return pars[0] if pars else None
 

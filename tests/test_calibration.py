@@ -259,3 +259,45 @@ def test_vicon_xcp_from_the_format_description(tmp_path, cams):
     (tmp_path / "bad.xcp").write_text("<Cameras><Camera DEVICEID='a'/></Cameras>")
     with pytest.raises(InputError, match="bad.xcp"):
         read_any(tmp_path / "bad.xcp")
+
+
+def test_opencap_pickles_from_the_format_description(tmp_path, cams):
+    """An OpenCap session (``Videos/<Cam>/cameraIntrinsicsExtrinsics.pickle``: intrinsicMat,
+    distortion (1, 5), rotation and translation (3, 1) mm world to camera, imageSize as height,
+    width) read back projects as cv2.projectPoints does with the originals; a pickle that would
+    build anything but arrays is refused without being run, naming its file."""
+    import os
+    import pickle
+
+    from recon.calibration import find_calibration
+
+    cams = [replace(cams[0], dist=np.array([-0.1, 0.02, 0.0005, -0.0003, 0.001]))] + cams[1:]
+    for i, c in enumerate(cams):
+        d = tmp_path / "session" / "Videos" / f"Cam{i}"
+        d.mkdir(parents=True)
+        with open(d / "cameraIntrinsicsExtrinsics.pickle", "wb") as f:
+            pickle.dump({"intrinsicMat": np.asarray(c.K), "distortion": np.asarray(c.dist)[None],
+                         "rotation": np.asarray(c.R), "translation": np.asarray(c.t)[:, None],
+                         "imageSize": np.array([[c.height], [c.width]]), "rotation_EulerAngles": np.zeros((3, 1))}, f)
+    found = find_calibration(tmp_path / "session")
+    assert found == tmp_path / "session" / "Videos" / "Cam0" / "cameraIntrinsicsExtrinsics.pickle"
+    got = read_any(tmp_path / "session")
+    assert [c.name for c in got] == [f"Cam{i}" for i in range(len(cams))]
+    X = _subject_points()
+    for a, c in zip(got, cams):
+        assert (a.width, a.height) == (c.width, c.height)
+        assert np.allclose(a.project(X), _opencv_projection(c, X), atol=1e-6)
+    with pytest.raises(InputError, match="apart"):           # mm read as metres: refused by the spread check
+        read_any(found, units="m")
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, ("touch " + str(tmp_path / "ran"),))
+    bad = tmp_path / "session" / "Videos" / "Cam1" / "cameraIntrinsicsExtrinsics.pickle"
+    bad.write_bytes(pickle.dumps({"intrinsicMat": Evil()}))
+    with pytest.raises(InputError, match="Cam1.*does not hold"):
+        read_any(tmp_path / "session")
+    assert not (tmp_path / "ran").exists()
+    bad.write_bytes(pickle.dumps({"intrinsicMat": np.eye(3)}))
+    with pytest.raises(InputError, match="missing 'distortion'"):
+        read_any(tmp_path / "session")
