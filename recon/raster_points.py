@@ -177,13 +177,13 @@ class Covered(NamedTuple):
 
 
 @nb.njit(parallel=True, cache=True)
-def _boxes_kernel(uv, H, W, boxes):
+def _boxes_kernel(uv, z, H, W, boxes):
     for b in nb.prange(uv.shape[0]):
         x0 = y0 = np.inf
         x1 = y1 = -np.inf
         for i in range(uv.shape[1]):
             u, v = uv[b, i, 0], uv[b, i, 1]
-            if np.isfinite(u) and np.isfinite(v):
+            if z[b, i] > 1e-6 and np.isfinite(u) and np.isfinite(v):     # a vertex a drawn triangle may have
                 x0, x1, y0, y1 = min(x0, u), max(x1, u), min(y0, v), max(y1, v)
         if x0 > x1:                                    # no finite vertex: an empty box
             boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3] = 0, -1, 0, -1
@@ -194,11 +194,12 @@ def _boxes_kernel(uv, H, W, boxes):
             boxes[b, 3] = int(min(np.floor(y1), H - 1.0)) if y1 >= 0 else -1
 
 
-def _boxes(uv: np.ndarray, height: int, width: int) -> np.ndarray:
+def _boxes(uv: np.ndarray, z: np.ndarray, height: int, width: int) -> np.ndarray:
     """(B, 4) int64 [x0, x1, y0, y1] of each item's projected vertices, clamped to the image
-    (empty where x1 < x0 or y1 < y0); non-finite vertices are left out (the kernel skips them)."""
+    (empty where x1 < x0 or y1 < y0); vertices no drawn triangle can have (non-finite, or at or
+    behind the camera's plane: ``_triangle`` skips their triangles) are left out."""
     boxes = np.empty((len(uv), 4), np.int64)
-    _boxes_kernel(uv, height, width, boxes)
+    _boxes_kernel(uv, z, height, width, boxes)
     return boxes
 
 
@@ -266,7 +267,7 @@ def rasterize_covered(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: 
         raise ValueError("faces must be (F, 3) indices into the vertices")
     col = checked("colors", colors, ("V", 3), dtype=np.float32, contiguous=True, sizes=dims)
     B = uv.shape[0]
-    boxes = _boxes(uv, height, width) if B else np.zeros((0, 4), np.int64)
+    boxes = _boxes(uv, z, height, width) if B else np.zeros((0, 4), np.int64)
     area = np.maximum(boxes[:, 1] - boxes[:, 0] + 1, 0) * np.maximum(boxes[:, 3] - boxes[:, 2] + 1, 0)
     starts = np.r_[0, np.cumsum(area)].astype(np.int64)
     count = np.zeros(B, np.int64)

@@ -277,8 +277,9 @@ def test_opencap_pickles_from_the_format_description(tmp_path, cams):
         d.mkdir(parents=True)
         with open(d / "cameraIntrinsicsExtrinsics.pickle", "wb") as f:
             pickle.dump({"intrinsicMat": np.asarray(c.K), "distortion": np.asarray(c.dist)[None],
-                         "rotation": np.asarray(c.R), "translation": np.asarray(c.t)[:, None],
-                         "imageSize": np.array([[c.height], [c.width]]), "rotation_EulerAngles": np.zeros((3, 1))}, f)
+                         "rotation": np.asfortranarray(c.R), "translation": np.asarray(c.t)[:, None],
+                         "imageSize": np.array([[c.height], [c.width]]), "rotation_EulerAngles": np.zeros((3, 1))}, f,
+                        protocol=(2, 4, 5)[i % 3])                 # Python 2's protocol, 3's default, out-of-band's
     found = find_calibration(tmp_path / "session")
     assert found == tmp_path / "session" / "Videos" / "Cam0" / "cameraIntrinsicsExtrinsics.pickle"
     got = read_any(tmp_path / "session")
@@ -290,13 +291,21 @@ def test_opencap_pickles_from_the_format_description(tmp_path, cams):
     with pytest.raises(InputError, match="apart"):           # mm read as metres: refused by the spread check
         read_any(found, units="m")
 
+    assert [c.name for c in read_any(found.parent)] == [c.name for c in got]    # one camera's folder: the session
+
     class Evil:
         def __reduce__(self):
             return (os.system, ("touch " + str(tmp_path / "ran"),))
+
+    class Raw:      # numpy.ndarray over raw bytes as object pointers: would crash the process if built
+        def __reduce__(self):
+            return (np.ndarray, ((1,), np.dtype("O"), b"A" * 8))
     bad = tmp_path / "session" / "Videos" / "Cam1" / "cameraIntrinsicsExtrinsics.pickle"
-    bad.write_bytes(pickle.dumps({"intrinsicMat": Evil()}))
-    with pytest.raises(InputError, match="Cam1.*does not hold"):
-        read_any(tmp_path / "session")
+    for evil, why in ((Evil(), "does not hold"), (Raw(), "called directly"), (np.array([object()]), "does not hold"),
+                      (np.zeros(2, [("a", "f8")]), "fields")):
+        bad.write_bytes(pickle.dumps({"intrinsicMat": evil}))
+        with pytest.raises(InputError, match=f"Cam1.*{why}"):
+            read_any(tmp_path / "session")
     assert not (tmp_path / "ran").exists()
     bad.write_bytes(pickle.dumps({"intrinsicMat": np.eye(3)}))
     with pytest.raises(InputError, match="missing 'distortion'"):

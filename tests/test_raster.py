@@ -219,3 +219,10 @@ def test_both_kernels_skip_a_triangle_with_a_non_finite_or_far_vertex():
         rasterize_points(uv, z, faces, np.zeros((3, 3), np.float32), pix, 20, 20,
                          out=PointRaster(np.zeros((1, 400, 3), np.float32), np.zeros((0, 400), bool),
                                          np.zeros((1, 400), np.float32)))
+    # a vertex on the camera's plane (z ~ 0, a huge position): its triangle is skipped by both, and
+    # it does not stretch the covered list's box over the whole image
+    uv4 = np.array([[[2.0, 2.0], [17.0, 3.0], [1e12, 15.0], [5.0, 16.0]]])
+    z4 = np.array([[1000.0, 1000.0, 1e-7, 1000.0]])
+    cov = rasterize_covered(uv4, z4, np.array([[0, 1, 2], [0, 1, 3]]), np.zeros((4, 3), np.float32), 20, 20)
+    full = rasterize_projected(uv4, z4, np.array([[0, 1, 2], [0, 1, 3]]), None, 20, 20)
+    assert np.array_equal(np.flatnonzero(full.mask[0]), cov.of(0)[0]) and len(cov.pixel) <= 16 * 15

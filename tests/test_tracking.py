@@ -107,6 +107,10 @@ def test_mi_from_the_covered_pixels_equals_mi_over_the_whole_view(rng):
     assert np.allclose(covered, dense, rtol=1e-9, atol=1e-12) and dense.std(0).min() > 0.05
     with pytest.raises(ValueError, match="index"):
         mutual_information_covered(full, count, start, np.concatenate(lists) + 1, np.concatenate(lab), **kw)
+    twice = np.concatenate(lists)
+    twice[start[3] + 1] = twice[start[3]]                 # a pixel listed twice would be taken out twice
+    with pytest.raises(ValueError, match="distinct"):
+        mutual_information_covered(full, count, start, twice, np.concatenate(lab), **kw)
 
 
 def test_each_channel_weight_matters(rng):

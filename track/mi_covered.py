@@ -54,7 +54,8 @@ def mutual_information_covered(full: FullImage, count: np.ndarray, start: np.nda
     """``mutual_information`` over every pixel of a view (``full``) for ``P`` particles whose
     synthesised view is the background except at their covered pixels: particle ``p`` covers
     ``pixel[start[p]:start[p] + count[p]]`` (flat indices, distinct) with CIELab ``lab`` there
-    (``recon.raster_points.Covered``'s layout) -> ``(P, 3)``. The cost follows the covered
+    (``recon.raster_points.Covered``'s layout; each particle's pixels in increasing order, as the
+    rasteriser lists them) -> ``(P, 3)``. The cost follows the covered
     pixels, not the image (the background's histogram is made once, in ``full``)."""
     count = np.ascontiguousarray(count, np.int64)
     start = np.ascontiguousarray(start, np.int64)
@@ -66,7 +67,12 @@ def mutual_information_covered(full: FullImage, count: np.ndarray, start: np.nda
         raise ValueError(f"covered pixels must index the view's {len(full.cell)} pixels")
     if not np.isfinite(lab).all():
         raise ValueError("Lab values must be finite")
+    for a, n in zip(start, count, strict=True):      # each particle's pixels once each (as the rasteriser lists them)
+        if n > 1 and not np.all(np.diff(pixel[a:a + n]) > 0):
+            raise ValueError("each particle's covered pixels must be distinct and in increasing order")
     sig = np.asarray(sigma_lab, float)
+    if sig.shape != (3,) or np.any(sig <= 0):
+        raise ValueError(f"sigma_lab must be 3 positive widths, got {sigma_lab}")
     k_o, R_o = _kernels(sig, grid_obs.h)
     k_s, R_s = _kernels(sig, grid_syn.h)
     out = np.zeros((len(count), 3))
