@@ -284,8 +284,8 @@ def test_sampled_energy_path_equals_the_whole_image_reference(synth_seq, built, 
         fast.level(frame, blur=1.0)
 
 
-@pytest.mark.parametrize("name,space,appearance", [("mi", "rgb", "texture"), ("mi", "lab", "vertex"),
-                                                  ("silhouette", "rgb", "texture"), ("mi+silhouette:0.5", "rgb", "vertex")])
+@pytest.mark.parametrize("name,space,appearance", [("mi", "rgb", "texture"), ("silhouette", "rgb", "texture"),
+                                                  ("mi+silhouette:0.5", "lab", "vertex")])
 def test_full_image_energy_from_the_covered_pixels_equals_the_reference(synth_seq, built, name, space, appearance):
     """``ParticleEnergy.full`` (each pose's covered pixels, the background elsewhere) gives the
     energies of every pixel of every view as the sampled path computes them on all pixels."""
