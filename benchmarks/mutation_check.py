@@ -84,7 +84,7 @@ MUTATIONS = [
      "                hst[i + 1, j + 1] -= fi * fj\n", "                hst[i + 1, j + 1] -= 0.0\n", 1,
      ["tests/test_tracking.py::test_mi_from_the_covered_pixels_equals_mi_over_the_whole_view"]),
     ("touched-shortcut-inverted", "track/mi.py",
-     "        if touched_any[k]:\n            varying[m] = k", "        if not touched_any[k]:\n            varying[m] = k", 1,
+     "        shared = ~checked(\"touched\"", "        shared = checked(\"touched\"", 1,
      ["tests/test_tracking.py::test_mi_told_where_the_surfaces_fall_equals_mi_that_compares_the_particles"]),
     ("toml-units-ignored", "recon/calibration.py",
      "    scale = _unit(units)\n    doc = read_toml_file(path, what=\"calibration file\")",

@@ -83,37 +83,27 @@ def _add_sample(hst, i, fi, x, lo, h, n):
 
 
 @nb.njit(cache=True)
-def _shared_histograms(cell, frac, syn, lo_s, h_s, n_o, n_s, varying, base, base_rows):
-    """Pixels where every particle's synthesised value is the first's (the background where no
-    particle covers it, most of a pixel set) spread once onto ``base (3, G0, G1)`` (rows used in
-    ``base_rows``); the others listed in ``varying``, their count returned."""
+def _same_for_all(syn, out):
+    """``out (K,)``: whether every particle's synthesised value at each pixel is the first's."""
     P, K = syn.shape[0], syn.shape[1]
-    m = 0
     for k in range(K):
         same = True
         for p in range(1, P):
             if syn[p, k, 0] != syn[0, k, 0] or syn[p, k, 1] != syn[0, k, 1] or syn[p, k, 2] != syn[0, k, 2]:
                 same = False
                 break
-        if not same:
-            varying[m] = k
-            m += 1
-            continue
-        for ch in range(3):
-            i = cell[k, ch]
-            _add_sample(base[ch], i, frac[k, ch], syn[0, k, ch], lo_s[ch], h_s[ch], n_s[ch])
-            base_rows[ch, i] = True
-            base_rows[ch, i + 1] = True
-    return m
+        out[k] = same
 
 
 @nb.njit(cache=True)
-def _untouched_histograms(cell, frac, syn, touched_any, lo_s, h_s, n_s, varying, base, base_rows):
-    """``_shared_histograms`` when the caller knows which pixels some particle's surface covers
-    (``touched_any (K,)``): the others hold the background for every particle, spread once."""
+def _shared_histograms(cell, frac, syn, shared, lo_s, h_s, n_s, varying, base, base_rows):
+    """Pixels marked ``shared (K,)`` (the same value for every particle: the background where no
+    particle covers it, most of a pixel set) spread once onto ``base (3, G0, G1)`` (rows used in
+    ``base_rows``) with the first particle's value; the others listed in ``varying``, their count
+    returned."""
     m = 0
     for k in range(syn.shape[1]):
-        if touched_any[k]:
+        if not shared[k]:
             varying[m] = k
             m += 1
             continue
@@ -227,12 +217,12 @@ def mutual_information(observed_lab: np.ndarray, synth_lab: np.ndarray, *, sigma
     _observed_cells(o, grid_obs.lo, grid_obs.h, grid_obs.n, cell, frac)
     G0, G1 = int(grid_obs.n.max()), int(grid_syn.n.max())
     base, base_rows, varying = np.zeros((3, G0, G1)), np.zeros((3, G0), np.bool_), np.empty(len(o), np.int64)
-    if touched is None:
-        m = _shared_histograms(cell, frac, s, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, varying, base, base_rows)
-    else:
-        any_touched = checked("touched", touched, ("P", "K"), dtype=np.bool_, sizes=dims).any(0)
-        m = _untouched_histograms(cell, frac, s, any_touched, grid_syn.lo, grid_syn.h, grid_syn.n, varying, base,
-                                  base_rows)
+    if touched is None:                 # found by comparing the particles' values
+        shared = np.empty(len(o), np.bool_)
+        _same_for_all(s, shared)
+    else:                               # the pixels no particle's surface covers
+        shared = ~checked("touched", touched, ("P", "K"), dtype=np.bool_, sizes=dims).any(0)
+    m = _shared_histograms(cell, frac, s, shared, grid_syn.lo, grid_syn.h, grid_syn.n, varying, base, base_rows)
     _mi_kernel(cell, frac, s, varying[:m], base, base_rows, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n,
                k_o, R_o, k_s, R_s, out)
     return out

@@ -16,7 +16,7 @@ import numpy as np
 
 from recon.arrays import checked
 
-from .mi import Grid, _add_sample, _kernels, _observed_cells, _smoothed_mi, _untouched_histograms
+from .mi import Grid, _add_sample, _kernels, _observed_cells, _shared_histograms, _smoothed_mi
 
 
 class FullImage(NamedTuple):
@@ -44,8 +44,8 @@ def full_image(observed_lab: np.ndarray, background_lab: np.ndarray, *, grid_obs
     _observed_cells(bg, grid_syn.lo, grid_syn.h, grid_syn.n, bg_cell, bg_frac)
     G0, G1 = int(grid_obs.n.max()), int(grid_syn.n.max())
     base, base_rows = np.zeros((3, G0, G1)), np.zeros((3, G0), np.bool_)
-    _untouched_histograms(cell, frac, bg[None], np.zeros(K, np.bool_), grid_syn.lo, grid_syn.h, grid_syn.n,
-                          np.empty(0, np.int64), base, base_rows)
+    _shared_histograms(cell, frac, bg[None], np.ones(K, np.bool_), grid_syn.lo, grid_syn.h, grid_syn.n,
+                       np.empty(0, np.int64), base, base_rows)
     return FullImage(cell, frac, bg_cell, bg_frac, base, base_rows)
 
 
