@@ -1,12 +1,13 @@
 """One least-squares fit for every pose and shape fit in the project: a subset of a parameter
 vector solved by SciPy's trust-region least squares, with a forward-difference Jacobian taken in
-one batched call of the residual function."""
+one batched call of the residual function, on one BLAS thread."""
 from __future__ import annotations
 
 from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
+from threadpoolctl import threadpool_limits
 
 
 def fit_subset(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, cols, lower=None, upper=None, *,
@@ -37,7 +38,10 @@ def fit_subset(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, col
         R = residuals(X)
         return ((R[1:] - R[0]) / eps).T
 
-    res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), loss=loss, f_scale=f_scale, max_nfev=max_nfev,
-                        x_scale="jac", method=method)
+    # one BLAS thread: the trust region's SVD of a tall, narrow Jacobian runs 3-20 times slower on
+    # OpenBLAS's threads than on one (more so when other work shares the cores)
+    with threadpool_limits(limits=1, user_api="blas"):
+        res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), loss=loss, f_scale=f_scale, max_nfev=max_nfev,
+                            x_scale="jac", method=method)
     x[cols] = res.x
     return x

@@ -113,13 +113,35 @@ def colour_error(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray |
 def silhouette_ious(vertices, faces, cameras, masks) -> dict:
     """Per camera name, the IoU of the mesh's silhouette (vertices (V, 3) mm, faces (F, 3)) with that view's mask
     (H, W) bool."""
-    from .raster import rasterize
-    from .silhouette import iou
+    return dict(zip([c.name for c in cameras], silhouette_ious_many(np.asarray(vertices)[None], faces, cameras,
+                                                                    masks)[0].tolist(), strict=True))
 
-    out = {}
-    for c, m in zip(cameras, masks, strict=True):
-        r = rasterize(c, vertices, faces)
-        out[c.name] = iou(r.mask[0], m)
+
+def silhouette_ious_many(vertices, faces, cameras, masks, *, images_per_call: int = 16) -> np.ndarray:
+    """(P, C) IoUs of P posed meshes (vertices (P, V, 3) mm) with each camera's mask: the same
+    figures as ``silhouette_ious`` per mesh, rasterised up to ``images_per_call`` images a call
+    (views of one size share a call, so the kernel runs them in parallel)."""
+    from .raster import rasterize
+
+    V = np.asarray(vertices, np.float64)
+    if V.ndim != 3 or V.shape[2] != 3:
+        raise ValueError(f"vertices must be (P, V, 3), got {V.shape}")
+    cams = list(cameras)
+    M = [np.asarray(m, bool) for m in masks]
+    if len(M) != len(cams):
+        raise ValueError(f"{len(M)} masks for {len(cams)} cameras")
+    out = np.empty((len(V), len(cams)))
+    jobs = [(p, c) for p in range(len(V)) for c in range(len(cams))]
+    by_size: dict = {}
+    for p, c in jobs:
+        by_size.setdefault((cams[c].height, cams[c].width), []).append((p, c))
+    for batch in by_size.values():
+        for k in range(0, len(batch), images_per_call):
+            part = batch[k:k + images_per_call]
+            drawn = rasterize([cams[c] for _, c in part], V[[p for p, _ in part]], faces).mask
+            for (p, c), a in zip(part, drawn, strict=True):
+                union = np.count_nonzero(a | M[c])
+                out[p, c] = np.count_nonzero(a & M[c]) / union if union else 1.0
     return out
 
 

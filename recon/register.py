@@ -264,10 +264,10 @@ def register(generic: Template, hull_mesh, inside_fn, *, nonrigid: bool = True,
     if silhouettes:
         prior[:6] = pose[:6]
         if any_pose:
-            from .quality import silhouette_ious
+            from .quality import silhouette_ious_many
 
-            pose = limb_search(pose, lambda P: -np.array([np.mean(list(silhouette_ious(
-                t.posed_vertices(p)[0], t.faces, cameras, masks).values())) for p in P]))
+            pose = limb_search(pose, lambda P: -silhouette_ious_many(t.posed_vertices(P), t.faces, cameras,
+                                                                     masks).mean(1))
             prior[6:] = pose[6:]
             dists.append({"step": "limb search", **surface_stats(t.posed_vertices(pose)[0], tree, hull_pts)})
             say(dists[-1])

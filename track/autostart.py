@@ -32,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from recon.register import _rigid_init, articulated_icp, arms_down, limb_search
+from recon.quality import silhouette_ious_many
 from recon.silhouette import subtract_background
 from recon.silhouette_fit import fit_pose_and_shape
 from recon.skeleton import DOF_INDEX, NDOF
@@ -99,7 +100,7 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
 
     def scorer(keep: float):
         def score(poses: np.ndarray) -> np.ndarray:     # lower is better; poses[0] is the limb as it is
-            iou = np.array([np.mean(_ious(template, q, cameras, masks)) for q in poses])
+            iou = silhouette_ious_many(template.posed_vertices(poses), template.faces, cameras, masks).mean(1)
             if energy is None:
                 return -iou
             # the energy decides among the configurations that keep the outline within ``keep``
