@@ -56,13 +56,13 @@ def test_hull_contains_the_subject_and_photo_consistency_carves_more(capture):
     assert pho.stats["photo_carved_voxels"] > 1000
 
 
-def test_build_meets_the_targets_and_writes_everything(capture, tmp_path):
+def test_build_meets_the_targets_and_writes_everything(capture, built, tmp_path):
+    """The session's build of this capture (``built``: recon build with its defaults)."""
     root, cap, truth = capture
-    out = tmp_path / "subj" / "subject.npz"
-    report = build(root, out, quiet=True)
+    t, out = built
     for suffix in (".npz", ".ply", ".glb", "_voxels.ply", "_hull.ply", "_contact.png", "_build.json"):
         assert Path(str(out.with_suffix("")) + suffix).is_file(), suffix
-    t = load(out)
+    report = json.loads(Path(str(out.with_suffix("")) + "_build.json").read_text())
     assert t.n_vertices == 4002 and len(report["registration"]) >= 3
     # its reconstruction of the capture against the true mesh (pymeshlab Hausdorff)
     metrics_path = tmp_path / "m.json"
@@ -78,11 +78,9 @@ def test_build_meets_the_targets_and_writes_everything(capture, tmp_path):
                        "--images", str(root), "--baseline", str(BASELINE)]) == 0
 
 
-def test_baseline_catches_a_worse_template(capture, tmp_path):
+def test_baseline_catches_a_worse_template(capture, built, tmp_path):
     root, _, _ = capture
-    out = tmp_path / "subject.npz"
-    build(root, out, quiet=True, nonrigid=False)
-    t = load(out)
+    t, out = built                                  # passes the baseline (the test above)
     rng = np.random.default_rng(0)
     t = dataclasses.replace(t, vertices=t.vertices + rng.normal(0, 6.0, t.vertices.shape))   # rougher, less accurate
     from recon.template import save

@@ -386,10 +386,11 @@ def test_tracking_follows_the_subject_and_resumes_identically(synth_seq, built, 
     args = ["run", str(root), "--template", str(tpath), "--particles", "80", "--layers", "8", "--frames", "3",
             "--quiet"]
     assert track_main(args + ["-o", str(tmp_path / "a")]) == 0
-    # stop after frame 1 (delete the later frames), then resume
-    assert track_main(args + ["-o", str(tmp_path / "b")]) == 0
-    for f in ("000002.json",):
-        (tmp_path / "b" / "frames" / f).unlink()
+    # a run stopped after frame 1 (the same run with its last frame's record deleted), then resumed
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    (tmp_path / "b" / "frames" / "000002.json").unlink()
+    for name in ("poses.csv", "joints.csv", "motion.bvh"):
+        (tmp_path / "b" / name).write_text("left by the stopped run\n")
     assert track_main(args + ["-o", str(tmp_path / "b")]) == 2            # not empty, no --resume
     assert track_main(args + ["-o", str(tmp_path / "b"), "--resume"]) == 0
     pa = json.loads((tmp_path / "a" / "frames" / "000002.json").read_text())["pose"]
