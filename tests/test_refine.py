@@ -58,3 +58,81 @@ def test_compass_search_folds_candidates_into_the_limits():
     start[k] = UPPER[k] - 0.5
     r = pattern_search(energy, start, step, 20, fold=reflect)
     assert r.pose[k] <= UPPER[k] + 1e-12 and r.pose[k] > UPPER[k] - 0.05
+
+
+class _LimbEnergy:
+    """A crafted energy for ``refine_limbs``: one camera of 160 x 160 px; each limb's vertices project
+    into their own quarter of the image and the torso's into the middle. On a set of pixels the
+    energy is the squared error of the DOFs of the limbs whose quarter those pixels reach, plus a
+    constant per pixel set; ``whole`` is the error over every DOF (what the guard sees)."""
+
+    def __init__(self, target, *, guard_target=None):
+        from recon.skeleton import SEGMENT_INDEX
+        from track.refine import LIMB_PARTS
+        from track.sampling import block_grid
+
+        self.grid = block_grid(160, 160, 16)
+        corners = {"larm": (20, 20), "rarm": (140, 20), "lleg": (20, 140), "rleg": (140, 140)}
+        W = np.zeros((50, 10))
+        uv = np.zeros((50, 2))
+        W[:10, SEGMENT_INDEX["torso"]] = 1
+        uv[:10] = (80, 80)
+        self.cols = {}
+        for k, (limb, (dofs, segments)) in enumerate(LIMB_PARTS.items()):
+            rows = slice(10 + 10 * k, 20 + 10 * k)
+            W[rows, SEGMENT_INDEX[segments[k % 2]]] = 1
+            uv[rows] = corners[limb]
+            from recon.skeleton import DOF_INDEX
+            self.cols[limb] = ([DOF_INDEX[d] for d in dofs], corners[limb])
+        self.template = type("T", (), {"weights": W})()
+        self.uv = uv
+        self.target = np.asarray(target, float)
+        self.guard_target = self.target if guard_target is None else np.asarray(guard_target, float)
+        self.calls = 0
+
+    def project(self, poses):
+        return np.broadcast_to(self.uv, (len(np.atleast_2d(poses)), 1) + self.uv.shape)
+
+    def __call__(self, poses, level, region, errors=True):
+        self.calls += 1
+        P = np.atleast_2d(poses)
+        px = region[0]
+        xy = np.stack([px % 160, px // 160], 1)
+        e = np.full(len(P), 0.01 * len(px))                   # a constant per pixel set
+        for cols, (cx, cy) in self.cols.values():
+            if len(xy) and np.any((np.abs(xy[:, 0] - cx) < 16) & (np.abs(xy[:, 1] - cy) < 16)):
+                e = e + ((P[:, cols] - self.target[cols]) ** 2).sum(1)
+        return type("R", (), {"energies": e})()
+
+    def whole(self, poses):
+        return ((np.atleast_2d(poses) - self.guard_target) ** 2).sum(1)
+
+
+def test_limb_refinement_moves_each_limb_on_its_own_pixels_and_the_guard_keeps_a_worse_move_out():
+    from recon.skeleton import DOF_INDEX
+    from track.refine import refine_limbs
+    from track.temporal import reflect
+
+    rng = np.random.default_rng(3)
+    target = np.zeros(25)
+    E = _LimbEnergy(target)
+    start = target + rng.normal(0, 0.3, 25)
+    start[:9] = 0.0                                       # the root and neck at the target: the limbs are off
+    start = reflect(start)                                # within the joint limits
+    pose, rec = refine_limbs(E, E.grid, None, start, step=np.full(25, 0.2), iterations=20, sigma_px=8.0,
+                             guard=E.whole)
+    assert set(rec) == {"larm", "rarm", "lleg", "rleg"} and all(r["kept"] for r in rec.values())
+    limbs = [c for cols, _ in E.cols.values() for c in cols]
+    others = [c for c in range(25) if c not in limbs]
+    assert np.abs(pose[limbs] - target[limbs]).max() < 0.02               # each limb found its own target
+    assert np.allclose(pose[others], start[others], rtol=0, atol=1e-12)   # the torso and head were not moved
+    assert E.whole(pose[None])[0] < 0.05 * E.whole(start[None])[0]
+    # the guard sees the whole body disagree with the left arm's own pixels: that move is not kept
+    guard_target = target.copy()
+    larm = E.cols["larm"][0]
+    guard_target[larm] = start[larm] + 1.0                                 # moving the arm towards 0 raises it
+    E2 = _LimbEnergy(target, guard_target=guard_target)
+    pose2, rec2 = refine_limbs(E2, E2.grid, None, start, step=np.full(25, 0.2), iterations=20, sigma_px=8.0,
+                               guard=E2.whole)
+    assert not rec2["larm"]["kept"] and np.allclose(pose2[larm], start[larm], rtol=0, atol=1e-12)
+    assert rec2["rarm"]["kept"] and abs(pose2[DOF_INDEX["r_elbow"]] - target[DOF_INDEX["r_elbow"]]) < 0.02

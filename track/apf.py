@@ -90,6 +90,7 @@ class APFConfig:
     refine_step: float = 0.5           # its first step per DOF, in units of sigma0
     refine_pixels: str = "region"      # "region": the blocks near the estimate's projection; "full": every pixel
     refine_stride: int = 1             # every refine_stride-th pixel in x and y (2 measured worse)
+    refine_limbs: int = 0              # then each limb searched on its own pixels for this many iterations (0: not)
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
@@ -150,8 +151,8 @@ def check_config(cfg: "APFConfig") -> None:
     for name, choices in CHOICES.items():
         if getattr(cfg, name) not in choices:
             raise ValueError(f"{name} must be one of {choices}, got {getattr(cfg, name)!r}")
-    if cfg.refine_iterations < 0 or not cfg.refine_step > 0 or cfg.refine_stride < 1:
-        raise ValueError("refine_iterations must be >= 0, refine_step > 0 and refine_stride >= 1")
+    if cfg.refine_iterations < 0 or cfg.refine_limbs < 0 or not cfg.refine_step > 0 or cfg.refine_stride < 1:
+        raise ValueError("refine_iterations and refine_limbs must be >= 0, refine_step > 0 and refine_stride >= 1")
     if not (cfg.spread_factor > 0 and cfg.spread_floor >= 0):
         raise ValueError("spread_factor must be > 0 and spread_floor >= 0")
     cfg.sampling().check()
@@ -264,7 +265,8 @@ class Tracker:
                 ref, refined = refine_estimate(self.energy, self.sampler.grid, levels[(1.0, 0.0)], est,
                                                step=cfg.refine_step * self._sigma0 * cfg.p0_scale,
                                                iterations=cfg.refine_iterations, pixels=cfg.refine_pixels,
-                                               sigma_px=cfg.sigma_px, stride=cfg.refine_stride)
+                                               sigma_px=cfg.sigma_px, stride=cfg.refine_stride,
+                                               limbs=cfg.refine_limbs)
             x = reflect(x + (ref.pose - est))          # the particle set moves with the estimate
             est = ref.pose
         recovered = None

@@ -19,8 +19,18 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from recon.skeleton import DOF_GROUPS, DOF_INDEX, SEGMENT_INDEX
+
 from .sampling import body_region
 from .temporal import reflect
+
+# each limb's DOF columns and the segments whose vertices show it
+LIMB_PARTS = {
+    "larm": (DOF_GROUPS["larm"], ("l_upperarm", "l_forearm")),
+    "rarm": (DOF_GROUPS["rarm"], ("r_upperarm", "r_forearm")),
+    "lleg": (DOF_GROUPS["lleg"], ("l_thigh", "l_shin")),
+    "rleg": (DOF_GROUPS["rleg"], ("r_thigh", "r_shin")),
+}
 
 
 class RefineResult(NamedTuple):
@@ -70,12 +80,13 @@ def pattern_search(energy: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, s
 
 
 def refine_estimate(energy, grid, level, est: np.ndarray, *, step: np.ndarray, iterations: int, pixels: str = "region",
-                    sigma_px: float = 24.0, stride: int = 1) -> tuple[RefineResult, dict]:
+                    sigma_px: float = 24.0, stride: int = 1, limbs: int = 0) -> tuple[RefineResult, dict]:
     """``pattern_search`` from the weighted mean ``est`` (25,) with ``energy`` (a
     ``track.energy.ParticleEnergy``) on ``level`` (the working level): over the blocks of ``grid``
     within ``sigma_px`` of the estimate's projection (``pixels="region"``) or every pixel
     (``"full"``), every ``stride``-th pixel in x and y; first step ``step`` (25,) per DOF. Returns
-    the search's result and its diagnostics (start and end energies, evaluations, seconds)."""
+    the search's result and its diagnostics (start and end energies, evaluations, seconds).
+    ``limbs`` > 0: then ``refine_limbs`` for that many iterations, guarded by the same energy."""
     if pixels == "region":
         uv = energy.project(est)[0]                              # (C, V, 2)
         region = [body_region(grid, uv[c], sigma_px) for c in range(len(uv))]
@@ -88,5 +99,42 @@ def refine_estimate(energy, grid, level, est: np.ndarray, *, step: np.ndarray, i
     score = ((lambda p: energy.full(p, level).energies) if region is None else
              (lambda p: energy(p, level, region, errors=False).energies))
     ref = pattern_search(score, est, step, iterations)
+    extra = {}
+    if limbs:
+        pose, extra["limbs"] = refine_limbs(energy, grid, level, ref.pose, step=step, iterations=limbs,
+                                            sigma_px=sigma_px, guard=score)
+        if pose is not ref.pose:
+            ref = ref._replace(pose=pose, energy=float(score(pose[None])[0]))
     return ref, {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
-                 "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4)}
+                 "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4), **extra}
+
+
+def refine_limbs(energy, grid, level, pose: np.ndarray, *, step: np.ndarray, iterations: int, sigma_px: float,
+                 guard: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, dict]:
+    """Each limb (``LIMB_PARTS``) in turn searched by ``pattern_search`` over its own DOFs on the
+    pixels near its own projection (the blocks within ``sigma_px`` of its segments' vertices at
+    ``pose``), where the limb is a large part of what the energy compares, not a few per cent of
+    the view; a limb's move is kept only when ``guard(poses (n, 25)) -> (n,)`` (the refinement's
+    whole-body energy) is no higher there. Returns the pose and a record per limb (start and end
+    energies on its pixels, whether the move was kept)."""
+    pose = np.asarray(pose, float).copy()
+    seg = np.argmax(energy.template.weights, axis=1)
+    g0 = float(guard(pose[None])[0])
+    record = {}
+    for limb, (dofs, segments) in LIMB_PARTS.items():
+        verts = np.flatnonzero(np.isin(seg, [SEGMENT_INDEX[n] for n in segments]))
+        if len(verts) < 10:
+            continue
+        uv = energy.project(pose[None])[0][:, verts]                 # (C, n, 2)
+        region = [body_region(grid, uv[c], sigma_px) for c in range(len(uv))]
+        s = np.zeros_like(pose)
+        cols = [DOF_INDEX[d] for d in dofs]
+        s[cols] = step[cols]
+        ref = pattern_search(lambda p: energy(p, level, region, errors=False).energies, pose, s, iterations)
+        kept = False
+        if ref.energy < ref.start_energy:
+            g = float(guard(ref.pose[None])[0])
+            if g <= g0:
+                pose, g0, kept = ref.pose, g, True
+        record[limb] = {"energy_start": round(ref.start_energy, 6), "energy": round(ref.energy, 6), "kept": kept}
+    return pose, record
