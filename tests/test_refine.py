@@ -136,3 +136,40 @@ def test_limb_refinement_moves_each_limb_on_its_own_pixels_and_the_guard_keeps_a
                                guard=E2.whole)
     assert not rec2["larm"]["kept"] and np.allclose(pose2[larm], start[larm], rtol=0, atol=1e-12)
     assert rec2["rarm"]["kept"] and abs(pose2[DOF_INDEX["r_elbow"]] - target[DOF_INDEX["r_elbow"]]) < 0.02
+
+
+def test_the_limb_grid_finds_an_arm_far_from_a_local_minimum_and_leaves_held_limbs_alone():
+    """An energy with two wells for the left arm: a shallow one where the search left it and the
+    true one 80-100 degrees away, beyond any compass step; the other limbs sit at their minimum."""
+    from recon.register import limb_grids
+    from recon.skeleton import DOF_INDEX
+    from track.refine import LIMB_PARTS, limb_grid_search
+    from track.temporal import reflect
+
+    larm = [DOF_INDEX[d] for d in LIMB_PARTS["larm"][0]]
+    grid = next(g for c, g in limb_grids().items() if list(c) == larm)
+    far = reflect(np.zeros(25))
+    far[larm] = grid[17] + np.radians([4.0, -3.0, 5.0, 6.0])          # the true arm, between grid points
+    held = far.copy()
+    held[larm] = grid[200] + np.radians([2.0, 1.0, -3.0, 2.0])       # where the search left it
+    assert np.linalg.norm(held[larm] - far[larm]) > np.radians(60)
+
+    def score(P):
+        P = np.atleast_2d(P)
+        rest = ((P - far) ** 2).sum(1) - ((P[:, larm] - far[larm]) ** 2).sum(1)
+        true_well = ((P[:, larm] - far[larm]) ** 2).sum(1)
+        local_well = 0.05 + ((P[:, larm] - held[larm]) ** 2).sum(1)
+        return rest + np.minimum(true_well, local_well)
+
+    pose, rec = limb_grid_search(score, held, step=np.full(25, 0.05), iterations=15)
+    assert rec["larm"]["moved"] and np.abs(pose[larm] - far[larm]).max() < np.radians(2.0), np.degrees(pose[larm] - far[larm])
+    assert score(pose)[0] < 0.01 * score(held)[0]
+    assert not any(rec[k]["moved"] for k in ("rarm", "lleg", "rleg"))
+    others = [c for c in range(25) if c not in larm]
+    assert np.allclose(pose[others], held[others], atol=1e-9)
+    # the compass search alone, from where the search left the arm, stays in the local well
+    from track.refine import pattern_search
+    step = np.zeros(25)
+    step[larm] = 0.05
+    local = pattern_search(score, held, step, 15)
+    assert np.abs(local.pose[larm] - far[larm]).max() > np.radians(30)

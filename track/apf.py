@@ -43,7 +43,7 @@ from recon.template import Template
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
 from .energy import ParticleEnergy
 from .recovery import recover
-from .refine import refine_estimate
+from .refine import limb_grid_search, refine_estimate
 from .sampling import GradualSampler, SamplingConfig
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
 from .views import APPEARANCES, COLOUR_SPACES
@@ -91,6 +91,8 @@ class APFConfig:
     refine_pixels: str = "region"      # "region": the blocks near the estimate's projection; "full": every pixel
     refine_stride: int = 1             # every refine_stride-th pixel in x and y (2 measured worse)
     refine_limbs: int = 0              # then each limb searched on its own pixels for this many iterations (0: not)
+    limb_grid_every: int = 0           # every k-th frame each limb tried at its grid on the full-image energy (0: never)
+    limb_grid_iterations: int = 6      # the compass search from the grid's best configuration
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
@@ -151,6 +153,8 @@ def check_config(cfg: "APFConfig") -> None:
     for name, choices in CHOICES.items():
         if getattr(cfg, name) not in choices:
             raise ValueError(f"{name} must be one of {choices}, got {getattr(cfg, name)!r}")
+    if cfg.limb_grid_every < 0 or cfg.limb_grid_iterations < 0:
+        raise ValueError("limb_grid_every and limb_grid_iterations must be >= 0")
     if cfg.refine_iterations < 0 or cfg.refine_limbs < 0 or not cfg.refine_step > 0 or cfg.refine_stride < 1:
         raise ValueError("refine_iterations and refine_limbs must be >= 0, refine_step > 0 and refine_stride >= 1")
     if not (cfg.spread_factor > 0 and cfg.spread_floor >= 0):
@@ -218,9 +222,11 @@ class Tracker:
 
     @_blas_on_one_thread
     def track_frame(self, images: np.ndarray, estimate: np.ndarray, rng: np.random.Generator, *,
-                    previous: ParticleSet | None = None, velocity: np.ndarray | None = None) -> FrameResult:
+                    previous: ParticleSet | None = None, velocity: np.ndarray | None = None,
+                    limb_grid: bool = False) -> FrameResult:
         """Track one frame ``images (C, H, W, 3)`` from the last frame's ``estimate (25,)``, the last
-        frame's particles ``previous`` and the root's ``velocity`` (25,) per frame (the temporal model)."""
+        frame's particles ``previous`` and the root's ``velocity`` (25,) per frame (the temporal model).
+        ``limb_grid``: after the refinement, each limb tried at its grid (``track.refine.limb_grid_search``)."""
         cfg = self.config
         estimate = checked("estimate", estimate, (NDOF,), dtype=float)
         x = predict(cfg.particles, estimate, self._sigma0, rng, previous=previous, velocity=velocity,
@@ -269,6 +275,16 @@ class Tracker:
                                                limbs=cfg.refine_limbs)
             x = reflect(x + (ref.pose - est))          # the particle set moves with the estimate
             est = ref.pose
+        if limb_grid:
+            if (1.0, 0.0) not in levels:
+                levels[(1.0, 0.0)] = self.energy.level(images)
+            with self.energy.clock("refining"):
+                new, grid = limb_grid_search(lambda P: self.energy.full(P, levels[(1.0, 0.0)]).energies, est,
+                                             step=cfg.refine_step * self._sigma0 * cfg.p0_scale,
+                                             iterations=cfg.limb_grid_iterations)
+            x = reflect(x + (new - est))
+            est = new
+            refined = {**(refined or {}), "limb_grid": grid}
         recovered = None
         if cfg.limb_recovery:
             est, x, recovered = recover(self.energy, images, est, x, levels)

@@ -138,3 +138,38 @@ def refine_limbs(energy, grid, level, pose: np.ndarray, *, step: np.ndarray, ite
                 pose, g0, kept = ref.pose, g, True
         record[limb] = {"energy_start": round(ref.start_energy, 6), "energy": round(ref.energy, 6), "kept": kept}
     return pose, record
+
+
+def limb_grid_search(score: Callable[[np.ndarray], np.ndarray], pose: np.ndarray, *, step: np.ndarray,
+                     iterations: int, top: int = 1) -> tuple[np.ndarray, dict]:
+    """A lost limb looked for far from where the search left it: each limb's DOFs set to every
+    configuration of its grid (``recon.register.limb_grids``: 225 for an arm, 20 for a leg; the
+    rest of the body held), all scored by ``score(poses (n, 25)) -> (n,)`` (the full-image
+    energy), the ``top`` best refined by ``pattern_search`` over that limb's DOFs
+    (``LIMB_PARTS``), and the best result kept if its energy is lower than the current pose's.
+    The compass search from the current pose competes too, so a held limb is only polished.
+    Returns the pose and a record per limb (energies before and after, whether it moved)."""
+    from recon.register import limb_grids
+
+    pose = np.asarray(pose, float).copy()
+    e = float(score(pose[None])[0])
+    record = {}
+    for cols, grid in limb_grids().items():
+        cols = list(cols)
+        limb = next(k for k, (dofs, _) in LIMB_PARTS.items() if DOF_INDEX[dofs[0]] in cols)
+        free = [DOF_INDEX[d] for d in LIMB_PARTS[limb][0]]
+        trial = np.repeat(pose[None], len(grid), axis=0)
+        trial[:, cols] = grid
+        trial = reflect(trial)
+        E = np.asarray(score(trial), float)
+        s = np.zeros_like(pose)
+        s[free] = step[free]
+        starts = [pose] + [trial[k] for k in np.argsort(E, kind="stable")[:top]]
+        results = [pattern_search(score, x0, s, iterations) for x0 in starts]
+        best = min(results, key=lambda r: r.energy)
+        moved = best.energy < e and best is not results[0]
+        record[limb] = {"energy_start": round(e, 6), "grid_best": round(float(E.min()), 6),
+                        "energy": round(min(best.energy, e), 6), "moved": bool(moved)}
+        if best.energy < e:
+            pose, e = best.pose, best.energy
+    return pose, record

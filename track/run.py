@@ -209,7 +209,9 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 last, velocity, previous = None, None, None
                 continue
             predicted = pose.copy()
-            res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity)
+            every = tracker.config.limb_grid_every
+            res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity,
+                                      limb_grid=every > 0 and f % every == 0)
             velocity = None if last is None else res.pose - pose
             last, pose, previous = res.pose, res.pose, res.particles
             rec = frame_record(tracker, seq, images, f, res, predicted, gt_poses, t0)
