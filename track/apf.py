@@ -43,7 +43,7 @@ from recon.template import Template
 from .annealing import anneal_layers, systematic_resample, weighted_mean, weighted_std
 from .energy import ParticleEnergy
 from .recovery import recover
-from .refine import limb_grid_search, refine_estimate
+from .refine import polish
 from .sampling import GradualSampler, SamplingConfig
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
 from .views import APPEARANCES, COLOUR_SPACES
@@ -263,28 +263,8 @@ class Tracker:
         for d, layer in zip(diags, history, strict=True):
             d.update({"lambda": layer.lam, "survival": layer.survival})
         est = reflect(weighted_mean(x, last.weights))
-        refined = None
-        if cfg.refine_iterations:
-            if (1.0, 0.0) not in levels:
-                levels[(1.0, 0.0)] = self.energy.level(images)
-            with self.energy.clock("refining"):
-                ref, refined = refine_estimate(self.energy, self.sampler.grid, levels[(1.0, 0.0)], est,
-                                               step=cfg.refine_step * self._sigma0 * cfg.p0_scale,
-                                               iterations=cfg.refine_iterations, pixels=cfg.refine_pixels,
-                                               sigma_px=cfg.sigma_px, stride=cfg.refine_stride,
-                                               limbs=cfg.refine_limbs)
-            x = reflect(x + (ref.pose - est))          # the particle set moves with the estimate
-            est = ref.pose
-        if limb_grid:
-            if (1.0, 0.0) not in levels:
-                levels[(1.0, 0.0)] = self.energy.level(images)
-            with self.energy.clock("refining"):
-                new, grid = limb_grid_search(lambda P: self.energy.full(P, levels[(1.0, 0.0)]).energies, est,
-                                             step=cfg.refine_step * self._sigma0 * cfg.p0_scale,
-                                             iterations=cfg.limb_grid_iterations)
-            x = reflect(x + (new - est))
-            est = new
-            refined = {**(refined or {}), "limb_grid": grid}
+        est, x, refined = polish(self.energy, self.sampler.grid, levels, images, est, x, cfg,
+                                 cfg.refine_step * self._sigma0 * cfg.p0_scale, limb_grid=limb_grid)
         recovered = None
         if cfg.limb_recovery:
             est, x, recovered = recover(self.energy, images, est, x, levels)

@@ -173,3 +173,30 @@ def limb_grid_search(score: Callable[[np.ndarray], np.ndarray], pose: np.ndarray
         if best.energy < e:
             pose, e = best.pose, best.energy
     return pose, record
+
+
+def polish(energy, grid, levels: dict, images: np.ndarray, est: np.ndarray, x: np.ndarray, cfg, step: np.ndarray, *,
+           limb_grid: bool = False) -> tuple[np.ndarray, np.ndarray, dict | None]:
+    """What follows the last annealing layer (``cfg`` an ``APFConfig``): ``refine_estimate`` when
+    ``cfg.refine_iterations`` > 0, then with ``limb_grid`` the ``limb_grid_search`` on the
+    full-image energy, both at the working level (``levels[(1.0, 0.0)]``, made here if missing)
+    with first step ``step`` (25,). The particles ``x`` move with the estimate. Returns (estimate,
+    particles, record or None)."""
+    if not (cfg.refine_iterations or limb_grid):
+        return est, x, None
+    if (1.0, 0.0) not in levels:
+        levels[(1.0, 0.0)] = energy.level(images)
+    level = levels[(1.0, 0.0)]
+    record = None
+    with energy.clock("refining"):
+        new = est
+        if cfg.refine_iterations:
+            ref, record = refine_estimate(energy, grid, level, est, step=step, iterations=cfg.refine_iterations,
+                                          pixels=cfg.refine_pixels, sigma_px=cfg.sigma_px, stride=cfg.refine_stride,
+                                          limbs=cfg.refine_limbs)
+            new = ref.pose
+        if limb_grid:
+            new, found = limb_grid_search(lambda P: energy.full(P, level).energies, new, step=step,
+                                          iterations=cfg.limb_grid_iterations)
+            record = {**(record or {}), "limb_grid": found}
+    return new, reflect(x + (new - est)), record
