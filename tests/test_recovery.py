@@ -45,3 +45,40 @@ def test_an_arm_thrown_off_the_body_is_put_back_and_a_held_one_is_left(synth_seq
     agreed, record = recover_limbs(tracker.energy, images, wrong, score=lambda P: tracker.energy.full(P, level).energies)
     assert record["l_arm"].get("recovered") and record["l_arm"]["energy"][1] <= record["l_arm"]["energy"][0]
     assert np.array_equal(agreed, fixed)
+
+
+def test_the_limb_grid_finds_a_folded_forearm_and_leaves_held_wrists(synth_seq, built):
+    """Frame 0 of the walk from its true pose with the left arm forward and the forearm folded up
+    (the wrist 250+ mm off, beyond any compass step): the limb grid on the full-image energy puts it
+    back near the truth and lowers the energy; from the true pose the wrists stay."""
+    from track.apf import APFConfig, Tracker
+    from track.likelihood import make_likelihood
+    from track.motion import fit_poses
+    from track.refine import limb_grid_search
+    from track.sequence import open_sequence
+    from track.temporal import DEFAULT_SIGMA0, sigma_vector
+
+    root, _ = synth_seq
+    template, _ = built
+    seq = open_sequence(root)
+    truth = fit_poses(template.skeleton, seq.gt_joints[:1])[0][0]
+    tracker = Tracker(template, seq.cameras, np.stack([seq.background(i) for i in range(4)]), make_likelihood("mi"),
+                      APFConfig())
+    images = seq.frame(0)
+    level = tracker.energy.level(images)
+    score = lambda P: tracker.energy.full(P, level).energies           # noqa: E731
+    wrist = JOINT_INDEX["l_wrist"]
+
+    def wrist_mm(p):
+        return float(np.linalg.norm(template.skeleton.joint_centres(p[None])[0][wrist] - seq.gt_joints[0][wrist]))
+
+    folded = truth.copy()
+    folded[DOF_INDEX["l_shoulder_rz"]] = np.radians(-60.0)                # the upper arm forward
+    folded[DOF_INDEX["l_elbow"]] = np.radians(130.0)                      # the forearm across the chest
+    assert wrist_mm(folded) > 250.0
+    step = 0.5 * sigma_vector(DEFAULT_SIGMA0)
+    found, rec = limb_grid_search(score, folded, step=step, iterations=6)
+    assert rec["larm"]["moved"] and score(found[None])[0] < score(folded[None])[0]
+    assert wrist_mm(found) < 0.25 * wrist_mm(folded) and wrist_mm(found) < 60.0, (wrist_mm(folded), wrist_mm(found))
+    held, rec = limb_grid_search(score, truth, step=step, iterations=6)
+    assert wrist_mm(held) < 30.0 and score(held[None])[0] <= score(truth[None])[0]

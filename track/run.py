@@ -209,9 +209,9 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 last, velocity, previous = None, None, None
                 continue
             predicted = pose.copy()
-            every = tracker.config.limb_grid_every
+            every = tracker.config.limb_grid_every      # after every k-th frame of the run (its start pose is given)
             res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity,
-                                      limb_grid=every > 0 and f % every == 0)
+                                      limb_grid=every > 0 and (f - frames.start) // frames.step % every == every - 1)
             velocity = None if last is None else res.pose - pose
             last, pose, previous = res.pose, res.pose, res.particles
             rec = frame_record(tracker, seq, images, f, res, predicted, gt_poses, t0)
