@@ -91,7 +91,7 @@ class APFConfig:
     refine_pixels: str = "region"      # "region": the blocks near the estimate's projection; "full": every pixel
     refine_stride: int = 1             # every refine_stride-th pixel in x and y (2 measured worse)
     refine_limbs: int = 0              # then each limb searched on its own pixels for this many iterations (0: not)
-    limb_grid_every: int = 0           # every k-th frame each limb tried at its grid on the full-image energy (0: never)
+    limb_grid_every: int = 5           # after every k-th frame each limb tried at its grid on the full-image energy (0: never)
     limb_grid_iterations: int = 6      # the compass search from the grid's best configuration
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
