@@ -34,18 +34,26 @@ class Compiles(event.Listener):
 listener = Compiles()
 event.register("numba:compile", listener)
 from recon.generic import default_template
-from track.apf import APFConfig
-from track.run import run
-from track.sequence import open_sequence
+if sys.argv[3] == "run":      # one small frame tracked: every kernel a run uses
+    from track.apf import APFConfig
+    from track.run import run
+    from track.sequence import open_sequence
 
-run(open_sequence(sys.argv[1]), default_template(), sys.argv[2], seed=0, frames=range(1), progress=False,
-    config=APFConfig(particles=12, layers=2, refine_iterations=1))
+    run(open_sequence(sys.argv[1]), default_template(), sys.argv[2], seed=0, frames=range(1), progress=False,
+        config=APFConfig(particles=12, layers=2, refine_iterations=1))
+else:                         # the whole-image rasteriser alone
+    from recon.camera import look_at
+    from recon.raster import rasterize
+
+    t = default_template()
+    rasterize(look_at("c", (0.0, -3000.0, 900.0), (0.0, 0.0, 900.0), width=64, height=48, fov_deg=60.0),
+              t.vertices, t.faces)
 print(json.dumps({"compile_s": listener.seconds, "compiled": sorted(listener.names)}))
 """
 
 
-def _probe(seq: Path, out: Path, env: dict) -> dict:
-    r = subprocess.run([sys.executable, "-c", PROBE, str(seq), str(out)], capture_output=True, text=True, cwd=ROOT,
+def _probe(seq: Path, out: Path, env: dict, what: str = "run") -> dict:
+    r = subprocess.run([sys.executable, "-c", PROBE, str(seq), str(out), what], capture_output=True, text=True, cwd=ROOT,
                        env=env, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -62,8 +70,13 @@ def test_a_second_process_does_not_recompile_the_kernels(synth_seq, tmp_path):
 
 
 def test_the_probe_sees_a_compilation(synth_seq, tmp_path):
-    """With an empty cache folder the same probe must report compiling (so the bound above can fail)."""
+    """With an empty cache folder the probe's listener must report compiling (so the bound above
+    can fail): here for the rasteriser alone (the whole run's kernels take 45 s to compile), and
+    the same process again with that cache reports none."""
     root, _ = synth_seq
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    first = _probe(root, tmp_path / "a", env)
+    env.pop("NUMBA_DISABLE_JIT", None)
+    first = _probe(root, tmp_path / "a", env, "raster")
     assert first["compile_s"] > 1.0 and any("raster" in n for n in first["compiled"]), first
+    again = _probe(root, tmp_path / "b", env, "raster")
+    assert again["compile_s"] < 0.5 * first["compile_s"], (first, again)
