@@ -117,11 +117,11 @@ def silhouette_ious(vertices, faces, cameras, masks) -> dict:
                                                                     masks)[0].tolist(), strict=True))
 
 
-def silhouette_ious_many(vertices, faces, cameras, masks, *, images_per_call: int = 16) -> np.ndarray:
+def silhouette_ious_many(vertices, faces, cameras, masks, *, images_per_call: int = 32) -> np.ndarray:
     """(P, C) IoUs of P posed meshes (vertices (P, V, 3) mm) with each camera's mask: the same
     figures as ``silhouette_ious`` per mesh, rasterised up to ``images_per_call`` images a call
     (views of one size share a call, so the kernel runs them in parallel)."""
-    from .raster import rasterize
+    from .raster import rasterize_mask
 
     V = np.asarray(vertices, np.float64)
     if V.ndim != 3 or V.shape[2] != 3:
@@ -138,7 +138,7 @@ def silhouette_ious_many(vertices, faces, cameras, masks, *, images_per_call: in
     for batch in by_size.values():
         for k in range(0, len(batch), images_per_call):
             part = batch[k:k + images_per_call]
-            drawn = rasterize([cams[c] for _, c in part], V[[p for p, _ in part]], faces).mask
+            drawn = rasterize_mask([cams[c] for _, c in part], V[[p for p, _ in part]], faces)
             for (p, c), a in zip(part, drawn, strict=True):
                 union = np.count_nonzero(a | M[c])
                 out[p, c] = np.count_nonzero(a & M[c]) / union if union else 1.0

@@ -226,3 +226,28 @@ def test_both_kernels_skip_a_triangle_with_a_non_finite_or_far_vertex():
     cov = rasterize_covered(uv4, z4, np.array([[0, 1, 2], [0, 1, 3]]), np.zeros((4, 3), np.float32), 20, 20)
     full = rasterize_projected(uv4, z4, np.array([[0, 1, 2], [0, 1, 3]]), None, 20, 20)
     assert np.array_equal(np.flatnonzero(full.mask[0]), cov.of(0)[0]) and len(cov.pixel) <= 16 * 15
+
+
+def test_the_coverage_kernel_equals_the_whole_image_raster_s_mask(template, rng):
+    """``rasterize_mask`` covers exactly the pixels where ``rasterize`` draws a face, for poses
+    inside, partly outside, wholly outside the image and partly behind the camera, and the
+    silhouette IoUs built on it are those of the whole-image raster's mask."""
+    from recon.quality import silhouette_ious_many
+    from recon.raster import rasterize_mask
+    from recon.silhouette import iou
+
+    cams = ring(3, width=160, height=120)
+    poses = np.repeat(template.skeleton.rest_pose()[None], 5, 0)
+    poses[1, 0] += 700.0                                        # half out of the images
+    poses[2, 2] -= 50000.0                                      # in no image
+    poses[3, 6:] += rng.normal(0, 0.4, 19)                      # limbs anywhere
+    poses[4, 1] -= 2900.0                                       # at the first camera: partly behind it
+    V = template.posed_vertices(poses)
+    for c in cams:
+        full = rasterize(c, V, template.faces).mask
+        assert np.array_equal(rasterize_mask(c, V, template.faces), full)
+    assert rasterize_mask(cams[0], V[:1], template.faces).sum() > 300
+    masks = [rasterize(c, V[3], template.faces).mask[0] for c in cams]           # the limbs-anywhere pose's own
+    got = silhouette_ious_many(V, template.faces, cams, masks, images_per_call=4)
+    want = np.array([[iou(rasterize(c, V[p], template.faces).mask[0], m) for c, m in zip(cams, masks)] for p in range(5)])
+    assert np.array_equal(got, want) and np.all(got[3] == 1.0) and np.all(got[2] == 0.0)
