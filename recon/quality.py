@@ -121,7 +121,7 @@ def silhouette_ious_many(vertices, faces, cameras, masks, *, images_per_call: in
     """(P, C) IoUs of P posed meshes (vertices (P, V, 3) mm) with each camera's mask: the same
     figures as ``silhouette_ious`` per mesh, rasterised up to ``images_per_call`` images a call
     (views of one size share a call, so the kernel runs them in parallel)."""
-    from .raster import rasterize_mask
+    from .raster_mask import rasterize_mask
 
     V = np.asarray(vertices, np.float64)
     if V.ndim != 3 or V.shape[2] != 3:

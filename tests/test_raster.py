@@ -233,7 +233,7 @@ def test_the_coverage_kernel_equals_the_whole_image_raster_s_mask(template, rng)
     inside, partly outside, wholly outside the image and partly behind the camera, and the
     silhouette IoUs built on it are those of the whole-image raster's mask."""
     from recon.quality import silhouette_ious_many
-    from recon.raster import rasterize_mask
+    from recon.raster_mask import rasterize_mask
     from recon.silhouette import iou
 
     cams = ring(3, width=160, height=120)
