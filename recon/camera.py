@@ -257,3 +257,23 @@ def view_centre(cameras: Sequence[Camera]) -> np.ndarray:
         A += P
         b += P @ c.centre
     return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+def project_meshes(cameras: Sequence[Camera] | Camera, vertices: np.ndarray):
+    """(uv (B, V, 2) px, z (B, V) mm, H, W): vertices (B, V, 3) or (V, 3) world mm projected by one
+    camera per batch item (or one for all), all of one image size; ValueError otherwise."""
+    V = np.asarray(vertices, dtype=np.float64)
+    if V.ndim == 2:
+        V = V[None]
+    checked("vertices", V, ("B", "V", 3))
+    cams = [cameras] * len(V) if isinstance(cameras, Camera) else list(cameras)
+    if len(cams) != len(V):
+        raise ValueError(f"{len(cams)} cameras for {len(V)} vertex sets")
+    H, W = cams[0].height, cams[0].width
+    if any((c.height, c.width) != (H, W) for c in cams):
+        raise ValueError("all cameras must share an image size")
+    uv = np.empty(V.shape[:2] + (2,))
+    z = np.empty(V.shape[:2])
+    for b, c in enumerate(cams):
+        uv[b], z[b] = c.project(V[b], return_depth=True)
+    return uv, z, H, W

@@ -131,10 +131,10 @@ def silhouette_ious_many(vertices, faces, cameras, masks, *, images_per_call: in
     if len(M) != len(cams):
         raise ValueError(f"{len(M)} masks for {len(cams)} cameras")
     out = np.empty((len(V), len(cams)))
-    jobs = [(p, c) for p in range(len(V)) for c in range(len(cams))]
     by_size: dict = {}
-    for p, c in jobs:
-        by_size.setdefault((cams[c].height, cams[c].width), []).append((p, c))
+    for p in range(len(V)):
+        for c, cam in enumerate(cams):
+            by_size.setdefault((cam.height, cam.width), []).append((p, c))
     for batch in by_size.values():
         for k in range(0, len(batch), images_per_call):
             part = batch[k:k + images_per_call]

@@ -24,7 +24,7 @@ import numba as nb
 import numpy as np
 
 from .arrays import checked
-from .camera import Camera
+from .camera import Camera, project_meshes
 
 
 class Raster(NamedTuple):
@@ -162,14 +162,7 @@ def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors
     ``texture`` = (corner UVs (F, 3, 2), image (Ht, Wt, 3)) samples the image (bilinear, at the
     perspective-correct blend of the corners' UVs; see ``recon.template.Texture``) instead of
     blending vertex colours."""
-    dims: dict = {}
-    uv = checked("uv", uv, ("B", "V", 2), dtype=np.float64, contiguous=True, sizes=dims)
-    z = checked("z", z, ("B", "V"), dtype=np.float64, contiguous=True, sizes=dims)
-    faces = np.ascontiguousarray(faces, dtype=np.int32)
-    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
-        raise ValueError("faces must be (F, 3) indices into the vertices")
-    col = checked("colors", np.zeros((uv.shape[1], 3)) if colors is None else colors, ("V", 3), dtype=np.float32,
-                  contiguous=True, sizes=dims)
+    uv, z, faces, col = checked_mesh(uv, z, faces, np.zeros((np.shape(uv)[1], 3)) if colors is None else colors)
     B = uv.shape[0]
     depth = np.full((B, height, width), np.inf, np.float32)
     face = np.full((B, height, width), -1, np.int32)
@@ -186,25 +179,25 @@ def rasterize_projected(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors
     return Raster(depth, face, image)
 
 
+def checked_mesh(uv, z, faces, colors=None):
+    """The projected mesh as the kernels take it: ``uv (B, V, 2)``, ``z (B, V)`` float64, faces (F, 3)
+    int32 indexing the vertices, colours (V, 3) float32 (None stays None); ValueError naming what is wrong."""
+    dims: dict = {}
+    uv = checked("uv", uv, ("B", "V", 2), dtype=np.float64, contiguous=True, sizes=dims)
+    z = checked("z", z, ("B", "V"), dtype=np.float64, contiguous=True, sizes=dims)
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
+        raise ValueError("faces must be (F, 3) indices into the vertices")
+    return uv, z, faces, None if colors is None else checked("colors", colors, ("V", 3), dtype=np.float32,
+                                                             contiguous=True, sizes=dims)
+
+
 def rasterize(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, faces: np.ndarray,
               colors: np.ndarray | None = None, *, texture=None) -> Raster:
     """Rasterise meshes: vertices (B, V, 3) or (V, 3) world mm, one camera per batch item
     (or one camera for all). All cameras must share an image size. ``texture``: see
     ``rasterize_projected``."""
-    V = np.asarray(vertices, dtype=np.float64)
-    if V.ndim == 2:
-        V = V[None]
-    checked("vertices", V, ("B", "V", 3))
-    cams = [cameras] * len(V) if isinstance(cameras, Camera) else list(cameras)
-    if len(cams) != len(V):
-        raise ValueError(f"{len(cams)} cameras for {len(V)} vertex sets")
-    H, W = cams[0].height, cams[0].width
-    if any((c.height, c.width) != (H, W) for c in cams):
-        raise ValueError("all cameras must share an image size")
-    uv = np.empty(V.shape[:2] + (2,))
-    z = np.empty(V.shape[:2])
-    for b, c in enumerate(cams):
-        uv[b], z[b] = c.project(V[b], return_depth=True)
+    uv, z, H, W = project_meshes(cameras, vertices)
     return rasterize_projected(uv, z, faces, colors, H, W, texture=texture)
 
 

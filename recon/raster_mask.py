@@ -12,9 +12,8 @@ from typing import Sequence
 import numba as nb
 import numpy as np
 
-from .arrays import checked
-from .camera import Camera
-from .raster import _triangle, _weights
+from .camera import Camera, project_meshes
+from .raster import _triangle, _weights, checked_mesh
 
 
 @functools.cache
@@ -48,23 +47,8 @@ def rasterize_mask(cameras: Sequence[Camera] | Camera, vertices: np.ndarray, fac
     """(B, H, W) bool: the pixels the meshes cover (vertices (B, V, 3) or (V, 3) world mm, one
     camera per batch item or one for all, of one image size); the same as ``rasterize(...).mask``
     without depths or colours."""
-    V = np.asarray(vertices, dtype=np.float64)
-    if V.ndim == 2:
-        V = V[None]
-    checked("vertices", V, ("B", "V", 3))
-    cams = [cameras] * len(V) if isinstance(cameras, Camera) else list(cameras)
-    if len(cams) != len(V):
-        raise ValueError(f"{len(cams)} cameras for {len(V)} vertex sets")
-    H, W = cams[0].height, cams[0].width
-    if any((c.height, c.width) != (H, W) for c in cams):
-        raise ValueError("all cameras must share an image size")
-    faces = np.ascontiguousarray(faces, dtype=np.int32)
-    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= V.shape[1]:
-        raise ValueError("faces must be (F, 3) indices into the vertices")
-    uv = np.empty(V.shape[:2] + (2,))
-    z = np.empty(V.shape[:2])
-    for b, c in enumerate(cams):
-        uv[b], z[b] = c.project(V[b], return_depth=True)
-    mask = np.zeros((len(V), H, W), np.bool_)
+    uv, z, H, W = project_meshes(cameras, vertices)
+    uv, z, faces, _ = checked_mesh(uv, z, faces)
+    mask = np.zeros((len(uv), H, W), np.bool_)
     _mask_kernel()(uv, z, faces, mask)
     return mask

@@ -15,7 +15,7 @@ import numba as nb
 import numpy as np
 
 from .arrays import checked
-from .raster import _shade, _texture_args, _triangle, _weights
+from .raster import _shade, _texture_args, _triangle, _weights, checked_mesh
 
 
 class PointRaster(NamedTuple):
@@ -107,18 +107,6 @@ def _points_kernel():
     return raster_points
 
 
-def _checked_mesh(uv, z, faces, colors):
-    """The projected mesh as the kernels take it: ``uv (B, V, 2)``, ``z (B, V)`` float64, faces
-    (F, 3) int32 indexing the vertices, colours (V, 3) float32; ValueError naming what is wrong."""
-    dims: dict = {}
-    uv = checked("uv", uv, ("B", "V", 2), dtype=np.float64, contiguous=True, sizes=dims)
-    z = checked("z", z, ("B", "V"), dtype=np.float64, contiguous=True, sizes=dims)
-    faces = np.ascontiguousarray(faces, dtype=np.int32)
-    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= uv.shape[1]:
-        raise ValueError("faces must be (F, 3) indices into the vertices")
-    return uv, z, faces, checked("colors", colors, ("V", 3), dtype=np.float32, contiguous=True, sizes=dims)
-
-
 def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: np.ndarray,
                      pixels: Sequence[np.ndarray] | PointTargets, height: int | None = None, width: int | None = None, *,
                      view: np.ndarray | None = None, background: Sequence[np.ndarray] | None = None,
@@ -132,7 +120,7 @@ def rasterize_points(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: n
     (``texture`` too) as ``rasterize_projected``. ``out``: a ``PointRaster`` of at least ``B``
     items and ``max K_c`` pixels to write into (its first ``B`` items are returned), so that a
     caller looping over batches allocates once."""
-    uv, z, faces, col = _checked_mesh(uv, z, faces, colors)
+    uv, z, faces, col = checked_mesh(uv, z, faces, colors)
     if isinstance(pixels, PointTargets):
         if background is not None:
             raise ValueError("prepared targets hold their background (give it to point_targets)")
@@ -265,7 +253,7 @@ def rasterize_covered(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colors: 
     (its reference; projected vertices ``uv (B, V, 2)``, ``z (B, V)`` as there): each item's
     z-buffer spans only the box of its projected vertices, so the cost follows the body's size,
     not the image's."""
-    uv, z, faces, col = _checked_mesh(uv, z, faces, colors)
+    uv, z, faces, col = checked_mesh(uv, z, faces, colors)
     B = uv.shape[0]
     boxes = _boxes(uv, z, height, width) if B else np.zeros((0, 4), np.int64)
     area = np.maximum(boxes[:, 1] - boxes[:, 0] + 1, 0) * np.maximum(boxes[:, 3] - boxes[:, 2] + 1, 0)

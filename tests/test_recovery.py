@@ -3,26 +3,34 @@ from __future__ import annotations
 
 import numpy as np
 
+import pytest
+
 from recon.skeleton import DOF_INDEX, JOINT_INDEX
 
 
-def test_an_arm_thrown_off_the_body_is_put_back_and_a_held_one_is_left(synth_seq, built):
-    """Frame 0 of the walk from its true pose: with the left arm thrown up and out (its forearm on
-    the background in every view) the arm is found lost and put back near the truth; from the true
-    pose nothing is found lost and the pose is returned as it is."""
+@pytest.fixture(scope="module")
+def walk_frame0(synth_seq, built):
+    """(template, sequence, the true pose of frame 0, an MI tracker with default settings, frame 0's images)."""
     from track.apf import APFConfig, Tracker
     from track.likelihood import make_likelihood
     from track.motion import fit_poses
-    from track.recovery import recover_limbs
     from track.sequence import open_sequence
 
-    root, _ = synth_seq
     template, _ = built
-    seq = open_sequence(root)
+    seq = open_sequence(synth_seq[0])
     truth = fit_poses(template.skeleton, seq.gt_joints[:1])[0][0]
     tracker = Tracker(template, seq.cameras, np.stack([seq.background(i) for i in range(4)]), make_likelihood("mi"),
                       APFConfig())
-    images = seq.frame(0)
+    return template, seq, truth, tracker, seq.frame(0)
+
+
+def test_an_arm_thrown_off_the_body_is_put_back_and_a_held_one_is_left(walk_frame0):
+    """Frame 0 of the walk from its true pose: with the left arm thrown up and out (its forearm on
+    the background in every view) the arm is found lost and put back near the truth; from the true
+    pose nothing is found lost and the pose is returned as it is."""
+    from track.recovery import recover_limbs
+
+    template, seq, truth, tracker, images = walk_frame0
     same, record = recover_limbs(tracker.energy, images, truth)
     assert np.array_equal(same, truth) and not any(r.get("recovered") for r in record.values()), record
     wrong = truth.copy()
@@ -47,24 +55,14 @@ def test_an_arm_thrown_off_the_body_is_put_back_and_a_held_one_is_left(synth_seq
     assert np.array_equal(agreed, fixed)
 
 
-def test_the_limb_grid_finds_a_folded_forearm_and_leaves_held_wrists(synth_seq, built):
+def test_the_limb_grid_finds_a_folded_forearm_and_leaves_held_wrists(walk_frame0):
     """Frame 0 of the walk from its true pose with the left arm forward and the forearm folded up
     (the wrist 250+ mm off, beyond any compass step): the limb grid on the full-image energy puts it
     back near the truth and lowers the energy; from the true pose the wrists stay."""
-    from track.apf import APFConfig, Tracker
-    from track.likelihood import make_likelihood
-    from track.motion import fit_poses
     from track.refine import limb_grid_search
-    from track.sequence import open_sequence
     from track.temporal import DEFAULT_SIGMA0, sigma_vector
 
-    root, _ = synth_seq
-    template, _ = built
-    seq = open_sequence(root)
-    truth = fit_poses(template.skeleton, seq.gt_joints[:1])[0][0]
-    tracker = Tracker(template, seq.cameras, np.stack([seq.background(i) for i in range(4)]), make_likelihood("mi"),
-                      APFConfig())
-    images = seq.frame(0)
+    template, seq, truth, tracker, images = walk_frame0
     level = tracker.energy.level(images)
     score = lambda P: tracker.energy.full(P, level).energies           # noqa: E731
     wrist = JOINT_INDEX["l_wrist"]

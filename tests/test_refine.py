@@ -119,20 +119,20 @@ def test_limb_refinement_moves_each_limb_on_its_own_pixels_and_the_guard_keeps_a
     start = target + rng.normal(0, 0.3, 25)
     start[:9] = 0.0                                       # the root and neck at the target: the limbs are off
     start = reflect(start)                                # within the joint limits
-    pose, rec = refine_limbs(E, E.grid, None, start, step=np.full(25, 0.2), iterations=20, sigma_px=8.0,
+    pose, energy, rec = refine_limbs(E, E.grid, None, start, step=np.full(25, 0.2), iterations=20, sigma_px=8.0,
                              guard=E.whole)
     assert set(rec) == {"larm", "rarm", "lleg", "rleg"} and all(r["kept"] for r in rec.values())
     limbs = [c for cols, _ in E.cols.values() for c in cols]
     others = [c for c in range(25) if c not in limbs]
     assert np.abs(pose[limbs] - target[limbs]).max() < 0.02               # each limb found its own target
     assert np.allclose(pose[others], start[others], rtol=0, atol=1e-12)   # the torso and head were not moved
-    assert E.whole(pose[None])[0] < 0.05 * E.whole(start[None])[0]
+    assert E.whole(pose[None])[0] < 0.05 * E.whole(start[None])[0] and energy == E.whole(pose[None])[0]
     # the guard sees the whole body disagree with the left arm's own pixels: that move is not kept
     guard_target = target.copy()
     larm = E.cols["larm"][0]
     guard_target[larm] = start[larm] + 1.0                                 # moving the arm towards 0 raises it
     E2 = _LimbEnergy(target, guard_target=guard_target)
-    pose2, rec2 = refine_limbs(E2, E2.grid, None, start, step=np.full(25, 0.2), iterations=20, sigma_px=8.0,
+    pose2, _, rec2 = refine_limbs(E2, E2.grid, None, start, step=np.full(25, 0.2), iterations=20, sigma_px=8.0,
                                guard=E2.whole)
     assert not rec2["larm"]["kept"] and np.allclose(pose2[larm], start[larm], rtol=0, atol=1e-12)
     assert rec2["rarm"]["kept"] and abs(pose2[DOF_INDEX["r_elbow"]] - target[DOF_INDEX["r_elbow"]]) < 0.02

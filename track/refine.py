@@ -101,22 +101,21 @@ def refine_estimate(energy, grid, level, est: np.ndarray, *, step: np.ndarray, i
     ref = pattern_search(score, est, step, iterations)
     extra = {}
     if limbs:
-        pose, extra["limbs"] = refine_limbs(energy, grid, level, ref.pose, step=step, iterations=limbs,
-                                            sigma_px=sigma_px, guard=score)
-        if pose is not ref.pose:
-            ref = ref._replace(pose=pose, energy=float(score(pose[None])[0]))
+        pose, e, extra["limbs"] = refine_limbs(energy, grid, level, ref.pose, step=step, iterations=limbs,
+                                               sigma_px=sigma_px, guard=score)
+        ref = ref._replace(pose=pose, energy=e)
     return ref, {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
                  "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4), **extra}
 
 
 def refine_limbs(energy, grid, level, pose: np.ndarray, *, step: np.ndarray, iterations: int, sigma_px: float,
-                 guard: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, dict]:
+                 guard: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, float, dict]:
     """Each limb (``LIMB_PARTS``) in turn searched by ``pattern_search`` over its own DOFs on the
     pixels near its own projection (the blocks within ``sigma_px`` of its segments' vertices at
     ``pose``), where the limb is a large part of what the energy compares, not a few per cent of
     the view; a limb's move is kept only when ``guard(poses (n, 25)) -> (n,)`` (the refinement's
-    whole-body energy) is no higher there. Returns the pose and a record per limb (start and end
-    energies on its pixels, whether the move was kept)."""
+    whole-body energy) is no higher there. Returns the pose, its ``guard`` energy and a record per
+    limb (start and end energies on its pixels, whether the move was kept)."""
     pose = np.asarray(pose, float).copy()
     seg = np.argmax(energy.template.weights, axis=1)
     g0 = float(guard(pose[None])[0])
@@ -137,7 +136,7 @@ def refine_limbs(energy, grid, level, pose: np.ndarray, *, step: np.ndarray, ite
             if g <= g0:
                 pose, g0, kept = ref.pose, g, True
         record[limb] = {"energy_start": round(ref.start_energy, 6), "energy": round(ref.energy, 6), "kept": kept}
-    return pose, record
+    return pose, g0, record
 
 
 def limb_grid_search(score: Callable[[np.ndarray], np.ndarray], pose: np.ndarray, *, step: np.ndarray,
