@@ -173,3 +173,29 @@ def test_the_limb_grid_finds_an_arm_far_from_a_local_minimum_and_leaves_held_lim
     step[larm] = 0.05
     local = pattern_search(score, held, step, 15)
     assert np.abs(local.pose[larm] - far[larm]).max() > np.radians(30)
+
+
+def test_a_held_limb_comes_back_only_where_the_energy_is_lower():
+    """``hold_limbs``: each limb given the last frame's DOFs is kept where the whole energy falls;
+    a limb whose held DOFs are worse stays where the search left it, and the torso never moves."""
+    from recon.skeleton import DOF_GROUPS, DOF_INDEX
+    from track.refine import hold_limbs
+
+    rng = np.random.default_rng(4)
+    target = rng.normal(0, 0.2, 25)
+    energy, calls = _quadratic(target, np.ones(25))
+    pose = target + rng.normal(0, 0.3, 25)
+    held = pose.copy()
+    for limb in ("larm", "rleg"):                        # the last frame had these two right
+        cols = [DOF_INDEX[d] for d in DOF_GROUPS[limb]]
+        held[cols] = target[cols]
+    cols = [DOF_INDEX[d] for d in DOF_GROUPS["rarm"]]
+    held[cols] = pose[cols] + 0.5                        # and this one further off than now
+    out, kept = hold_limbs(energy, pose, held)
+    assert kept == ["larm", "rleg"] and len(calls) == 1 + 3          # lleg's held DOFs equal: not scored
+    for limb in ("larm", "rleg"):
+        c = [DOF_INDEX[d] for d in DOF_GROUPS[limb]]
+        assert np.array_equal(out[c], target[c])
+    others = [c for c in range(25) if c not in [DOF_INDEX[d] for g in ("larm", "rleg") for d in DOF_GROUPS[g]]]
+    assert np.array_equal(out[others], pose[others])
+    assert energy(out)[0] < energy(pose)[0]

@@ -613,6 +613,15 @@ def test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles(sy
     level = tr.energy.level(frame)
     E = tr.energy.full(np.stack([plain.pose, refined.pose]), level).energies
     assert E[1] < E[0]                                  # lower on the full image too
+    # the last polish works on the full-image energy itself, from where the annealing left off
+    tr = Tracker(template, seq.cameras, bgs, make_likelihood("mi"),
+                 APFConfig(particles=24, layers=2, refine_iterations=0, polish_iterations=3))
+    polished = tr.track_frame(frame, pose, np.random.default_rng(5))
+    rec = polished.refine["polish"]
+    assert rec["evaluations"] == 1 + 3 * (2 * 25 + 2) and rec["accepted"] >= 1
+    assert rec["energy_start"] == pytest.approx(E[0], abs=1e-12)       # it started at the plain estimate
+    E2 = tr.energy.full(polished.pose[None], level).energies[0]
+    assert E2 == pytest.approx(rec["energy"], abs=1e-12) and E2 < E[0] - 1e-4
 
 
 def test_the_perturbation_resamples_by_weight_then_diffuses(synth_seq, built):

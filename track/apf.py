@@ -93,6 +93,8 @@ class APFConfig:
     refine_limbs: int = 0              # then each limb searched on its own pixels for this many iterations (0: not)
     limb_grid_every: int = 5           # after every k-th frame each limb tried at its grid on the full-image energy (0: never)
     limb_grid_iterations: int = 6      # the compass search from the grid's best configuration
+    limb_hold: bool = False            # then each limb's DOFs from the last frame's estimate kept where the full-image energy is lower
+    polish_iterations: int = 0         # last, a compass search on the full-image energy for this many iterations (0: none)
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
@@ -153,8 +155,8 @@ def check_config(cfg: "APFConfig") -> None:
     for name, choices in CHOICES.items():
         if getattr(cfg, name) not in choices:
             raise ValueError(f"{name} must be one of {choices}, got {getattr(cfg, name)!r}")
-    if cfg.limb_grid_every < 0 or cfg.limb_grid_iterations < 0:
-        raise ValueError("limb_grid_every and limb_grid_iterations must be >= 0")
+    if min(cfg.limb_grid_every, cfg.limb_grid_iterations, cfg.polish_iterations) < 0:
+        raise ValueError("limb_grid_every, limb_grid_iterations and polish_iterations must be >= 0")
     if cfg.refine_iterations < 0 or cfg.refine_limbs < 0 or not cfg.refine_step > 0 or cfg.refine_stride < 1:
         raise ValueError("refine_iterations and refine_limbs must be >= 0, refine_step > 0 and refine_stride >= 1")
     if not (cfg.spread_factor > 0 and cfg.spread_floor >= 0):
@@ -264,7 +266,7 @@ class Tracker:
             d.update({"lambda": layer.lam, "survival": layer.survival})
         est = reflect(weighted_mean(x, last.weights))
         est, x, refined = polish(self.energy, self.sampler.grid, levels, images, est, x, cfg,
-                                 cfg.refine_step * self._sigma0 * cfg.p0_scale, limb_grid=limb_grid)
+                                 cfg.refine_step * self._sigma0 * cfg.p0_scale, limb_grid=limb_grid, held=estimate)
         recovered = None
         if cfg.limb_recovery:
             est, x, recovered = recover(self.energy, images, est, x, levels)

@@ -174,14 +174,37 @@ def limb_grid_search(score: Callable[[np.ndarray], np.ndarray], pose: np.ndarray
     return pose, record
 
 
+def hold_limbs(score: Callable[[np.ndarray], np.ndarray], pose: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Each limb (``LIMB_PARTS``) in turn given its DOFs from ``held`` (25,), the last frame's
+    estimate, and kept so where ``score(poses (n, 25)) -> (n,)`` (the full-image energy) is lower:
+    a limb the annealing let wander (its pixels are a few per cent of a view) goes back to where it
+    was, which a limb grid may just have found. Returns the pose and the limbs taken from ``held``."""
+    pose = np.asarray(pose, float).copy()
+    e = float(score(pose[None])[0])
+    kept = []
+    for limb, (dofs, _) in LIMB_PARTS.items():
+        cols = [DOF_INDEX[d] for d in dofs]
+        if np.allclose(pose[cols], held[cols]):
+            continue
+        trial = pose.copy()
+        trial[cols] = held[cols]
+        et = float(score(trial[None])[0])
+        if et < e:
+            pose, e = trial, et
+            kept.append(limb)
+    return pose, kept
+
+
 def polish(energy, grid, levels: dict, images: np.ndarray, est: np.ndarray, x: np.ndarray, cfg, step: np.ndarray, *,
-           limb_grid: bool = False) -> tuple[np.ndarray, np.ndarray, dict | None]:
+           limb_grid: bool = False, held: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict | None]:
     """What follows the last annealing layer (``cfg`` an ``APFConfig``): ``refine_estimate`` when
     ``cfg.refine_iterations`` > 0, then with ``limb_grid`` the ``limb_grid_search`` on the
-    full-image energy, both at the working level (``levels[(1.0, 0.0)]``, made here if missing)
+    full-image energy, then with ``cfg.limb_hold`` ``hold_limbs`` from ``held`` (25,) (the last
+    frame's estimate), then ``cfg.polish_iterations`` of ``pattern_search`` on the full-image
+    energy (first step half of ``step``), all at the working level (``levels[(1.0, 0.0)]``, made here if missing)
     with first step ``step`` (25,). The particles ``x`` move with the estimate. Returns (estimate,
     particles, record or None)."""
-    if not (cfg.refine_iterations or limb_grid):
+    if not (cfg.refine_iterations or limb_grid or cfg.polish_iterations or (cfg.limb_hold and held is not None)):
         return est, x, None
     if (1.0, 0.0) not in levels:
         levels[(1.0, 0.0)] = energy.level(images)
@@ -198,4 +221,12 @@ def polish(energy, grid, levels: dict, images: np.ndarray, est: np.ndarray, x: n
             new, found = limb_grid_search(lambda P: energy.full(P, level).energies, new, step=step,
                                           iterations=cfg.limb_grid_iterations)
             record = {**(record or {}), "limb_grid": found}
+        if cfg.limb_hold and held is not None:
+            new, kept = hold_limbs(lambda P: energy.full(P, level).energies, new, held)
+            record = {**(record or {}), "limb_hold": kept}
+        if cfg.polish_iterations:
+            full = pattern_search(lambda P: energy.full(P, level).energies, new, 0.5 * step, cfg.polish_iterations)
+            new = full.pose
+            record = {**(record or {}), "polish": {"energy_start": full.start_energy, "energy": full.energy,
+                                                   "evaluations": full.evaluations, "accepted": full.accepted}}
     return new, reflect(x + (new - est)), record
