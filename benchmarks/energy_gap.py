@@ -8,7 +8,9 @@ For each frame: the estimate's mean joint error (and its worst joint), and per l
 energy (every pixel at the working level, no blur) of the estimate and of the true pose (the
 template's pose fitted to the true joints), the relative gap, and the views where the truth
 scores worse. A likelihood whose gap is a fraction of a per cent on a frame with a joint 300 mm
-off cannot steer any search to the truth.
+off cannot steer any search to the truth. ``--limbs``: also the energy of the estimate with one
+limb's DOFs set to the truth's, per limb: lower than the estimate's, the search (not the
+likelihood) left that limb where it is, whatever the whole poses' energies say.
 """
 from __future__ import annotations
 
@@ -27,11 +29,12 @@ def main() -> int:
     ap.add_argument("--template", required=True)
     ap.add_argument("--frames", help="comma-separated (default: the five worst frames of the run)")
     ap.add_argument("--likelihoods", nargs="+", default=["mi", "silhouette", "mi+silhouette"])
+    ap.add_argument("--limbs", action="store_true", help="also the estimate with each limb set to the truth's")
     a = ap.parse_args()
     import numpy as np
 
     from recon.errors import InputError
-    from recon.skeleton import JOINTS
+    from recon.skeleton import DOF_GROUPS, DOF_INDEX, JOINTS
     from recon.template import load
     from track.energy import ParticleEnergy
     from track.likelihood import make_likelihood
@@ -74,11 +77,18 @@ def main() -> int:
         J = np.linalg.norm(template.skeleton.joint_centres(est[None])[0] - gt_joints[f], axis=1)
         line = [f"frame {f}: {J.mean():.1f} mm (worst {JOINTS[int(J.argmax())]} {J.max():.0f} mm)"]
         images = seq.frame(f)
+        limbs = ("larm", "rarm", "lleg", "rleg") if a.limbs else ()
+        poses = [est, truth[f]]
+        for limb in limbs:
+            cols = [DOF_INDEX[d] for d in DOF_GROUPS[limb]]
+            poses.append(est.copy())
+            poses[-1][cols] = truth[f][cols]
         for name, en in energies.items():
-            r = en.full(np.stack([est, truth[f]]), en.level(images))
+            r = en.full(np.stack(poses), en.level(images))
             worse = [seq.camera_names[c] for c in range(r.per_view.shape[1]) if r.per_view[1, c] > r.per_view[0, c]]
             line.append(f"{name}: estimate {r.energies[0]:.4f}, truth {r.energies[1]:.4f} "
                         f"({100 * (r.energies[0] / r.energies[1] - 1):+.1f} %){', truth worse in ' + ' '.join(worse) if worse else ''}")
+            line += [f"true {limb} {r.energies[2 + k] - r.energies[0]:+.4f}" for k, limb in enumerate(limbs)]
         print(" | ".join(line), flush=True)
     return 0
 

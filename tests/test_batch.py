@@ -84,7 +84,7 @@ def batch_ws(tmp_path_factory, built):
 
     root = tmp_path_factory.mktemp("batch")
     synthesize(SynthConfig(frames=16, cameras=3, width=160, height=120, seed=5), root / "seq", progress=False)
-    (root / "quick.json").write_text(json.dumps({"refine_iterations": 0}))
+    (root / "quick.json").write_text(json.dumps({"refine_iterations": 0, "polish_iterations": 0}))
     return root, Path(built[1])
 
 

@@ -26,7 +26,7 @@ def pristine(tmp_path_factory, synth_seq, built):
     root = tmp_path_factory.mktemp("faults-pristine")
     shutil.copytree(synth_seq[0], root / "seq")
     shutil.copy(built[1], root / "subject.npz")
-    (root / "quick.json").write_text(json.dumps({"refine_iterations": 0}))
+    (root / "quick.json").write_text(json.dumps({"refine_iterations": 0, "polish_iterations": 0}))
     assert track_main(["run", str(root / "seq"), "--template", str(root / "subject.npz"), "-o", str(root / "run"),
                        "--particles", "20", "--layers", "2", "--frames", "1", "--config", str(root / "quick.json"),
                        "--quiet"]) == 0

@@ -652,7 +652,7 @@ def test_eval_scores_known_poses_exactly(synth_seq, tmp_path):
     root, _ = synth_seq
     seq = open_sequence(root)
     truth = root / "gt" / "subject.npz"
-    (tmp_path / "quick.json").write_text(json.dumps({"refine_iterations": 0}))
+    (tmp_path / "quick.json").write_text(json.dumps({"refine_iterations": 0, "polish_iterations": 0}))
     assert track_main(["run", str(root), "--template", str(truth), "-o", str(tmp_path / "run"), "--frames", "3",
                        "--particles", "10", "--layers", "1", "--config", str(tmp_path / "quick.json"), "--quiet"]) == 0
     for shift, want in ((0.0, 0.0), (100.0, 100.0)):
