@@ -599,7 +599,7 @@ def test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles(sy
     out = {}
     for it in (0, 6):
         tr = Tracker(template, seq.cameras, bgs, make_likelihood("mi"),
-                     APFConfig(particles=24, layers=2, refine_iterations=it))
+                     APFConfig(particles=24, layers=2, refine_iterations=it, limb_hold=False, polish_iterations=0))
         out[it] = tr.track_frame(frame, pose, np.random.default_rng(5))
     plain, refined = out[0], out[6]
     assert plain.refine is None and refined.refine["evaluations"] == 1 + 6 * (2 * 25 + 2)
@@ -615,7 +615,7 @@ def test_refinement_lowers_the_energy_of_the_estimate_and_moves_the_particles(sy
     assert E[1] < E[0]                                  # lower on the full image too
     # the last polish works on the full-image energy itself, from where the annealing left off
     tr = Tracker(template, seq.cameras, bgs, make_likelihood("mi"),
-                 APFConfig(particles=24, layers=2, refine_iterations=0, polish_iterations=3))
+                 APFConfig(particles=24, layers=2, refine_iterations=0, limb_hold=False, polish_iterations=3))
     polished = tr.track_frame(frame, pose, np.random.default_rng(5))
     rec = polished.refine["polish"]
     assert rec["evaluations"] == 1 + 3 * (2 * 25 + 2) and rec["accepted"] >= 1
