@@ -218,7 +218,7 @@ class Tracker:
                                      colour_space=self.config.colour_space,
                                      path="sampled" if self.config.resolution == "pyramid" else "images")
         C, H, W = self.energy.shape
-        self.sampler = GradualSampler(self.config.sampling(), H, W, C)
+        self.sampler = GradualSampler(self.config.sampling(), H, W, C, self.energy.view_sizes)
         self._sigma0 = self.config.sigma_vector()
         self._partitions = partition_masks(self.config.partitions)
 

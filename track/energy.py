@@ -24,7 +24,8 @@ returns:
 A coarse level is thus a box-filtered comparison, observed and synthesised sides filtered alike,
 with fewer, less noisy pixels for the likelihood. The views are synthesised by
 ``track.views.ViewSynthesiser`` (its ``path``: only the sampled pixels, or whole images) and the
-levels prepared by ``track.levels.FrameLevels``; this module scores them.
+levels prepared by ``track.levels.FrameLevels``; this module scores them. Cameras of different
+image sizes are padded to the largest (``track.padding``): each view is scored on its own pixels.
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ from recon.template import Template
 
 from .clock import StageClock
 from .levels import FrameLevels, Level, group_means, working_images
+from .padding import own_pixels, padded_shape, restore, sizes_of
 from .views import ViewSynthesiser, covered_views, whole_image_views
 
 
@@ -79,42 +81,42 @@ def lab_distance_sums(lab: np.ndarray, observed: np.ndarray) -> np.ndarray:
 
 class ParticleEnergy:
     """The energy of poses of ``template`` seen by ``cameras`` (full resolution) over
-    ``backgrounds`` (full resolution), at the working level ``scale``: ``views`` (a
-    ``ViewSynthesiser``) draws them, ``levels`` (``FrameLevels``) prepares the frames, and the
-    likelihood compares the two."""
+    ``backgrounds`` (full resolution: ``(C, H0, W0, 3)``, or C of their cameras' own sizes), at the
+    working level ``scale``: ``views`` (a ``ViewSynthesiser``) draws them, ``levels``
+    (``FrameLevels``) prepares the frames, and the likelihood compares the two."""
 
-    def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds: np.ndarray, likelihood, *,
+    def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds, likelihood, *,
                  scale: float = 0.5, chunk: int = 25, backend: str = "numba", path: str = "sampled",
                  appearance: str = "auto", colour_space: str = "rgb"):
-        if not 0 < scale <= 1:
-            raise ValueError(f"scale must be in (0, 1], got {scale}")
-        if chunk < 1:
-            raise ValueError("chunk must be >= 1")
-        bgs = checked("backgrounds", backgrounds, (len(cameras), "H", "W", 3))
+        if not (0 < scale <= 1 and chunk >= 1):
+            raise ValueError(f"scale must be in (0, 1] and chunk >= 1, got scale {scale}, chunk {chunk}")
         self.scale, self.chunk, self.path, self.colour_space = scale, chunk, path, colour_space
         self.clock = StageClock()
-        working = working_images(bgs, scale)
+        working, sizes = working_backgrounds(cameras, backgrounds, scale)
         self.views = ViewSynthesiser(template, [c.scaled(scale) for c in cameras], working, backend=backend,
                                      path=path, appearance=appearance, colour_space=colour_space, clock=self.clock)
         self.likelihood = likelihood.with_template(rgb_to_lab(self.views.palette))
-        self.levels = FrameLevels(scale, working, self.views.synth_backgrounds, self.likelihood,
+        self.levels = FrameLevels(scale, working, self.views.synth_backgrounds, self.likelihood, sizes=sizes,
                                   colour_space=colour_space, blur_ok=path == "images", clock=self.clock)
         self.template, self.cameras, self.backgrounds = template, self.views.cameras, working
-        self.shape = self.views.shape                                        # (C, H, W) at the working level
+        # (C, H, W) at the working level; each view's own (h, w) when they differ (padded: track.padding), else None
+        self.shape, self.view_sizes = self.views.shape, sizes
         self.project, self.posed_vertices, self.synthesise = self.views.project, self.views.posed_vertices, self.views.synthesise
         self.level, self.level_map, self.working_images = self.levels.level, self.levels.level_map, self.levels.working_images
 
     def all_pixels(self) -> list[np.ndarray]:
-        """Every working-level pixel of every view (flat indices)."""
+        """Every working-level pixel of every view (flat indices): each view's own, not its padding."""
         C, H, W = self.shape
-        return [np.arange(H * W) for _ in range(C)]
+        return [np.arange(H * W) for _ in range(C)] if self.view_sizes is None else list(map(np.flatnonzero, self.levels.valid))
 
     def __call__(self, poses: np.ndarray, level: Level, pixels: list[np.ndarray], *, errors: bool = True) -> EnergyResult:
-        """``errors=False`` skips the per-pixel errors (``pixel_errors`` then all zero)."""
+        """``errors=False`` skips the per-pixel errors (``pixel_errors`` then all zero). Padded pixels
+        in ``pixels`` (views of different sizes) are dropped: not scored, their errors zero."""
         poses = np.atleast_2d(np.asarray(poses, float))
         C, H, W = self.shape
         if len(pixels) != C:
             raise ValueError(f"need a pixel set per view ({C}), got {len(pixels)}")
+        pixels, kept = own_pixels(pixels, self.levels.valid)
         lpix, inverse, work, members = self.levels.pixel_groups(level.factor, pixels)
         P = len(poses)
         per_view = np.zeros((P, C))
@@ -139,7 +141,7 @@ class ParticleEnergy:
                 per_view[s:s + len(lab), c], e = self._score(level, c, lab, mask, lpix[c], errors,
                                                              None if empty[c] is None else (touched, empty[c]))
                 err[c] += e
-        return EnergyResult(per_view.mean(1), per_view, [e[i] / P for e, i in zip(err, inverse, strict=True)])
+        return EnergyResult(per_view.mean(1), per_view, restore([e[i] / P for e, i in zip(err, inverse, strict=True)], kept))
 
     def _score(self, level: Level, c: int, lab: np.ndarray, mask: np.ndarray, px: np.ndarray,
                errors: bool = True, untouched=None) -> tuple[np.ndarray, np.ndarray | float]:
@@ -156,6 +158,21 @@ class ParticleEnergy:
     def full(self, poses: np.ndarray, level: Level) -> EnergyResult:
         """Energies on every pixel of every view (no sampling; no pixel errors): ``full_energies``."""
         return full_energies(self, poses, level)
+
+
+def working_backgrounds(cameras: Sequence[Camera], backgrounds, scale: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """The backgrounds ``(C, H0, W0, 3)`` (or C of their cameras' own sizes) at the working level
+    ``scale`` as ``(C, H, W, 3)`` float32, and each view's own working size ``(C, 2)`` when the
+    cameras differ in size (each view then padded to the largest: ``track.padding``), else None."""
+    sizes = sizes_of(cameras)
+    if sizes is None:
+        return working_images(checked("backgrounds", backgrounds, (len(cameras), "H", "W", 3)), scale), None
+    if len(backgrounds) != len(cameras):
+        raise ValueError(f"need a background per camera ({len(cameras)}), got {len(backgrounds)}")
+    bgs = [checked(f"the background of camera {c.name!r}", b, (c.height, c.width, 3))
+           for c, b in zip(cameras, backgrounds, strict=True)]
+    work = [c.scaled(scale) for c in cameras]
+    return working_images(bgs, scale, padded_shape(work), sizes_of(work)), sizes_of(work)
 
 
 def untouched_colours(targets, members, colour_space: str) -> list[np.ndarray]:

@@ -5,7 +5,8 @@ averages the working level's pixels over its own (``LevelMap``: each level pixel
 the working pixels whose centres fall in it), observed and synthesised sides alike; the paper's
 form blurs the working level by ``blur`` px instead. ``FrameLevels.level(images, factor=, blur=)``
 prepares one frame once per level, in RGB and CIELab, with the backgrounds alike (once per level)
-and the likelihood built for it.
+and the likelihood built for it. Views of different sizes are padded to one (``track.padding``):
+each is then blurred and averaged over its own pixels only.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from recon.colour import rgb_to_lab
 
 from .clock import StageClock
 from .likelihood import Observation
+from .padding import crop, level_sizes, own_average, own_members, pad_views, valid_masks
 from .render import scale_image
 
 
@@ -108,11 +110,15 @@ def level_map(height: int, width: int, factor: float) -> LevelMap:
     return LevelMap(factor, h, w, of, order, starts)
 
 
-def blur_images(images: np.ndarray, blur: float) -> np.ndarray:
-    """Gaussian blur of ``(C, H, W, 3)`` images by ``blur`` px (0: unchanged)."""
+def blur_images(images: np.ndarray, blur: float, sizes: np.ndarray | None = None) -> np.ndarray:
+    """Gaussian blur of ``(C, H, W, 3)`` images by ``blur`` px (0: unchanged); with ``sizes (C, 2)``
+    each view's own top-left ``h x w`` alone (``track.padding``: its padding never blurs into it)."""
     if blur <= 0:
         return images
-    return np.stack([cv2.GaussianBlur(im, (0, 0), blur) for im in images])
+    if sizes is None:
+        return np.stack([cv2.GaussianBlur(im, (0, 0), blur) for im in images])
+    return pad_views([cv2.GaussianBlur(crop(im, s), (0, 0), blur) for im, s in zip(images, sizes, strict=True)],
+                     images.shape[1:3])
 
 
 MIN_WORKING_PX = 16
@@ -129,20 +135,26 @@ def working_size_problem(cameras, scale: float) -> str | None:
             f"{round(c.height * scale)} to track on; give at least {MIN_WORKING_PX / min(c.width, c.height):.3g}")
 
 
-def working_images(images, scale: float) -> np.ndarray:
-    """Full-resolution images ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level ``scale``."""
-    return np.stack([scale_image(np.asarray(im), scale) for im in images]).astype(np.float32)
+def working_images(images, scale: float, shape: tuple[int, int] | None = None,
+                   sizes: np.ndarray | None = None) -> np.ndarray:
+    """Full-resolution images ``(C, H0, W0, 3)`` (or a list of C of their own sizes) -> ``(C, H, W, 3)``
+    float32 at the working level ``scale``; with ``shape`` (H, W), each view padded to it at the right
+    and bottom (``track.padding.pad_views``; ``sizes (C, 2)``: the working size each must have)."""
+    ims = [scale_image(np.asarray(im), scale) for im in images]
+    return (np.stack(ims) if shape is None else pad_views(ims, shape, sizes)).astype(np.float32)
 
 
 class FrameLevels:
     """Frames at the working level ``scale`` over ``backgrounds (C, H, W, 3)`` (RGB, working level)
     and ``synth_backgrounds`` (the same in the colour space the synthesised views are drawn in: RGB,
-    or CIELab), compared by ``likelihood``."""
+    or CIELab), compared by ``likelihood``; ``sizes (C, 2)``: each view's own working size when
+    the views differ in size and are padded (``track.padding``), else None."""
 
     def __init__(self, scale: float, backgrounds: np.ndarray, synth_backgrounds: np.ndarray, likelihood, *,
-                 colour_space: str = "rgb", blur_ok: bool = False, clock: StageClock | None = None):
+                 colour_space: str = "rgb", blur_ok: bool = False, clock: StageClock | None = None, sizes=None):
         self.scale, self.likelihood, self.colour_space = scale, likelihood, colour_space
         self.shape = backgrounds.shape[:3]                  # (C, H, W) at the working level
+        self.sizes, self.valid = sizes, None if sizes is None else valid_masks(sizes, self.shape[1:])   # (C, H*W)
         self.backgrounds, self.synth_backgrounds = backgrounds, synth_backgrounds
         self.blur_ok = blur_ok
         self.clock = clock or StageClock()
@@ -156,28 +168,33 @@ class FrameLevels:
             self._maps[factor] = level_map(H, W, factor)
         return self._maps[factor]
 
-    def working_images(self, images: np.ndarray) -> np.ndarray:
-        """Full-resolution frame ``(C, H0, W0, 3)`` -> ``(C, H, W, 3)`` float32 at the working level."""
-        return working_images(images, self.scale)
+    def working_images(self, images) -> np.ndarray:
+        """Full-resolution frame ``(C, H0, W0, 3)`` (or C images of their own sizes) -> ``(C, H, W, 3)``
+        float32 at the working level (each view padded to ``H x W`` when the views differ in size)."""
+        return working_images(images, self.scale, None if self.sizes is None else self.shape[1:], self.sizes)
 
     def pixel_groups(self, factor: float, pixels: list[np.ndarray]):
         """Working-level ``pixels`` (per view) seen at the level ``factor``: per view the level
         pixels they fall in ``(L_c,)``, each working pixel's index among those ``(K_c,)``, the
         working pixels those level pixels cover (grouped by level pixel), and the groups' starts
-        ``(L_c + 1,)`` (None at the working level, where each pixel is its own group)."""
+        ``(L_c + 1,)`` (None at the working level, where each pixel is its own group; padding in none)."""
         pixels = [np.asarray(p, np.int64) for p in pixels]
         if factor == 1.0:
             return pixels, [np.arange(len(p)) for p in pixels], pixels, None
         m = self.level_map(factor)
         lpix, inverse = zip(*(np.unique(m.of[p], return_inverse=True) for p in pixels), strict=True)
         members = [m.members(lp) for lp in lpix]
+        if self.valid is not None:
+            members = [own_members(mb, v) for mb, v in zip(members, self.valid, strict=True)]
         return list(lpix), list(inverse), [mb[0] for mb in members], members
 
     def _at_level(self, images: np.ndarray, factor: float, blur: float) -> np.ndarray:
         """Working-level ``(C, H, W, 3)`` images blurred by ``blur`` px and averaged over the
-        level's pixels: ``(C, h * w, 3)``."""
-        v = blur_images(images, blur).reshape(len(images), -1, 3)
-        return v if factor == 1.0 else self.level_map(factor).average(v)
+        level's pixels: ``(C, h * w, 3)`` (each view over its own pixels when they are padded)."""
+        v = blur_images(images, blur, self.sizes).reshape(len(images), -1, 3)
+        if factor == 1.0 or self.valid is None:
+            return v if factor == 1.0 else self.level_map(factor).average(v)
+        return np.stack([own_average(self.level_map(factor), x, ok) for x, ok in zip(v, self.valid, strict=True)])
 
     def level(self, images: np.ndarray, *, factor: float = 1.0, blur: float = 0.0) -> Level:
         """The ``Level`` of a full-resolution frame ``(C, H0, W0, 3)``: the working-level images
@@ -202,10 +219,8 @@ class FrameLevels:
                     b = self._at_level(self.backgrounds, factor, blur)
                     self._background_levels[key] = (b, rgb_to_lab(b))
             bgs, bgs_lab = self._background_levels[key]
-            if factor != 1.0:
-                m = self.level_map(factor)
-                shape = (C, m.height, m.width, 3)
-            else:
-                shape = (C,) + self.backgrounds.shape[1:]
-            ob = Observation(obs.reshape(shape), obs_lab, bgs.reshape(shape), bgs_lab)
+            m = self.level_map(factor) if factor != 1.0 else None
+            shape = (C,) + (self.backgrounds.shape[1:] if m is None else (m.height, m.width, 3))
+            ob = Observation(obs.reshape(shape), obs_lab, bgs.reshape(shape), bgs_lab,
+                             None if self.sizes is None else level_sizes(self.sizes, factor))
             return Level(factor, blur, ob, self.likelihood.frame(ob))

@@ -34,14 +34,21 @@ from recon.colour import rgb_to_lab
 
 from .mi import make_grid, mutual_information
 from .mi_covered import full_image, mutual_information_covered
+from .padding import crop, pad_views, valid_masks
 
 
 class Observation(NamedTuple):
-    """One frame at one image level (``C`` views of ``H x W``)."""
+    """One frame at one image level (``C`` views of ``H x W``; ``sizes``: each view's own height and
+    width when the views differ in size and are padded to ``H x W``, ``track.padding``)."""
     rgb: np.ndarray             # (C, H, W, 3) float32 observed RGB 0..255
     lab: np.ndarray             # (C, H*W, 3) float32 observed CIELab
     background: np.ndarray      # (C, H, W, 3) float32 mean background RGB
     background_lab: np.ndarray  # (C, H*W, 3) float32
+    sizes: np.ndarray | None = None   # (C, 2) int, or None: every pixel is its view's own
+
+    def own(self, c: int) -> np.ndarray | None:
+        """(H*W,) bool: view ``c``'s own pixels, not its padding (None: all of them)."""
+        return None if self.sizes is None else valid_masks(self.sizes[c:c + 1], self.rgb.shape[1:3])[0]
 
 
 def observation(rgb: np.ndarray, background: np.ndarray) -> Observation:
@@ -86,11 +93,12 @@ class _MIFrame:
         self.mi, self.obs = mi, obs
         self.grid_obs, self.grid_syn = [], []
         self._full: dict = {}                   # per view, the whole image prepared on first use
-        for c in range(len(obs.lab)):
-            o = obs.lab[c][::3]
+        self._own = [obs.own(c) for c in range(len(obs.lab))]     # a padded view's own pixels, or None
+        for c, own in enumerate(self._own):
+            o = (obs.lab[c] if own is None else obs.lab[c][own])[::3]
             self.grid_obs.append(make_grid(np.quantile(o, 0.002, axis=0), np.quantile(o, 0.998, axis=0),
                                            mi.sigma_lab, max_points=mi.max_points))
-            s = obs.background_lab[c][::3]
+            s = (obs.background_lab[c] if own is None else obs.background_lab[c][own])[::3]
             lo, hi = s.min(0), s.max(0)
             if mi.template_lab is not None:
                 lo, hi = np.minimum(lo, mi.template_lab.min(0)), np.maximum(hi, mi.template_lab.max(0))
@@ -101,7 +109,7 @@ class _MIFrame:
         (``recon.raster_points.Covered`` with CIELab colours; the background elsewhere)."""
         if c not in self._full:
             self._full[c] = full_image(self.obs.lab[c], self.obs.background_lab[c], grid_obs=self.grid_obs[c],
-                                       grid_syn=self.grid_syn[c])
+                                       grid_syn=self.grid_syn[c], valid=self._own[c])
         mi = mutual_information_covered(self._full[c], covered.count, covered.start, covered.pixel, covered.colour,
                                         sigma_lab=self.mi.sigma_lab, grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
         return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)
@@ -134,8 +142,13 @@ class SilhouetteOverlap:
         """The silhouette likelihood of one frame: each view's observed silhouette by background subtraction."""
         from recon.silhouette import subtract_background
 
-        sil = [subtract_background(o, b, threshold=self.threshold, min_area_frac=0.0002).ravel()
-               for o, b in zip(obs.rgb, obs.background, strict=True)]
+        if obs.sizes is None:
+            sil = [subtract_background(o, b, threshold=self.threshold, min_area_frac=0.0002).ravel()
+                   for o, b in zip(obs.rgb, obs.background, strict=True)]
+        else:                   # each view's own image, its padding never foreground
+            sil = list(pad_views([subtract_background(crop(o, s), crop(b, s), threshold=self.threshold, min_area_frac=0.0002)
+                                  for o, b, s in zip(obs.rgb, obs.background, obs.sizes, strict=True)],
+                                 obs.rgb.shape[1:3]).reshape(len(obs.rgb), -1))
         return _SilhouetteFrame(sil)
 
 

@@ -23,17 +23,21 @@ class FullImage(NamedTuple):
     """One view's observed image and mean background prepared once for whole-image MI
     (``full_image``): each pixel's observed cell ``cell, frac (K, 3)`` and background cell on the
     synthesised grid ``bg_cell, bg_frac (K, 3)``, and the histogram of the view drawn as the bare
-    background ``base (3, G0, G1)``, its rows ``base_rows (3, G0)``."""
+    background ``base (3, G0, G1)``, its rows ``base_rows (3, G0)``; ``valid (K,)`` bool: the view's
+    own pixels when it is padded (``track.padding``: the others are in no histogram), else None."""
     cell: np.ndarray
     frac: np.ndarray
     bg_cell: np.ndarray
     bg_frac: np.ndarray
     base: np.ndarray
     base_rows: np.ndarray
+    valid: np.ndarray | None = None
 
 
-def full_image(observed_lab: np.ndarray, background_lab: np.ndarray, *, grid_obs: Grid, grid_syn: Grid) -> FullImage:
-    """``FullImage`` of a view's observed ``(K, 3)`` and background ``(K, 3)`` CIELab (all its pixels)."""
+def full_image(observed_lab: np.ndarray, background_lab: np.ndarray, *, grid_obs: Grid, grid_syn: Grid,
+               valid: np.ndarray | None = None) -> FullImage:
+    """``FullImage`` of a view's observed ``(K, 3)`` and background ``(K, 3)`` CIELab (all its pixels,
+    or those ``valid (K,)`` marks: a padded view's own)."""
     dims: dict = {}
     o = checked("observed", observed_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
     bg = checked("background", background_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
@@ -44,9 +48,10 @@ def full_image(observed_lab: np.ndarray, background_lab: np.ndarray, *, grid_obs
     _observed_cells(bg, grid_syn.lo, grid_syn.h, grid_syn.n, bg_cell, bg_frac)
     G0, G1 = int(grid_obs.n.max()), int(grid_syn.n.max())
     base, base_rows = np.zeros((3, G0, G1)), np.zeros((3, G0), np.bool_)
-    _shared_histograms(cell, frac, bg[None], np.ones(K, np.bool_), grid_syn.lo, grid_syn.h, grid_syn.n,
-                       np.empty(0, np.int64), base, base_rows)
-    return FullImage(cell, frac, bg_cell, bg_frac, base, base_rows)
+    own = np.ones(K, np.bool_) if valid is None else checked("valid", valid, (K,), dtype=np.bool_, contiguous=True)
+    _shared_histograms(cell, frac, bg[None], own, grid_syn.lo, grid_syn.h, grid_syn.n,
+                       np.empty(K, np.int64), base, base_rows)
+    return FullImage(cell, frac, bg_cell, bg_frac, base, base_rows, None if valid is None else own)
 
 
 def mutual_information_covered(full: FullImage, count: np.ndarray, start: np.ndarray, pixel: np.ndarray,
@@ -65,6 +70,8 @@ def mutual_information_covered(full: FullImage, count: np.ndarray, start: np.nda
         raise ValueError("count and start must give each particle a range of the covered pixels")
     if len(pixel) and (pixel.min() < 0 or pixel.max() >= len(full.cell)):
         raise ValueError(f"covered pixels must index the view's {len(full.cell)} pixels")
+    if full.valid is not None and not full.valid[pixel].all():
+        raise ValueError("covered pixels must be the view's own, not its padding (track.padding.keep_covered)")
     if not np.isfinite(lab).all():
         raise ValueError("Lab values must be finite")
     for a, n in zip(start, count, strict=True):      # each particle's pixels once each (as the rasteriser lists them)

@@ -30,20 +30,21 @@ def draw_skeleton(image: np.ndarray, cam: Camera, joints: np.ndarray, *, thickne
 
 
 def mosaic(images: list[np.ndarray], labels: list[str], *, columns: int | None = None) -> np.ndarray:
-    """Tile equally sized images (H, W, 3) into one picture with a label on each."""
+    """Tile images (H, W, 3) into one picture with a label on each; images of different sizes
+    (cameras of different resolutions) each at the top left of a cell of the largest size."""
     import cv2
 
     n = len(images)
     cols = columns or int(np.ceil(np.sqrt(n)))
     rows = int(np.ceil(n / cols))
-    h, w = images[0].shape[:2]
+    h, w = max(im.shape[0] for im in images), max(im.shape[1] for im in images)
     out = np.zeros((rows * h, cols * w, 3), np.uint8)
     for k, (img, lab) in enumerate(zip(images, labels, strict=True)):
         r, c = divmod(k, cols)
         tile = np.ascontiguousarray(img.copy())
         cv2.putText(tile, lab, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(tile, lab, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 1, cv2.LINE_AA)
-        out[r * h:(r + 1) * h, c * w:(c + 1) * w] = tile
+        out[r * h:r * h + tile.shape[0], c * w:c * w + tile.shape[1]] = tile
     return out
 
 

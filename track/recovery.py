@@ -23,6 +23,7 @@ from recon.register import limb_grids
 from recon.silhouette import subtract_background
 from recon.skeleton import DOF_INDEX, SEGMENT_INDEX
 
+from .padding import crop, pad_views
 from .temporal import reflect
 
 # a limb by its distal segment and the DOF columns its grid sets (as in limb_grids)
@@ -34,23 +35,26 @@ LIMBS = {
 }
 
 
-def foreground(energy, images: np.ndarray) -> np.ndarray:
-    """(C, H, W) bool: each view's foreground at the working level, dilated by 2 px."""
+def foreground(energy, images) -> np.ndarray:
+    """(C, H, W) bool: each view's foreground at the working level, dilated by 2 px (in the view's
+    own image: a padded view's padding is never foreground, ``track.padding``)."""
     import cv2
 
     work = energy.working_images(images)
     k = np.ones((5, 5), np.uint8)
-    return np.stack([cv2.dilate(subtract_background(work[c], energy.backgrounds[c], min_area_frac=0.0002)
-                                .astype(np.uint8), k) > 0 for c in range(len(work))])
+    own = [(c.height, c.width) for c in energy.cameras]
+    return pad_views([cv2.dilate(subtract_background(crop(work[c], own[c]), crop(energy.backgrounds[c], own[c]),
+                                                     min_area_frac=0.0002).astype(np.uint8), k) > 0
+                      for c in range(len(work))], work.shape[1:3])
 
 
 def _inside(energy, pose: np.ndarray, verts: np.ndarray, masks: np.ndarray) -> np.ndarray:
     """(C,) the fraction of the vertices ``verts`` of ``pose`` inside each view's image that fall
     inside its mask; 1 (no evidence) for a view that sees fewer than half of them in its image."""
     uv = energy.project(pose[None])[0][:, verts]             # (C, n, 2) px
-    C, H, W = masks.shape
-    out = np.ones(C)
-    for c in range(C):
+    out = np.ones(len(masks))
+    for c, cam in enumerate(energy.cameras):
+        H, W = cam.height, cam.width                          # the view's own image (track.padding)
         x, y = np.round(uv[c, :, 0]).astype(int), np.round(uv[c, :, 1]).astype(int)
         ok = (x >= 0) & (x < W) & (y >= 0) & (y < H)
         if ok.sum() >= 0.5 * len(x):
@@ -67,9 +71,10 @@ def silhouette_iou(energy, poses: np.ndarray, masks: np.ndarray, chunk: int = 32
     for s in range(0, len(poses), chunk):
         V = energy.template.posed_vertices(poses[s:s + chunk])
         for c, cam in enumerate(energy.cameras):
-            m = rasterize(cam, V, energy.template.faces).mask                 # (n, H, W)
-            inter = np.logical_and(m, masks[c][None]).sum((1, 2))
-            union = np.logical_or(m, masks[c][None]).sum((1, 2))
+            m = rasterize(cam, V, energy.template.faces).mask                 # (n, h, w): the camera's own size
+            own = crop(masks[c], m.shape[1:])[None]
+            inter = np.logical_and(m, own).sum((1, 2))
+            union = np.logical_or(m, own).sum((1, 2))
             iou[s:s + chunk] += inter / np.maximum(union, 1)
             covered[s:s + chunk] += inter
     return iou / len(energy.cameras), covered

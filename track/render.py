@@ -24,6 +24,8 @@ from recon.camera import Camera
 from recon.raster import rasterize_projected
 from recon.template import Template
 
+from .padding import padded_shape, sizes_of
+
 
 class Rendered(NamedTuple):
     """What ``ParticleRenderer.render`` draws: images and silhouettes per pose and camera."""
@@ -59,7 +61,9 @@ class ParticleRenderer:
         self.texture = texture
         self.template = template
         self.cameras = list(cameras)
-        C, H, W = len(self.cameras), self.cameras[0].height, self.cameras[0].width
+        (H, W), C = padded_shape(self.cameras), len(self.cameras)     # views of different sizes: padded (track.padding)
+        if backend == "pyrender" and sizes_of(self.cameras) is not None:
+            raise ValueError("the pyrender backend draws cameras of one image size; use the numba backend")
         self.backgrounds = checked("backgrounds", backgrounds, (C, H, W, 3), dtype=np.float32)
         self.backend = backend
         self.colors = checked("colors", template.colors if colors is None else colors, (len(template.vertices), 3),
@@ -69,8 +73,8 @@ class ParticleRenderer:
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        """(cameras, height, width) of what it draws."""
-        return len(self.cameras), self.cameras[0].height, self.cameras[0].width
+        """(cameras, height, width) of what it draws (the largest height and width)."""
+        return (len(self.cameras),) + padded_shape(self.cameras)
 
     @functools.cached_property
     def _backgrounds_uint8(self) -> np.ndarray:

@@ -76,28 +76,31 @@ def auto_start(tracker: Tracker, seq: Sequence, cam_idx: list[int], template: Te
     """The first frame's pose found from its silhouettes and the tracker's energy (``track.autostart``)."""
     from .autostart import ARMS_DEG, find_start_pose
 
-    images = np.stack([seq.image(i, frame) for i in cam_idx])
+    images = [seq.image(i, frame) for i in cam_idx]           # each camera's own size
     level = tracker.energy.level(images)
     say = teller("track: start", quiet=not progress)
     pose, record = find_start_pose(template, [seq.cameras[i] for i in cam_idx], images,
-                                   np.stack([seq.background(i) for i in cam_idx]),
+                                   [seq.background(i) for i in cam_idx],
                                    energy=lambda P: tracker.energy.full(P, level).energies,
                                    arms=(0.0,) if tpose else ARMS_DEG, seed=seed, say=say)
     return pose, {"frame": frame, **record}
 
 
-def silhouette_quality(tracker: Tracker, images: np.ndarray, pose: np.ndarray) -> list[float]:
+def silhouette_quality(tracker: Tracker, images, pose: np.ndarray) -> list[float]:
     """Per view, the IoU of the estimate's silhouette and the frame's background subtraction at
-    the working level: a quality signal that needs no ground truth."""
+    the working level, in the view's own image: a quality signal that needs no ground truth."""
     from recon.raster import rasterize
     from recon.silhouette import iou, subtract_background
+
+    from .padding import crop
 
     E = tracker.energy
     V = E.template.posed_vertices(pose[None])[0]
     work = E.working_images(images)
     out = []
     for c, cam in enumerate(E.cameras):
-        m = subtract_background(work[c], E.backgrounds[c], min_area_frac=0.0002)
+        own = (cam.height, cam.width)          # a padded view's own pixels (track.padding)
+        m = subtract_background(crop(work[c], own), crop(E.backgrounds[c], own), min_area_frac=0.0002)
         out.append(round(float(iou(rasterize(cam, V, E.template.faces).mask[0], m)), 4))
     return out
 
@@ -164,7 +167,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
         raise InputError(out, f"the seed must be >= 0, got {seed}")
 
     cams = [seq.cameras[i] for i in cam_idx]
-    bgs = np.stack([seq.background(i) for i in cam_idx])
+    bgs = [seq.background(i) for i in cam_idx]       # cameras of different sizes: padded by the tracker
     tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
     start_file = out / "start.json"
     if pose is None:       # found from the first frame, once: a resumed run reads it back
@@ -198,7 +201,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             rng = np.random.default_rng([seed, f])
             t0 = time.perf_counter()
             try:
-                images = np.stack([seq.image(i, f) for i in cam_idx])
+                images = [seq.image(i, f) for i in cam_idx]
             except InputError as e:  # one unreadable frame: say so, mark it, keep the last pose, go on
                 warnings.warn(f"frame {f} skipped: {e}")
                 rec = {"frame": f, "skipped": str(e), "pose": pose.tolist()}
@@ -236,16 +239,12 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
 
 def camera_indices(seq: Sequence, cameras: list[str] | None) -> list[int]:
     """Indices into ``seq.cameras`` of the cameras named (all when None or empty); InputError
-    naming the sequence for an unknown name or cameras of different image sizes."""
+    naming the sequence for an unknown name. Cameras of different image sizes are tracked
+    together (each view padded to the largest: ``track.padding``)."""
     unknown = [c for c in cameras or [] if c not in seq.camera_names]
     if unknown:
         raise InputError(seq.root, f"unknown camera(s) {unknown}; the sequence has {seq.camera_names}")
-    cam_idx = list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
-    sizes = {seq.cameras[i].name: (seq.cameras[i].width, seq.cameras[i].height) for i in cam_idx}
-    if len(set(sizes.values())) > 1:
-        raise InputError(seq.root, f"the cameras' image sizes differ ({sizes}); the tracker needs one size: "
-                                   "choose cameras of one size with --cameras")
-    return cam_idx
+    return list(range(len(seq.cameras))) if not cameras else [seq.camera_names.index(c) for c in cameras]
 
 
 def frame_record(tracker: Tracker, seq: Sequence, images: np.ndarray, f: int, res, predicted: np.ndarray,

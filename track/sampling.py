@@ -213,12 +213,18 @@ class SamplingConfig:
 
 
 class GradualSampler:
-    """Per frame: the pixels of every view for each layer, and the block errors between layers."""
+    """Per frame: the pixels of every view for each layer, and the block errors between layers.
+    Pixels are flat indices into ``height x width`` images; with ``sizes (C, 2)`` (views of
+    different sizes padded to ``height x width`` at the right and bottom: ``track.padding``) view
+    ``c`` is drawn from a grid of its own ``h x w`` (``grids[c]``), so no padded pixel is ever drawn.
+    ``grid`` is the ``height x width`` one."""
 
-    def __init__(self, config: SamplingConfig, height: int, width: int, n_views: int):
+    def __init__(self, config: SamplingConfig, height: int, width: int, n_views: int, sizes=None):
         config.check()
         self.config = config
         self.grid = block_grid(height, width, config.block)
+        self.grids = [self.grid] * n_views if sizes is None else [block_grid(int(h), int(w), config.block)
+                                                                 for h, w in sizes]
         self.n_views = n_views
         self._errors: list[np.ndarray | None] = [None] * n_views
         self._perm: list[np.ndarray] = []
@@ -226,28 +232,34 @@ class GradualSampler:
     def start_frame(self, rng: np.random.Generator) -> None:
         """Forget the last frame's errors; new random pixel orders."""
         self._errors = [None] * self.n_views
-        self._perm = [frame_permutation(self.grid, rng) for _ in range(self.n_views)]
+        self._perm = [frame_permutation(g, rng) for g in self.grids]
 
     def pixels(self, beta: float, uv: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
         """Flat pixel indices per view for a layer; ``uv[c] (..., 2)`` the particles' projected
         body points in view ``c`` (any subset of particles and vertices)."""
         cfg, out = self.config, []
-        for c in range(self.n_views):
+        for c, g in enumerate(self.grids):
             if cfg.distance == "silhouette":
-                d, sigma = silhouette_distance(self.grid, uv[c]), cfg.sigma_px
+                d, sigma = silhouette_distance(g, uv[c]), cfg.sigma_px
             else:
-                d, sigma = centroid_distance(self.grid, uv[c])
-            k = nep(self.grid, self._errors[c], beta, d, sigma, min_block=cfg.min_block, min_view=cfg.min_view)
-            out.append(draw(self.grid, k, self._perm[c], rng))
+                d, sigma = centroid_distance(g, uv[c])
+            k = nep(g, self._errors[c], beta, d, sigma, min_block=cfg.min_block, min_view=cfg.min_view)
+            out.append(self._padded(g, draw(g, k, self._perm[c], rng)))
         return out
 
     def update(self, pixels: list[np.ndarray], errors: list[np.ndarray]) -> None:
         """Record the per-pixel errors ``errors[c] (K_c,)`` measured at ``pixels[c]``."""
         for c, (px, e) in enumerate(zip(pixels, errors, strict=True)):
-            self._errors[c] = block_errors(self.grid, px, e, self._errors[c])
+            g = self.grids[c]
+            own = px if g is self.grid else (np.asarray(px) // self.grid.width) * g.width + np.asarray(px) % self.grid.width
+            self._errors[c] = block_errors(g, own, e, self._errors[c])
+
+    def _padded(self, g: BlockGrid, px: np.ndarray) -> np.ndarray:
+        """Flat pixels ``px`` of a view's own grid ``g`` as indices into the ``height x width`` images."""
+        return px if g is self.grid else (px // g.width) * self.grid.width + px % g.width
 
     @property
     def errors(self) -> list[np.ndarray | None]:
-        """Per view, the (n_blocks,) block errors recorded this frame (None before the first ``update``), as a new
-        list."""
+        """Per view, the (n_blocks,) block errors of its grid recorded this frame (None before the first
+        ``update``), as a new list."""
         return list(self._errors)

@@ -27,6 +27,7 @@ from recon.skinning import blend_matrix, skin_blended
 from recon.template import Template
 
 from .clock import StageClock
+from .padding import keep_covered, padded_shape, sizes_of, valid_masks
 from .render import ParticleRenderer, can_cull
 
 PATHS = ("sampled", "images")
@@ -103,8 +104,8 @@ class ViewSynthesiser:
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        """(C, H, W) at the working level."""
-        return len(self.cameras), self.cameras[0].height, self.cameras[0].width
+        """(C, H, W) at the working level: the largest height and width (``track.padding``)."""
+        return (len(self.cameras),) + padded_shape(self.cameras)
 
     def project(self, poses: np.ndarray) -> np.ndarray:
         """(P, C, V, 2) pixel positions of the posed template's vertices at the working level."""
@@ -165,10 +166,10 @@ def whole_image_views(views: ViewSynthesiser, poses: np.ndarray, blur: float, pi
     for c, px in enumerate(pixels):
         ys, xs = np.divmod(px, W)
         m = r.masks[:, c, ys, xs]                                           # (n, K)
-        if blur > 0 and len(px):   # blur the composited view around the chosen pixels, then take them
-            m3 = int(np.ceil(3 * blur)) + 1
-            y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, H)
-            x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, W)
+        if blur > 0 and len(px):   # blur the composited view around the chosen pixels (in its own image), then take them
+            m3, cam = int(np.ceil(3 * blur)) + 1, views.cameras[c]
+            y0, y1 = max(ys.min() - m3, 0), min(ys.max() + m3 + 1, cam.height)
+            x0, x1 = max(xs.min() - m3, 0), min(xs.max() + m3 + 1, cam.width)
             with views.clock("blurring"):
                 ims = r.images[:, c, y0:y1, x0:x1]
                 if rgb_out:
@@ -184,7 +185,8 @@ def whole_image_views(views: ViewSynthesiser, poses: np.ndarray, blur: float, pi
 
 def covered_views(views: ViewSynthesiser, poses: np.ndarray) -> list[Covered]:
     """Per view, the pixels each pose's surface covers in the whole working-level image and
-    their colours (in the colour space; ``recon.raster_points.rasterize_covered``)."""
+    their colours (in the colour space; ``recon.raster_points.rasterize_covered``): in the view's
+    own image when the views are padded to one size (``track.padding``)."""
     C, H, W = views.shape
     with views.clock("skinning"):
         V = views.posed_vertices(poses)
@@ -194,4 +196,7 @@ def covered_views(views: ViewSynthesiser, poses: np.ndarray) -> list[Covered]:
     with views.clock("rasterising"):
         r = rasterize_covered(uv.reshape(n * C, -1, 2), z.reshape(n * C, -1), views.template.faces, views.synth_colors,
                               H, W, cull_back_faces=views.cull, texture=views.synth_texture)
-    return [r.items(slice(c, None, C)) for c in range(C)]
+    sizes = sizes_of(views.cameras)
+    if sizes is None:
+        return [r.items(slice(c, None, C)) for c in range(C)]
+    return [keep_covered(r.items(slice(c, None, C)), ok) for c, ok in enumerate(valid_masks(sizes, (H, W)))]
