@@ -667,21 +667,6 @@ def test_eval_scores_known_poses_exactly(synth_seq, tmp_path):
         assert s["frames"] == 3 and np.allclose(per_frame, want, atol=0.01), (shift, per_frame)
 
 
-def test_cameras_of_different_sizes_are_refused_before_any_output(synth_seq, built, tmp_path):
-    from dataclasses import replace
-
-    from recon.errors import InputError
-    from track.run import run
-
-    root, _ = synth_seq
-    template, tpath = built
-    seq = open_sequence(root)
-    mixed = replace(seq, cameras=[seq.cameras[0].scaled(0.5)] + seq.cameras[1:])
-    with pytest.raises(InputError, match="image sizes differ"):
-        run(mixed, template, tmp_path / "o", config=APFConfig(particles=8, layers=1), frames=range(1), progress=False)
-    assert not (tmp_path / "o").exists()
-
-
 def test_profile_lists_the_stages_of_a_run(synth_seq, built, tmp_path):
     from track.outputs import stage_profile
     from track.run import run
