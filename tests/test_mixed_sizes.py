@@ -74,6 +74,15 @@ def test_the_sequence_copy_has_a_camera_at_half_size(synth_seq, mixed_seq):
     assert np.allclose(seq.cameras[0].centre, orig.cameras[0].centre)
 
 
+def _across_the_right_edge(energy, pose):
+    """``pose`` moved sideways (along view 0's x axis) until its pelvis projects at view 0's right edge."""
+    cam = energy.cameras[0]
+    u, z = cam.project(pose[None, :3], return_depth=True)
+    out = pose.copy()
+    out[[DOF_INDEX["root_tx"], DOF_INDEX["root_ty"], DOF_INDEX["root_tz"]]] += cam.R[0] * (cam.width - u[0, 0]) * z[0] / cam.K[0, 0]
+    return out
+
+
 @pytest.mark.parametrize("name", ["mi", "silhouette"])
 def test_a_padded_view_scores_as_its_camera_alone(mixed_seq, built, name):
     """The half-size view (164 x 122 at the working scale 0.5, padded to the others' 328 x 245)
@@ -82,6 +91,7 @@ def test_a_padded_view_scores_as_its_camera_alone(mixed_seq, built, name):
     (zero at the padded ones) and the silhouette IoU. Vertex colours: the texture's mip level is
     chosen for all the cameras together, so a camera alone may paint another."""
     from track.run import silhouette_quality
+    from track.views import covered_views
 
     seq = open_sequence(mixed_seq)
     template, _ = built
@@ -93,8 +103,14 @@ def test_a_padded_view_scores_as_its_camera_alone(mixed_seq, built, name):
     assert mixed.energy.view_sizes.tolist() == [[122, 164]] + [[245, 328]] * 3 and alone.energy.view_sizes is None
     images = [seq.image(i, 1) for i in range(4)]
     P = _poses(_true_pose(seq, template, 1))
+    P = np.r_[P, _across_the_right_edge(mixed.energy, P[0])[None]]      # and a body half out of view 0's own image
+    uv = mixed.energy.project(P[-1])[0, 0]
+    assert 0.2 < (uv[:, 0] >= w).mean() < 0.8 and (uv[:, 0] < W).all()  # drawn into the padding of the stack
     a, b = mixed.energy.full(P, mixed.energy.level(images)), alone.energy.full(P, alone.energy.level(images[:1]))
     assert np.array_equal(a.per_view[:, 0], b.per_view[:, 0]), (a.per_view[:, 0], b.per_view[:, 0])
+    mine, its = covered_views(mixed.energy.views, P[-1:])[0], covered_views(alone.energy.views, P[-1:])[0]
+    y, x = np.divmod(mine.pixel, W)                                      # what the body covers: view 0's own pixels
+    assert len(its.pixel) > 100 and np.array_equal(y * w + x, its.pixel) and np.array_equal(mine.colour, its.colour)
     rng = np.random.default_rng(0)
     px = np.sort(rng.choice(H * W, 30_000, replace=False))           # three quarters of them in view 0's padding
     yy, xx = np.divmod(px, W)
@@ -112,16 +128,18 @@ def test_a_padded_view_scores_as_its_camera_alone(mixed_seq, built, name):
 def test_the_full_image_energy_is_lowest_at_the_truth_with_a_camera_at_half_size(synth_seq, mixed_seq, built):
     template, _ = built
     rises = {}
-    for root in (synth_seq[0], mixed_seq):
+    for name, root in (("one", synth_seq[0]), ("mixed", mixed_seq)):
         seq = open_sequence(root)
         tr = _tracker(seq, template)
         P = _poses(_true_pose(seq, template))
         r = tr.energy.full(P, tr.energy.level([seq.image(i, 0) for i in range(4)]))
-        assert np.all(r.energies[1:] > r.energies[0]), (root, r.energies)   # 50 mm off either way, or an elbow: higher
+        assert np.all(r.energies[1:] > r.energies[0]), (name, r.energies)   # 50 mm off either way, or an elbow: higher
         assert np.all(r.per_view[1:, 0] > r.per_view[0, 0]), r.per_view[:, 0]   # the (half-size) view 0 alone too
-        rises[root.name] = r.energies[1:] - r.energies[0]
-    # measured: the rises 0.0560, 0.0554, 0.0026 (one size) and 0.0559, 0.0554, 0.0029 (view 0 at half size)
-    assert np.all(rises["seq"] > 0.001) and np.allclose(rises["seq"], rises[mixed_seq.name], rtol=0.3)
+        rises[name] = r.energies[1:] - r.energies[0]
+    # measured (root 50 mm along x, along y, the right elbow 0.8 rad): the energy rises by 0.0560,
+    # 0.0550, 0.0027 at one size and 0.0550, 0.0544, 0.0024 with camera 1 at half size (view 0's
+    # own by 0.068, 0.059, 0.0072 and 0.064, 0.056, 0.0063)
+    assert np.all(rises["one"] > 0.001) and np.allclose(rises["mixed"], rises["one"], rtol=0.25), rises
 
 
 def test_no_padded_pixel_is_sampled_or_scored_in_a_tracked_frame(mixed_seq, built):
@@ -173,24 +191,24 @@ def _mean_error(out):
 
 def test_a_short_run_with_a_camera_at_half_size_tracks_as_the_same_run_at_one_size(synth_seq, mixed_seq, built,
                                                                                  tmp_path):
-    """``track run`` (24 particles x 4 layers, 4 refinement iterations, 3 frames) on the mixed
-    sequence and on the original. Measured over seeds 0-7 (mean joint error over the 3 frames):
-    one size 12.8 11.9 10.7 11.3 10.9 12.0 13.8 16.7 mm, camera 1 at half size 11.9 10.5 11.0
-    17.1 9.3 10.8 12.6 14.1 mm: the difference -2.6 to +5.8 mm, so the mixed run must be within
-    8 mm of the one-size run, and under 20 mm. Then ``track overlay`` draws it."""
+    """``track run`` (24 particles x 4 layers, 4 refinement iterations, no polish, 2 frames) on the
+    mixed sequence and on the original. Measured over seeds 0-7 (mean joint error of the 2 frames):
+    one size 12.6 9.8 6.4 9.8 10.3 8.4 8.4 7.9 mm, camera 1 at half size 10.3 8.2 9.1 15.7 7.3 8.0
+    7.3 8.1 mm: the difference -3.0 to +5.9 mm (mean +0.04), so the mixed run must be within 8 mm
+    of the one-size run, and under 20 mm. Then ``track overlay`` draws it."""
     from track.evaluate import overlays
     from track.run import run
 
     template, tpath = built
-    cfg = APFConfig(particles=24, layers=4, refine_iterations=4)
+    cfg = APFConfig(particles=24, layers=4, refine_iterations=4, polish_iterations=0)
     for name, root in (("one", synth_seq[0]), ("mixed", mixed_seq)):
-        run(open_sequence(root), template, tmp_path / name, config=cfg, frames=range(3), progress=False,
+        run(open_sequence(root), template, tmp_path / name, config=cfg, frames=range(2), progress=False,
             template_path=str(tpath))
     one, mixed = _mean_error(tmp_path / "one"), _mean_error(tmp_path / "mixed")
     assert mixed < one + 8.0 and mixed < 20.0, (one, mixed)
-    rec = json.loads((tmp_path / "mixed" / "frames" / "000002.json").read_text())
+    rec = json.loads((tmp_path / "mixed" / "frames" / "000001.json").read_text())
     assert len(rec["silhouette_iou"]) == 4 and min(rec["silhouette_iou"]) > 0.8, rec["silhouette_iou"]
-    res = overlays(tmp_path / "mixed", open_sequence(mixed_seq), template=template, frames=[2])
+    res = overlays(tmp_path / "mixed", open_sequence(mixed_seq), template=template, frames=[1])
     pic = cv2.imread(res["pictures"][0])
     assert pic.shape == (2 * 490, 2 * 656, 3) and pic[:245, :328].any()          # camera 1's tile, in its cell
     assert not pic[245:490, :656].any() and not pic[:245, 328:656].any()

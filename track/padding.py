@@ -18,9 +18,10 @@ nobody's and counts nowhere:
 * silhouettes and their IoUs are made on each view's own image (``crop``).
 
 A view's own pixels are the top-left ``h x w`` rectangle of the stack at every level, so a view's
-energy in a tracker of cameras of different sizes equals its energy in a tracker of that camera
-alone. With cameras of one size none of this runs: ``sizes_of`` is None and every caller takes the
-path it took before (the same arrays, the same energies, bit for bit).
+energy in a tracker of cameras of different sizes equals, bit for bit, its energy in a tracker of
+that camera alone (painting the same colours: a texture is taken at one mip level for all the
+views, ``track.views.surface_texture``). With cameras of one size none of this runs: ``sizes_of``
+is None and every caller takes the path it took before (the same energies, bit for bit).
 """
 from __future__ import annotations
 
