@@ -83,20 +83,22 @@ def _across_the_right_edge(energy, pose):
     return out
 
 
-@pytest.mark.parametrize("name", ["mi", "silhouette"])
-def test_a_padded_view_scores_as_its_camera_alone(mixed_seq, built, name):
+@pytest.mark.parametrize("name, cfg", [("mi", {}), ("silhouette", {}), ("mi", {"colour_space": "lab"}),
+                                       ("mi", {"resolution": "blur"})])
+def test_a_padded_view_scores_as_its_camera_alone(mixed_seq, built, name, cfg):
     """The half-size view (164 x 122 at the working scale 0.5, padded to the others' 328 x 245)
     scores exactly as a tracker of that camera alone (no padding): the full-image energy and, on
     pixel sets that include padded pixels, the sampled energy at every level, its pixel errors
-    (zero at the padded ones) and the silhouette IoU. Vertex colours: the texture's mip level is
-    chosen for all the cameras together, so a camera alone may paint another."""
+    (zero at the padded ones) and the silhouette IoU; in RGB and Lab, and on the blurred
+    whole-image path. Vertex colours: the texture's mip level is chosen for all the cameras
+    together, so a camera alone may paint another."""
     from track.run import silhouette_quality
     from track.views import covered_views
 
     seq = open_sequence(mixed_seq)
     template, _ = built
-    mixed = _tracker(seq, template, name, appearance="vertex")
-    alone = _tracker(seq, template, name, cams=[0], appearance="vertex")
+    mixed = _tracker(seq, template, name, appearance="vertex", **cfg)
+    alone = _tracker(seq, template, name, cams=[0], appearance="vertex", **cfg)
     C, H, W = mixed.energy.shape
     h, w = alone.energy.shape[1:]
     assert (C, H, W, h, w) == (4, 245, 328, 122, 164)
@@ -116,9 +118,10 @@ def test_a_padded_view_scores_as_its_camera_alone(mixed_seq, built, name):
     yy, xx = np.divmod(px, W)
     own = (yy < h) & (xx < w)
     assert 0.6 < (~own).mean() < 0.8
-    for factor in (1.0, 1.5, 2.0):
-        a = mixed.energy(P, mixed.energy.level(images, factor=factor), [px] + [px[:5000]] * 3)
-        b = alone.energy(P, alone.energy.level(images[:1], factor=factor), [yy[own] * w + xx[own]])
+    levels = [(1.0, 2.0), (1.0, 0.5)] if cfg.get("resolution") == "blur" else [(1.0, 0.0), (1.5, 0.0), (2.0, 0.0)]
+    for factor, blur in levels:          # coarser levels (the sampled path), or blurred whole images
+        a = mixed.energy(P, mixed.energy.level(images, factor=factor, blur=blur), [px] + [px[:5000]] * 3)
+        b = alone.energy(P, alone.energy.level(images[:1], factor=factor, blur=blur), [yy[own] * w + xx[own]])
         assert np.array_equal(a.per_view[:, 0], b.per_view[:, 0]), (factor, a.per_view[:, 0], b.per_view[:, 0])
         assert np.array_equal(a.pixel_errors[0][own], b.pixel_errors[0]) and not a.pixel_errors[0][~own].any()
         assert b.pixel_errors[0].mean() > 1.0                            # real errors, compared
