@@ -172,7 +172,8 @@ def working_backgrounds(cameras: Sequence[Camera], backgrounds, scale: float) ->
     bgs = [checked(f"the background of camera {c.name!r}", b, (c.height, c.width, 3))
            for c, b in zip(cameras, backgrounds, strict=True)]
     work = [c.scaled(scale) for c in cameras]
-    return working_images(bgs, scale, padded_shape(work), sizes_of(work)), sizes_of(work)
+    sizes = sizes_of(work)
+    return working_images(bgs, scale, padded_shape(work), sizes), sizes
 
 
 def untouched_colours(targets, members, colour_space: str) -> list[np.ndarray]:

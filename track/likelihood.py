@@ -34,7 +34,7 @@ from recon.colour import rgb_to_lab
 
 from .mi import make_grid, mutual_information
 from .mi_covered import full_image, mutual_information_covered
-from .padding import crop, pad_views, valid_masks
+from .padding import per_view, valid_masks
 
 
 class Observation(NamedTuple):
@@ -142,14 +142,9 @@ class SilhouetteOverlap:
         """The silhouette likelihood of one frame: each view's observed silhouette by background subtraction."""
         from recon.silhouette import subtract_background
 
-        if obs.sizes is None:
-            sil = [subtract_background(o, b, threshold=self.threshold, min_area_frac=0.0002).ravel()
-                   for o, b in zip(obs.rgb, obs.background, strict=True)]
-        else:                   # each view's own image, its padding never foreground
-            sil = list(pad_views([subtract_background(crop(o, s), crop(b, s), threshold=self.threshold, min_area_frac=0.0002)
-                                  for o, b, s in zip(obs.rgb, obs.background, obs.sizes, strict=True)],
-                                 obs.rgb.shape[1:3]).reshape(len(obs.rgb), -1))
-        return _SilhouetteFrame(sil)
+        masks = per_view(lambda o, b: subtract_background(o, b, threshold=self.threshold, min_area_frac=0.0002),
+                         obs.rgb, obs.background, obs.sizes)      # a padded view's padding never foreground
+        return _SilhouetteFrame(list(masks.reshape(len(masks), -1)))
 
 
 class _SilhouetteFrame:

@@ -56,6 +56,16 @@ def pad_views(images, shape: tuple[int, int], sizes: np.ndarray | None = None) -
     return out
 
 
+def per_view(fn, images: np.ndarray, backgrounds: np.ndarray, sizes: np.ndarray | None) -> np.ndarray:
+    """``(C, H, W, ...)``: ``fn(image, background)`` of each view, on the view's own top-left
+    ``h x w`` (``sizes (C, 2)``) and padded back with zeros, so that a padded view's padding never
+    takes part (a background subtraction, a dilation); on the whole images when ``sizes`` is None."""
+    if sizes is None:
+        return np.stack([fn(a, b) for a, b in zip(images, backgrounds, strict=True)])
+    return pad_views([fn(crop(a, s), crop(b, s)) for a, b, s in zip(images, backgrounds, sizes, strict=True)],
+                     images.shape[1:3])
+
+
 def valid_masks(sizes: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """(C, H * W) bool: each view's own pixels (its top-left ``h x w``) in the padded flat indices."""
     H, W = shape

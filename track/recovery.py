@@ -23,7 +23,7 @@ from recon.register import limb_grids
 from recon.silhouette import subtract_background
 from recon.skeleton import DOF_INDEX, SEGMENT_INDEX
 
-from .padding import crop, pad_views
+from .padding import crop, per_view
 from .temporal import reflect
 
 # a limb by its distal segment and the DOF columns its grid sets (as in limb_grids)
@@ -40,12 +40,9 @@ def foreground(energy, images) -> np.ndarray:
     own image: a padded view's padding is never foreground, ``track.padding``)."""
     import cv2
 
-    work = energy.working_images(images)
     k = np.ones((5, 5), np.uint8)
-    own = [(c.height, c.width) for c in energy.cameras]
-    return pad_views([cv2.dilate(subtract_background(crop(work[c], own[c]), crop(energy.backgrounds[c], own[c]),
-                                                     min_area_frac=0.0002).astype(np.uint8), k) > 0
-                      for c in range(len(work))], work.shape[1:3])
+    return per_view(lambda w, b: cv2.dilate(subtract_background(w, b, min_area_frac=0.0002).astype(np.uint8), k) > 0,
+                    energy.working_images(images), energy.backgrounds, energy.view_sizes)
 
 
 def _inside(energy, pose: np.ndarray, verts: np.ndarray, masks: np.ndarray) -> np.ndarray:

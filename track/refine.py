@@ -104,8 +104,13 @@ def refine_estimate(energy, grid, level, est: np.ndarray, *, step: np.ndarray, i
         pose, e, extra["limbs"] = refine_limbs(energy, grid, level, ref.pose, step=step, iterations=limbs,
                                                sigma_px=sigma_px, guard=score)
         ref = ref._replace(pose=pose, energy=e)
-    return ref, {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
-                 "accepted": ref.accepted, "seconds": round(time.perf_counter() - t0, 4), **extra}
+    return ref, {**search_record(ref), "seconds": round(time.perf_counter() - t0, 4), **extra}
+
+
+def search_record(ref: RefineResult) -> dict:
+    """What a frame's record keeps of a ``pattern_search``: start and end energies, evaluations, accepted moves."""
+    return {"energy_start": ref.start_energy, "energy": ref.energy, "evaluations": ref.evaluations,
+            "accepted": ref.accepted}
 
 
 def refine_limbs(energy, grid, level, pose: np.ndarray, *, step: np.ndarray, iterations: int, sigma_px: float,
@@ -201,15 +206,19 @@ def polish(energy, grid, levels: dict, images: np.ndarray, est: np.ndarray, x: n
     ``cfg.refine_iterations`` > 0, then with ``limb_grid`` the ``limb_grid_search`` on the
     full-image energy, then with ``cfg.limb_hold`` ``hold_limbs`` from ``held`` (25,) (the last
     frame's estimate), then ``cfg.polish_iterations`` of ``pattern_search`` on the full-image
-    energy (first step half of ``step``), all at the working level (``levels[(1.0, 0.0)]``, made here if missing)
-    with first step ``step`` (25,). The particles ``x`` move with the estimate. Returns (estimate,
-    particles, record or None)."""
+    energy (first step half of ``step``), all at the working level (``levels[(1.0, 0.0)]``, made
+    here if missing); the refinement and the grid start with ``step`` (25,). The particles ``x``
+    move with the estimate. Returns (estimate, particles, record or None)."""
     if not (cfg.refine_iterations or limb_grid or cfg.polish_iterations or (cfg.limb_hold and held is not None)):
         return est, x, None
     if (1.0, 0.0) not in levels:
         levels[(1.0, 0.0)] = energy.level(images)
     level = levels[(1.0, 0.0)]
-    record = None
+
+    def full(P):
+        return energy.full(P, level).energies
+
+    record: dict = {}
     with energy.clock("refining"):
         new = est
         if cfg.refine_iterations:
@@ -218,15 +227,10 @@ def polish(energy, grid, levels: dict, images: np.ndarray, est: np.ndarray, x: n
                                           limbs=cfg.refine_limbs)
             new = ref.pose
         if limb_grid:
-            new, found = limb_grid_search(lambda P: energy.full(P, level).energies, new, step=step,
-                                          iterations=cfg.limb_grid_iterations)
-            record = {**(record or {}), "limb_grid": found}
+            new, record["limb_grid"] = limb_grid_search(full, new, step=step, iterations=cfg.limb_grid_iterations)
         if cfg.limb_hold and held is not None:
-            new, kept = hold_limbs(lambda P: energy.full(P, level).energies, new, held)
-            record = {**(record or {}), "limb_hold": kept}
+            new, record["limb_hold"] = hold_limbs(full, new, held)
         if cfg.polish_iterations:
-            full = pattern_search(lambda P: energy.full(P, level).energies, new, 0.5 * step, cfg.polish_iterations)
-            new = full.pose
-            record = {**(record or {}), "polish": {"energy_start": full.start_energy, "energy": full.energy,
-                                                   "evaluations": full.evaluations, "accepted": full.accepted}}
+            ref = pattern_search(full, new, 0.5 * step, cfg.polish_iterations)
+            new, record["polish"] = ref.pose, search_record(ref)
     return new, reflect(x + (new - est)), record

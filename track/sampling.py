@@ -251,12 +251,20 @@ class GradualSampler:
         """Record the per-pixel errors ``errors[c] (K_c,)`` measured at ``pixels[c]``."""
         for c, (px, e) in enumerate(zip(pixels, errors, strict=True)):
             g = self.grids[c]
-            own = px if g is self.grid else (np.asarray(px) // self.grid.width) * g.width + np.asarray(px) % self.grid.width
-            self._errors[c] = block_errors(g, own, e, self._errors[c])
+            self._errors[c] = block_errors(g, self._reindex(px, self.grid, g), e, self._errors[c])
 
     def _padded(self, g: BlockGrid, px: np.ndarray) -> np.ndarray:
         """Flat pixels ``px`` of a view's own grid ``g`` as indices into the ``height x width`` images."""
-        return px if g is self.grid else (px // g.width) * self.grid.width + px % g.width
+        return self._reindex(px, g, self.grid)
+
+    @staticmethod
+    def _reindex(px, src: BlockGrid, dst: BlockGrid) -> np.ndarray:
+        """Flat pixel indices ``px`` in ``src``'s image as indices into ``dst``'s (the same rows and
+        columns: both grids start at the top left); unchanged when they are the same grid."""
+        if src is dst:
+            return px
+        px = np.asarray(px)
+        return (px // src.width) * dst.width + px % src.width
 
     @property
     def errors(self) -> list[np.ndarray | None]:
