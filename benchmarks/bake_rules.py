@@ -3,6 +3,11 @@
     .venv/bin/python benchmarks/bake_rules.py [--subjects default heavy tall loose] [--rules 0.15:2 0.5:2 ...]
         [--work DIR]
 
+A rule may add a third field, ``MIN_COS:POWER:OFFSET_MM``: the texture's texels then take their
+colour where the views agree best within OFFSET_MM along the normal (``recon.bake_offsets``; the
+build's default is ``recon.settings.BUILD.bake_offset_mm``; the floor is baked at the true surface
+whatever the offset).
+
 For each body preset (a T-pose capture, 4 views at 656x490, seed 0, made and built once in --work
 by `track synth` and `recon build`), the built template's texture is baked again from the same
 images under each rule ``MIN_COS:POWER`` (a view colours a point only when the cosine of its
@@ -46,7 +51,7 @@ def main() -> int:
         b = trimesh.triangles.points_to_barycentric(m.triangles[fi], pts)
         return pts, np.einsum("nk,nkc->nc", np.clip(b, 0, 1), np.asarray(colours, float)[faces[fi]])
 
-    rules = [(float(r.split(":")[0]), float(r.split(":")[1])) for r in a.rules]
+    rules = [tuple(float(x) for x in (r.split(":") + ["0"])[:3]) for r in a.rules]
     rows = []
     for body in a.subjects:
         seq = Path(a.work) / f"capture-{body}"
@@ -62,19 +67,23 @@ def main() -> int:
         hull, _ = reconstruct_hull(cap, quiet=True)
         gains = np.array(hull.stats["camera_gains"])
         V = t.posed_vertices(np.array(t.meta["capture_pose"]))[0]
-        for min_cos, power in rules:
-            tex, _ = bake_texture(V, t.faces, t.texture.uvs, t.texture.uv_faces, cap.cameras, cap.images, cap.masks,
-                                  size=t.texture.image.shape[0], gains=gains, min_cos=min_cos, power=power)
+        for min_cos, power, offset in rules:
+            tex, fig = bake_texture(V, t.faces, t.texture.uvs, t.texture.uv_faces, cap.cameras, cap.images, cap.masks,
+                                    size=t.texture.image.shape[0], gains=gains, min_cos=min_cos, power=power,
+                                    offset_mm=offset)
             fc, _ = bake_colours(truth.vertices, truth.faces, cap.cameras, cap.images, cap.masks, gains=gains,
                                  min_cos=min_cos, power=power)
             te = colour_error(*surface_samples(V, t.faces, tex), truth)["colour_delta_e"]
             fl = colour_error(*at_surface_points(truth.vertices, truth.faces, fc), truth)["colour_delta_e"]
-            rows.append({"subject": body, "min_cos": min_cos, "power": power, "texture": round(te, 2),
-                         "floor": round(fl, 2), "above_floor": round(te - fl, 2)})
+            rows.append({"subject": body, "min_cos": min_cos, "power": power, "offset_mm": offset, "texture": round(te, 2),
+                         "floor": round(fl, 2), "above_floor": round(te - fl, 2),
+                         "offset_mean_abs_mm": fig.get("offset_mean_abs_mm", 0.0)})
             print(json.dumps(rows[-1]), flush=True)
-    print("\n| subject | min cos | power | texture Delta E | floor | above the floor |\n|---|---|---|---|---|---|")
+    print("\n| subject | min cos | power | offset mm | texture Delta E | floor | above the floor | mean abs offset mm |\n"
+          "|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['subject']} | {r['min_cos']} | {r['power']:g} | {r['texture']} | {r['floor']} | {r['above_floor']} |")
+        print(f"| {r['subject']} | {r['min_cos']} | {r['power']:g} | {r['offset_mm']:g} | {r['texture']} | {r['floor']} | "
+              f"{r['above_floor']} | {r['offset_mean_abs_mm']} |")
     return 0
 
 

@@ -20,17 +20,14 @@ from .mesh import vertex_normals
 from .raster import points_visible, rasterize
 
 
-def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
-                masks: Sequence[np.ndarray] | None, rasters: Sequence, *, gains: np.ndarray | None = None,
-                min_cos: float = 0.15, power: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-    """Colours (N, 3) float and which points some view saw (N,) bool, for points on a mesh
-    surface with their unit normals; ``rasters`` are the mesh's rasterisations in ``cameras``
-    (for the z-buffer test). The rules of the module docstring (weights cos^``power``); unseen
-    points stay 0."""
+def view_weights(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camera], masks: Sequence[np.ndarray] | None,
+                 rasters: Sequence, *, min_cos: float = 0.15, power: float = 2.0) -> np.ndarray:
+    """(C, N) weights: each view's cos^``power`` weight for each surface point (unit
+    ``normals``), 0 where the view does not see the point by the rules of the module docstring
+    (``rasters``, the mesh's rasterisations in ``cameras``, for the z-buffer test)."""
     P = np.asarray(points, dtype=np.float64)
-    acc = np.zeros((len(P), 3))
-    wsum = np.zeros(len(P))
-    for k, (cam, img, r) in enumerate(zip(cameras, images, rasters, strict=True)):
+    W = np.zeros((len(cameras), len(P)))
+    for k, (cam, r) in enumerate(zip(cameras, rasters, strict=True)):
         vis = points_visible(cam, P, r)
         to_cam = cam.centre - P
         cos = np.einsum("ij,ij->i", normals, to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True))
@@ -41,17 +38,42 @@ def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camer
             inside = masks[k][np.clip(px[:, 1], 0, cam.height - 1), np.clip(px[:, 0], 0, cam.width - 1)]
             idx = np.flatnonzero(ok)
             ok[idx[~inside]] = False
-        if not ok.any():
-            continue
-        sample = bilinear_samples(np.asarray(img, np.float32), uv[ok])
-        if gains is not None:
-            sample = sample / np.asarray(gains)[k]
-        w = cos[ok] ** power
-        acc[ok] += w[:, None] * sample
-        wsum[ok] += w
+        W[k, ok] = cos[ok] ** power
+    return W
+
+
+def view_samples(points: np.ndarray, weights: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
+                 gains: np.ndarray | None = None) -> np.ndarray:
+    """(C, N, 3) float: each view's bilinear, gain-corrected colour at each point where its
+    ``weights`` (C, N) are positive (0 elsewhere)."""
+    P = np.asarray(points, dtype=np.float64)
+    S = np.zeros((len(cameras), len(P), 3))
+    for k, (cam, img) in enumerate(zip(cameras, images, strict=True)):
+        ok = weights[k] > 0
+        if ok.any():
+            S[k, ok] = bilinear_samples(np.asarray(img, np.float32), cam.project(P[ok]))[:, :3]
+            if gains is not None:
+                S[k, ok] /= np.asarray(gains)[k]
+    return S
+
+
+def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
+                masks: Sequence[np.ndarray] | None, rasters: Sequence, *, gains: np.ndarray | None = None,
+                min_cos: float = 0.15, power: float = 2.0,
+                offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Colours (N, 3) float and which points some view saw (N,) bool, for points on a mesh
+    surface with their unit normals; ``rasters`` are the mesh's rasterisations in ``cameras``
+    (for the z-buffer test). The rules of the module docstring (weights cos^``power``); unseen
+    points stay 0. With ``offsets`` (N,) mm, which views see a point is decided at the point and
+    its colour is sampled ``offsets`` along its normal (``recon.bake_offsets``)."""
+    P = np.asarray(points, dtype=np.float64)
+    W = view_weights(P, normals, cameras, masks, rasters, min_cos=min_cos, power=power)
+    at = P if offsets is None else P + np.asarray(offsets, np.float64)[:, None] * normals
+    S = view_samples(at, W, cameras, images, gains)
+    wsum = W.sum(axis=0)
     seen = wsum > 0
     colours = np.zeros((len(P), 3))
-    colours[seen] = acc[seen] / wsum[seen, None]
+    colours[seen] = np.einsum("kn,knc->nc", W[:, seen], S[:, seen]) / wsum[seen, None]
     return colours, seen
 
 

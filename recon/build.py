@@ -109,10 +109,12 @@ def _supported(cap: Capture, mesh, hull: Hull) -> Capture:
 def build(capture: str | Path, out: str | Path, *, voxel_mm: float = BUILD.voxel_mm, photo: bool = BUILD.photo,
           photo_threshold: float = BUILD.photo_threshold, generic: Template | None = None,
           nonrigid: bool = BUILD.nonrigid, texture_size: int = BUILD.texture_size, quiet: bool = False,
-          frame: int | None = None) -> dict:
+          frame: int | None = None, bake_offset_mm: float = BUILD.bake_offset_mm) -> dict:
     """Run the whole of stage one; returns the build report (also written as <stem>_build.json).
     ``texture_size`` > 0 also makes a UV atlas and bakes a texture of that size (``recon.texture``).
     ``frame``: build from that frame of a sequence instead of its T-pose capture.
+    ``bake_offset_mm``: how far along its normal a texel may take its colour, where the views
+    agree best (``recon.bake_offsets``; 0: at the surface).
 
     Every setting and the capture are checked before anything is written; the outputs are
     written into a hidden staging folder beside ``out`` and moved into place at the end, the
@@ -123,6 +125,8 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = BUILD.voxel
         raise InputError(out, "the template must be written to a .npz file")
     if texture_size and not 256 <= texture_size <= 4096:
         raise InputError(out, f"texture size must be 0 (none) or 256 to 4096 texels, got {texture_size}")
+    if not (np.isfinite(bake_offset_mm) and 0 <= bake_offset_mm <= 50):
+        raise InputError(out, f"the bake offset must be 0 to 50 mm, got {bake_offset_mm}")
     check_voxel_size(out, voxel_mm, photo_threshold)
     teller(quiet=quiet)(f"[1/5] reading the capture {capture}")
     cap = load_capture(capture, frame=frame)
@@ -130,7 +134,7 @@ def build(capture: str | Path, out: str | Path, *, voxel_mm: float = BUILD.voxel
     try:
         report = _build(cap, capture, out, stage, voxel_mm=voxel_mm, photo=photo, photo_threshold=photo_threshold,
                         generic=generic, nonrigid=nonrigid, texture_size=texture_size, quiet=quiet, t_start=t_start,
-                        frame=frame)
+                        frame=frame, bake_offset_mm=bake_offset_mm)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
@@ -164,7 +168,7 @@ def _publish(stage: Path, out: Path) -> None:
 
 
 def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_threshold, generic, nonrigid, texture_size,
-           quiet, t_start, frame=None) -> dict:
+           quiet, t_start, frame=None, bake_offset_mm=BUILD.bake_offset_mm) -> dict:
     from .generic import default_template
 
     stem = stage / out.stem
@@ -200,7 +204,8 @@ def _build(cap, capture, out: Path, stage: Path, *, voxel_mm, photo, photo_thres
     if texture_size:
         uvs, uv_faces = make_atlas(t.vertices, t.faces, size=texture_size)
         texture, tex_figures = bake_texture(posed, t.faces, uvs, uv_faces, cap.cameras, cap.images, cap.masks,
-                                            size=texture_size, gains=gains, min_cos=BUILD.bake_min_cos)
+                                            size=texture_size, gains=gains, min_cos=BUILD.bake_min_cos,
+                                            offset_mm=bake_offset_mm, offset_smooth_mm=BUILD.bake_offset_smooth_mm)
         tex_figures.update(size=texture_size, uvs=int(len(uvs)))
     t_bake = time.perf_counter() - t0
     t = dataclasses.replace(t, colors=colours, texture=texture,

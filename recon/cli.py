@@ -58,6 +58,9 @@ def _add_build(sub) -> None:
     s.add_argument("--frame", type=int, help="build from this frame of the sequence (a take without a T-pose capture)")
     s.add_argument("--texture-size", type=int, default=BUILD.texture_size,
                    help=f"texture image size in texels, 256 to 4096 (a square; 0: vertex colours only). Default {BUILD.texture_size}")
+    s.add_argument("--bake-offset-mm", type=float, default=BUILD.bake_offset_mm,
+                   help="a texel takes its colour where the views agree best within this distance along its normal "
+                        f"(0: at the template's surface). Default {BUILD.bake_offset_mm:g}")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=commands.cmd_build)
 

@@ -102,7 +102,8 @@ def cmd_build(a) -> int:
     lock = folder_lock(a.out) if Path(a.out).resolve().parent.is_dir() else contextlib.nullcontext()
     with lock:
         report = build(a.capture, a.out, voxel_mm=a.voxel_mm, photo=not a.no_photo, photo_threshold=a.photo_threshold,
-                       nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet, frame=a.frame)
+                       nonrigid=not a.no_nonrigid, texture_size=a.texture_size, quiet=a.quiet, frame=a.frame,
+                       bake_offset_mm=a.bake_offset_mm)
     print(json.dumps({"template": report["template"], "seconds": report["seconds"]["total"],
                       "registration": report["registration"][-1],
                       "template_silhouette_iou": report["template_silhouette_iou"]}, indent=1))

@@ -14,6 +14,8 @@ class BuildSettings:
     nonrigid: bool = True           # the non-rigid refinement after the articulated fit
     texture_size: int = 1024        # texture image size in texels (0: vertex colours only)
     bake_min_cos: float = 0.5       # a view colours a surface point only if it sees it within 60 degrees of its normal
+    bake_offset_mm: float = 12.0    # texels take their colour where the views agree best within this along the normal (0: at the surface)
+    bake_offset_smooth_mm: float = 100.0  # the offsets' agreement averaged over this much of the surface
     generic_faces: int = 8000       # face count of the generic template made from the MakeHuman mesh
 
 

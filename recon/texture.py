@@ -157,11 +157,15 @@ def texel_points(vertices, faces, face, bary, normals=None):
 def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_faces: np.ndarray,
                  cameras: Sequence, images: Sequence[np.ndarray], masks: Sequence[np.ndarray] | None = None, *,
                  size: int = 1024, gains: np.ndarray | None = None, min_cos: float = 0.15,
-                 power: float = 2.0) -> tuple[Texture, dict]:
+                 power: float = 2.0, offset_mm: float = 0.0, offset_step_mm: float = 1.0,
+                 offset_smooth_mm: float = 100.0) -> tuple[Texture, dict]:
     """(Texture, figures): the views baked into a ``size`` x ``size`` image over the atlas
-    (``vertices`` posed as captured; see the module docstring). Figures: texels on charts, and
-    the fraction of them that some view saw."""
-    from .bake import bake_points, fill_unseen
+    (``vertices`` posed as captured; see the module docstring). With ``offset_mm`` > 0, each texel
+    takes its colour where the views agree best within ``offset_mm`` along its normal
+    (``recon.bake_offsets``). Figures: texels on charts, the fraction of them that some view saw,
+    and the offsets' figures."""
+    from .bake import bake_points, fill_unseen, view_weights
+    from .bake_offsets import photo_offsets
     from .mesh import vertex_normals
     from .raster import rasterize
 
@@ -169,13 +173,21 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_fa
     face, bary = uv_raster(uvs, uv_faces, size, size)
     P, N, idx = texel_points(V, faces, face, bary, vertex_normals(V, faces))
     rasters = [rasterize(cam, V, faces) for cam in cameras]
-    colours, seen = bake_points(P, N, cameras, images, masks, rasters, gains=gains, min_cos=min_cos, power=power)
+    offsets, figures = None, {}
+    if offset_mm > 0:
+        W = view_weights(P, N, cameras, masks, rasters, min_cos=min_cos, power=power)
+        offsets, figures = photo_offsets(V, faces, P, N, face.ravel()[idx], bary.reshape(-1, 3)[idx], W, cameras, images,
+                                         gains=gains, max_mm=offset_mm, step_mm=offset_step_mm,
+                                         smooth_mm=offset_smooth_mm)
+    colours, seen = bake_points(P, N, cameras, images, masks, rasters, gains=gains, min_cos=min_cos, power=power,
+                                offsets=offsets)
     colours = fill_unseen(P, colours, seen)
     img = np.zeros((size * size, 3))
     img[idx] = colours
     img = fill_from_nearest(img.reshape(size, size, 3), face < 0)
     image = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    return Texture(uvs, uv_faces, image), {"texels": int(len(idx)), "seen_fraction": float(seen.mean()) if len(seen) else 0.0}
+    return Texture(uvs, uv_faces, image), {"texels": int(len(idx)), "seen_fraction": float(seen.mean()) if len(seen) else 0.0,
+                                           **figures}
 
 
 def transfer_texture(source: Template, vertices: np.ndarray, faces: np.ndarray, *, size: int | None = None) -> Texture:

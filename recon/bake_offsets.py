@@ -1,0 +1,95 @@
+"""Where along its normal each surface point should take its colour: the offsets that make the views agree.
+
+The template is a few millimetres off the true surface (3-4 mm two-sided on the benchmark bodies),
+so the views that see one template point look at different points of the true surface and a
+shirt's checks, baked from several views, blur. Along each texel's normal, a plane sweep over
+offsets ``-max_mm .. max_mm`` (``step_mm`` apart) measures how much the seeing views disagree (the
+weighted variance of their gain-corrected colours, ``colour_spread``); the disagreement is
+averaged onto the mesh's vertices by barycentric weight and smoothed over the vertex graph
+(``smooth_mm`` of edges), which makes the choice of offset a smooth field rather than per-texel
+noise; each texel then takes the offset of least smoothed disagreement (``texel_offsets``).
+A point that fewer than two views see has nothing to compare and keeps offset 0, and so does a
+region whose colour is uniform (a tiny penalty on ``|offset|`` breaks the tie towards 0).
+
+Visibility is decided at the point itself, never at the offset one: the offsets move where a view
+samples its colour, not which views count.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from .bake import view_samples
+
+
+def colour_spread(points: np.ndarray, normals: np.ndarray, weights: np.ndarray, cameras: Sequence, images: Sequence[np.ndarray],
+                  offsets_mm: np.ndarray, gains: np.ndarray | None = None) -> np.ndarray:
+    """(D, N): for each offset in ``offsets_mm`` (D,), the weighted variance (RGB, squared units)
+    of the views' colours at ``points + offset * normals``, views weighted by ``weights`` (C, N)
+    (``recon.bake.view_weights``); 0 where no view sees a point."""
+    P = np.asarray(points, np.float64)
+    W = np.asarray(weights, np.float64)
+    wsum = np.maximum(W.sum(axis=0), 1e-12)
+    out = np.zeros((len(offsets_mm), len(P)))
+    for j, d in enumerate(offsets_mm):
+        S = view_samples(P + float(d) * normals, W, cameras, images, gains)
+        mean = np.einsum("kn,knc->nc", W, S) / wsum[:, None]
+        out[j] = np.einsum("kn,kn->n", W, ((S - mean) ** 2).sum(axis=-1)) / wsum
+    return out
+
+
+def vertex_graph(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
+    """(V, V) sparse: 1 between vertices that share an edge, and on the diagonal."""
+    F = np.asarray(faces, np.int64)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n_vertices, n_vertices)).tocsr()
+    return (((A + A.T) > 0).astype(np.float64) + sp.identity(n_vertices, format="csr")).tocsr()
+
+
+def texel_offsets(vertices: np.ndarray, faces: np.ndarray, texel_faces: np.ndarray, texel_bary: np.ndarray,
+                  spread: np.ndarray, compared: np.ndarray, offsets_mm: np.ndarray, *, smooth_mm: float = 100.0,
+                  tie_break: float = 0.02) -> np.ndarray:
+    """(N,) mm: each texel's offset, from its ``spread`` (D, N) (``colour_spread``) over
+    ``offsets_mm`` (D,). ``texel_faces`` (N,) and ``texel_bary`` (N, 3) say where each texel lies
+    on the mesh; only ``compared`` (N,) bool texels (seen by two views or more) vote. The votes are
+    averaged onto vertices, smoothed over ``round(smooth_mm / mean edge length)`` rings of the
+    vertex graph, interpolated back to each texel, and the least one wins (``tie_break`` per mm
+    of offset favours 0)."""
+    V, F = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    d = np.asarray(offsets_mm, np.float64)
+    corners = F[np.asarray(texel_faces, np.int64)]                         # (N, 3)
+    b = np.asarray(texel_bary, np.float64) * np.asarray(compared, np.float64)[:, None]
+    weight = np.bincount(corners.ravel(), b.ravel(), minlength=len(V))
+    votes = np.stack([np.bincount(corners.ravel(), (b * s[:, None]).ravel(), minlength=len(V)) for s in spread])
+    edges = np.linalg.norm(V[F[:, [1, 2, 0]]] - V[F], axis=-1)
+    rings = int(round(smooth_mm / max(float(edges.mean()), 1e-9))) if smooth_mm > 0 else 0
+    A = vertex_graph(len(V), F)
+    for _ in range(rings):
+        votes, weight = (A @ votes.T).T, A @ weight
+    cost = votes / np.maximum(weight, 1e-12) + tie_break * np.abs(d)[:, None]   # (D, V)
+    per_texel = np.einsum("nk,dnk->dn", np.asarray(texel_bary, np.float64), cost[:, corners])
+    out = d[np.argmin(per_texel, axis=0)]
+    out[np.all(weight[corners] <= 0, axis=1)] = 0.0     # nowhere near a texel two views see
+    return out
+
+
+def photo_offsets(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                  texel_faces: np.ndarray, texel_bary: np.ndarray, weights: np.ndarray, cameras: Sequence,
+                  images: Sequence[np.ndarray], *, gains: np.ndarray | None = None, max_mm: float = 12.0,
+                  step_mm: float = 1.0, smooth_mm: float = 100.0) -> tuple[np.ndarray, dict]:
+    """(offsets (N,) mm, figures): ``colour_spread`` over ``-max_mm .. max_mm`` then
+    ``texel_offsets`` (see the module docstring). Figures: the mean |offset| and the mean spread
+    before and after, over the texels two views see."""
+    n = int(round(max_mm / step_mm)) if max_mm > 0 and step_mm > 0 else 0
+    d = np.arange(-n, n + 1) * float(step_mm)
+    compared = np.count_nonzero(np.asarray(weights) > 0, axis=0) >= 2
+    spread = colour_spread(points, normals, weights, cameras, images, d, gains)
+    off = texel_offsets(vertices, faces, texel_faces, texel_bary, spread, compared, d, smooth_mm=smooth_mm)
+    j = np.searchsorted(d, off)
+    chosen = spread[np.clip(j, 0, len(d) - 1), np.arange(len(off))]
+    figures = {"offset_mean_abs_mm": round(float(np.abs(off[compared]).mean()), 3) if compared.any() else 0.0,
+               "spread_before": round(float(spread[n][compared].mean()), 2) if compared.any() else 0.0,
+               "spread_after": round(float(chosen[compared].mean()), 2) if compared.any() else 0.0}
+    return off, figures
