@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: demo test sysdeps bench clean
+.PHONY: demo test test-blender sysdeps bench clean
 
 sysdeps:
 	@bash scripts/sysdeps.sh
@@ -30,10 +30,21 @@ PYTEST_WORKERS ?= 2
 test: sysdeps $(STAMP)
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --durations=10 $(PYTEST_ARGS)
 
+# Blender loading our exports back (tests/test_blender.py; it skips in `make test`, which has no
+# Blender). Blender as a Python module (bpy 4.5, 370 MB, Python 3.11) in a venv of its own, since
+# it pins its own NumPy.
+BLENDER_VENV := .venv-blender
+$(BLENDER_VENV)/.installed:
+	@test -x $(BLENDER_VENV)/bin/python || $(PYTHON) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/python -m pip install -q "bpy>=4.2,<5"
+	@touch $@
+test-blender: sysdeps $(STAMP) $(BLENDER_VENV)/.installed
+	BLENDER_PYTHON=$(BLENDER_VENV)/bin/python $(BIN)/python -m pytest -q tests/test_blender.py
+
 bench: sysdeps $(STAMP)
 	$(BIN)/python benchmarks/synth_speed.py
 	$(BIN)/python benchmarks/recon_build.py
 	@echo "stage two (long): $(BIN)/python benchmarks/track_compare.py --frames 150"
 
 clean:
-	rm -rf $(VENV) demo-out .pytest_cache
+	rm -rf $(VENV) $(BLENDER_VENV) demo-out .pytest_cache
