@@ -59,15 +59,16 @@ def view_samples(points: np.ndarray, weights: np.ndarray, cameras: Sequence[Came
 
 def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
                 masks: Sequence[np.ndarray] | None, rasters: Sequence, *, gains: np.ndarray | None = None,
-                min_cos: float = 0.15, power: float = 2.0,
-                offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                min_cos: float = 0.15, power: float = 2.0, offsets: np.ndarray | None = None,
+                weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Colours (N, 3) float and which points some view saw (N,) bool, for points on a mesh
     surface with their unit normals; ``rasters`` are the mesh's rasterisations in ``cameras``
     (for the z-buffer test). The rules of the module docstring (weights cos^``power``); unseen
     points stay 0. With ``offsets`` (N,) mm, which views see a point is decided at the point and
-    its colour is sampled ``offsets`` along its normal (``recon.bake_offsets``)."""
+    its colour is sampled ``offsets`` along its normal (``recon.bake_offsets``). ``weights``: the
+    points' ``view_weights`` when the caller has them already."""
     P = np.asarray(points, dtype=np.float64)
-    W = view_weights(P, normals, cameras, masks, rasters, min_cos=min_cos, power=power)
+    W = view_weights(P, normals, cameras, masks, rasters, min_cos=min_cos, power=power) if weights is None else weights
     at = P if offsets is None else P + np.asarray(offsets, np.float64)[:, None] * normals
     S = view_samples(at, W, cameras, images, gains)
     wsum = W.sum(axis=0)

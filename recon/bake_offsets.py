@@ -21,22 +21,35 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from .bake import view_samples
+from .bake import bilinear_samples
 
 
 def colour_spread(points: np.ndarray, normals: np.ndarray, weights: np.ndarray, cameras: Sequence, images: Sequence[np.ndarray],
                   offsets_mm: np.ndarray, gains: np.ndarray | None = None) -> np.ndarray:
     """(D, N): for each offset in ``offsets_mm`` (D,), the weighted variance (RGB, squared units)
     of the views' colours at ``points + offset * normals``, views weighted by ``weights`` (C, N)
-    (``recon.bake.view_weights``); 0 where no view sees a point."""
+    (``recon.bake.view_weights``); 0 where no view sees a point. Each view's seeing points are
+    moved into its camera frame once and the variance is accumulated as sums, with no (C, N, 3)
+    array (a test checks it against the variance computed directly)."""
     P = np.asarray(points, np.float64)
     W = np.asarray(weights, np.float64)
     wsum = np.maximum(W.sum(axis=0), 1e-12)
+    views = []
+    for k, (cam, img) in enumerate(zip(cameras, images, strict=True)):
+        idx = np.flatnonzero(W[k] > 0)
+        if len(idx):
+            g = np.ones(3) if gains is None else np.asarray(gains, np.float64)[k]
+            views.append((cam, np.asarray(img, np.float32), idx, cam.to_camera(P[idx]), normals[idx] @ cam.R.T,
+                          W[k, idx], g))
     out = np.zeros((len(offsets_mm), len(P)))
     for j, d in enumerate(offsets_mm):
-        S = view_samples(P + float(d) * normals, W, cameras, images, gains)
-        mean = np.einsum("kn,knc->nc", W, S) / wsum[:, None]
-        out[j] = np.einsum("kn,kn->n", W, ((S - mean) ** 2).sum(axis=-1)) / wsum
+        s1, s2 = np.zeros((len(P), 3)), np.zeros(len(P))
+        for cam, img, idx, X, N, w, g in views:
+            c = bilinear_samples(img, cam.image_of(X + float(d) * N))[:, :3] / g
+            s1[idx] += w[:, None] * c
+            s2[idx] += w * np.einsum("nc,nc->n", c, c)
+        mean = s1 / wsum[:, None]
+        out[j] = np.maximum(s2 / wsum - np.einsum("nc,nc->n", mean, mean), 0.0)
     return out
 
 

@@ -75,12 +75,18 @@ class Camera:
         Points behind the camera get NaN pixels.
         """
         Xc = self.to_camera(points)
+        uv = self.image_of(Xc)
+        return (uv, Xc[..., 2]) if return_depth else uv
+
+    def image_of(self, camera_points) -> np.ndarray:
+        """Camera-frame points (..., 3) mm (``to_camera``) -> pixels (..., 2); NaN behind the camera."""
+        Xc = np.asarray(camera_points, dtype=np.float64)
         z = Xc[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             x, y = distort(self.dist, Xc[..., 0] / z, Xc[..., 1] / z)
         uv = np.stack([self.K[0, 0] * x + self.K[0, 1] * y + self.K[0, 2], self.K[1, 1] * y + self.K[1, 2]], axis=-1)
         uv[z <= 0] = np.nan
-        return (uv, z) if return_depth else uv
+        return uv
 
     def undistort_pixels(self, uv) -> np.ndarray:
         """Pixels (..., 2) -> normalised, undistorted image coordinates (..., 2) (OpenCV's solver)."""

@@ -173,14 +173,14 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, uv_fa
     face, bary = uv_raster(uvs, uv_faces, size, size)
     P, N, idx = texel_points(V, faces, face, bary, vertex_normals(V, faces))
     rasters = [rasterize(cam, V, faces) for cam in cameras]
-    offsets, figures = None, {}
+    offsets, figures, W = None, {}, None
     if offset_mm > 0:
         W = view_weights(P, N, cameras, masks, rasters, min_cos=min_cos, power=power)
         offsets, figures = photo_offsets(V, faces, P, N, face.ravel()[idx], bary.reshape(-1, 3)[idx], W, cameras, images,
                                          gains=gains, max_mm=offset_mm, step_mm=offset_step_mm,
                                          smooth_mm=offset_smooth_mm)
     colours, seen = bake_points(P, N, cameras, images, masks, rasters, gains=gains, min_cos=min_cos, power=power,
-                                offsets=offsets)
+                                offsets=offsets, weights=W)
     colours = fill_unseen(P, colours, seen)
     img = np.zeros((size * size, 3))
     img[idx] = colours
