@@ -121,5 +121,8 @@ def test_texel_offsets_smooth_votes_and_tie_break():
     # votes only from the first faces, the rest uncompared: smoothing spreads them to neighbours
     compared = np.zeros(n, bool)
     compared[:16] = True
-    near = texel_offsets(V, F, tf, tb, spread, compared, d, smooth_mm=20.0)
-    assert np.all(near[:16] == 2.0) and 16 < np.count_nonzero(near == 2.0) < n
+    near = texel_offsets(V, F, tf, tb, spread, compared, d, smooth_mm=20.0)       # one ring of 20 mm edges
+    alone = texel_offsets(V, F, tf, tb, spread, compared, d, smooth_mm=0.0)
+    assert np.all(near[:16] == 2.0) and np.all(alone[:16] == 2.0)
+    # unsmoothed, only faces sharing a vertex with a voting face hear the vote; a ring further out, more
+    assert 16 < np.count_nonzero(alone == 2.0) < np.count_nonzero(near == 2.0) < n
