@@ -34,8 +34,9 @@ test: sysdeps $(STAMP)
 # Blender). Blender as a Python module (bpy 4.5, 370 MB, Python 3.11) in a venv of its own, since
 # it pins its own NumPy.
 BLENDER_VENV := .venv-blender
+BLENDER_PYTHON_BASE ?= python3.11
 $(BLENDER_VENV)/.installed:
-	@test -x $(BLENDER_VENV)/bin/python || $(PYTHON) -m venv $(BLENDER_VENV)
+	@test -x $(BLENDER_VENV)/bin/python || $(BLENDER_PYTHON_BASE) -m venv $(BLENDER_VENV)
 	$(BLENDER_VENV)/bin/python -m pip install -q "bpy>=4.2,<5"
 	@touch $@
 test-blender: sysdeps $(STAMP) $(BLENDER_VENV)/.installed

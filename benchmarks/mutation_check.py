@@ -74,7 +74,7 @@ MUTATIONS = [
     ("bake-no-cos2", "recon/bake.py",
      "        W[k, ok] = cos[ok] ** power", "        W[k, ok] = 1.0", 1, ["tests/test_texture.py", "tests/test_recon_build.py"]),
     ("bake-gains-kept", "recon/bake.py",
-     "                S[k, ok] /= np.asarray(gains)[k]", "                S[k, ok] /= 1.0", 1,
+     "                sample = sample / np.asarray(gains)[k]", "                sample = sample", 1,
      ["tests/test_texture.py", "tests/test_recon_build.py"]),
     ("bake-unseen-black", "recon/bake.py",
      "        out[~seen] = out[seen][nn]", "        out[~seen] = 0.0", 1,
@@ -150,6 +150,7 @@ MUTATIONS = [
      ["tests/test_bake_offsets.py"]),
     ("offsets-unsmoothed", "recon/bake_offsets.py", "    for _ in range(rings):", "    for _ in range(0):", 1,
      ["tests/test_bake_offsets.py"]),
+    ("spread-gains-kept", "recon/bake_offsets.py", "[:, :3] / g", "[:, :3]", 1, ["tests/test_bake_offsets.py"]),
     ("spread-unweighted", "recon/bake_offsets.py", "    W = np.asarray(weights, np.float64)",
      "    W = (np.asarray(weights) > 0).astype(np.float64)", 1, ["tests/test_bake_offsets.py"]),
     # eighth session: the bake rule, the shape check, and the reliability guards

@@ -42,21 +42,6 @@ def view_weights(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Came
     return W
 
 
-def view_samples(points: np.ndarray, weights: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
-                 gains: np.ndarray | None = None) -> np.ndarray:
-    """(C, N, 3) float: each view's bilinear, gain-corrected colour at each point where its
-    ``weights`` (C, N) are positive (0 elsewhere)."""
-    P = np.asarray(points, dtype=np.float64)
-    S = np.zeros((len(cameras), len(P), 3))
-    for k, (cam, img) in enumerate(zip(cameras, images, strict=True)):
-        ok = weights[k] > 0
-        if ok.any():
-            S[k, ok] = bilinear_samples(np.asarray(img, np.float32), cam.project(P[ok]))[:, :3]
-            if gains is not None:
-                S[k, ok] /= np.asarray(gains)[k]
-    return S
-
-
 def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
                 masks: Sequence[np.ndarray] | None, rasters: Sequence, *, gains: np.ndarray | None = None,
                 min_cos: float = 0.15, power: float = 2.0, offsets: np.ndarray | None = None,
@@ -70,11 +55,18 @@ def bake_points(points: np.ndarray, normals: np.ndarray, cameras: Sequence[Camer
     P = np.asarray(points, dtype=np.float64)
     W = view_weights(P, normals, cameras, masks, rasters, min_cos=min_cos, power=power) if weights is None else weights
     at = P if offsets is None else P + np.asarray(offsets, np.float64)[:, None] * normals
-    S = view_samples(at, W, cameras, images, gains)
+    acc = np.zeros((len(P), 3))
+    for k, (cam, img) in enumerate(zip(cameras, images, strict=True)):
+        ok = W[k] > 0
+        if ok.any():
+            sample = bilinear_samples(np.asarray(img, np.float32), cam.project(at[ok]))[:, :3]
+            if gains is not None:
+                sample = sample / np.asarray(gains)[k]
+            acc[ok] += W[k, ok, None] * sample
     wsum = W.sum(axis=0)
     seen = wsum > 0
     colours = np.zeros((len(P), 3))
-    colours[seen] = np.einsum("kn,knc->nc", W[:, seen], S[:, seen]) / wsum[seen, None]
+    colours[seen] = acc[seen] / wsum[seen, None]
     return colours, seen
 
 

@@ -75,18 +75,8 @@ class Camera:
         Points behind the camera get NaN pixels.
         """
         Xc = self.to_camera(points)
-        uv = self.image_of(Xc)
+        uv = camera_pixels(self, Xc)
         return (uv, Xc[..., 2]) if return_depth else uv
-
-    def image_of(self, camera_points) -> np.ndarray:
-        """Camera-frame points (..., 3) mm (``to_camera``) -> pixels (..., 2); NaN behind the camera."""
-        Xc = np.asarray(camera_points, dtype=np.float64)
-        z = Xc[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x, y = distort(self.dist, Xc[..., 0] / z, Xc[..., 1] / z)
-        uv = np.stack([self.K[0, 0] * x + self.K[0, 1] * y + self.K[0, 2], self.K[1, 1] * y + self.K[1, 2]], axis=-1)
-        uv[z <= 0] = np.nan
-        return uv
 
     def undistort_pixels(self, uv) -> np.ndarray:
         """Pixels (..., 2) -> normalised, undistorted image coordinates (..., 2) (OpenCV's solver)."""
@@ -134,6 +124,19 @@ def _checked_calibration(name, K, R, t, dist, width, height) -> dict:
     for v in (K, R, t, d):
         v.setflags(write=False)
     return {"K": K, "R": R, "t": t, "dist": d, "width": int(width), "height": int(height)}
+
+
+def camera_pixels(camera: Camera, camera_points) -> np.ndarray:
+    """Camera-frame points (..., 3) mm (``Camera.to_camera``) -> pixels (..., 2) of ``camera``
+    (its distortion and intrinsics); NaN behind the camera."""
+    Xc = np.asarray(camera_points, dtype=np.float64)
+    z = Xc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = distort(camera.dist, Xc[..., 0] / z, Xc[..., 1] / z)
+    K = camera.K
+    uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)
+    uv[z <= 0] = np.nan
+    return uv
 
 
 def distort(dist, x, y):

@@ -68,11 +68,31 @@ def test_offsets_find_the_true_surface_and_sharpen_the_texture(floor):
                               offset_smooth_mm=60.0)
     # at the template, the two views see the stripes about 8 mm apart (a fifth of a period): their
     # mean is washed out; 6 mm down, they agree
-    assert fig["offset_mean_abs_mm"] == pytest.approx(LIFT, abs=1.0)
+    assert fig["offset_mean_abs_mm"] == pytest.approx(LIFT, abs=1.0) and fig["offset_range_mm"] == 12.0
     assert fig["spread_after"] < 0.2 * fig["spread_before"]
     e0, e1 = _error(V, F, flat), _error(V, F, moved)
     assert e0 > 15 and e1 < 0.25 * e0, (e0, e1)                # measured 19.6 and 3.4
     assert "offset_mean_abs_mm" not in fig0                    # offset 0: the bake of before
+
+
+def test_the_offsets_point_down_to_the_true_floor(floor):
+    from recon.bake import view_weights
+    from recon.bake_offsets import photo_offsets
+    from recon.mesh import vertex_normals
+    from recon.texture import texel_points, uv_raster
+
+    V, F, uvs, uv_faces = floor
+    cams, images = _views()
+    face, bary = uv_raster(uvs, uv_faces, 256, 256)
+    P, N, idx = texel_points(V, F, face, bary, vertex_normals(V, F))
+    W = view_weights(P, N, cams, None, [rasterize(c, V, F) for c in cams], min_cos=0.5)
+    inner = (np.abs(P[:, 0]) < 150) & (np.abs(P[:, 1]) < 150)
+    off, _ = photo_offsets(V, F, P, N, face.ravel()[idx], bary.reshape(-1, 3)[idx], W, cams, images, max_mm=12.0,
+                           smooth_mm=60.0)
+    assert np.median(off[inner]) == pytest.approx(-LIFT, abs=1.0)
+    # a sweep shorter than one step is no sweep
+    none, fig = photo_offsets(V, F, P, N, face.ravel()[idx], bary.reshape(-1, 3)[idx], W, cams, images, max_mm=0.6)
+    assert not none.any() and fig["offset_range_mm"] == 0.0
 
 
 def test_uniform_colour_and_single_views_keep_offset_zero(floor):
@@ -93,15 +113,18 @@ def test_colour_spread_is_the_weighted_variance_of_the_views():
     nrm = np.tile([0.0, 0.0, 1.0], (2, 1))
     W = np.array([[1.0, 1.0], [0.25, 0.0]])
     d = np.array([-4.0, 0.0, 4.0])
-    got = colour_spread(pts, nrm, W, cams, images, d)
+    gains = np.array([[1.0, 1.0, 1.0], [1.2, 0.9, 1.1]])
+    got = colour_spread(pts, nrm, W, cams, images, d, gains=gains)
     for j, off in enumerate(d):
         q = pts + off * nrm
         c = np.stack([sample_texture(images[k], np.c_[(cams[k].project(q)[:, 0] + 0.5) / 320,
-                                                       (cams[k].project(q)[:, 1] + 0.5) / 240]) for k in range(2)])
+                                                       (cams[k].project(q)[:, 1] + 0.5) / 240]) / gains[k]
+                      for k in range(2)])
         mean = (W[..., None] * c).sum(0) / W.sum(0)[:, None]
         want = (W * ((c - mean) ** 2).sum(-1)).sum(0) / W.sum(0)
         assert got[j] == pytest.approx(want, rel=1e-4, abs=1e-3)
-    assert got[1, 0] < 5.0 < got[0, 0]                       # on the true floor the views agree
+    plain = colour_spread(pts, nrm, W, cams, images, d)
+    assert plain[1, 0] < 5.0 < plain[0, 0]                   # on the true floor the views agree
     assert np.all(got[:, 1] == 0.0)                          # one view: no spread
 
 

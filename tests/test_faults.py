@@ -159,6 +159,14 @@ def c_build_texture_size_tiny(ws):
     return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--texture-size", "7"], "texture size"
 
 
+def c_build_bake_offset_too_far(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--bake-offset-mm", "80"], "bake offset"
+
+
+def c_build_bake_offset_nan(ws):
+    return "recon", ["build", _seq(ws), "-o", str(ws / "t.npz"), "--bake-offset-mm", "nan"], "bake offset"
+
+
 def c_build_truncated_tpose_image(ws):
     img = sorted((ws / "seq" / "tpose").iterdir())[0]
     truncate(img)
