@@ -170,6 +170,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
     bgs = [seq.background(i) for i in cam_idx]       # cameras of different sizes: padded by the tracker
     tracker = Tracker(template, cams, bgs, make_likelihood(likelihood), config)
     start_file = out / "start.json"
+    found = pose is None   # the start found from the frame itself: its limbs get the grid on the first frames too
     if pose is None:       # found from the first frame, once: a resumed run reads it back
         if resume and start_file.is_file():
             pose = np.array(read_json(start_file)["pose"])
@@ -212,9 +213,10 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 last, velocity, previous = None, None, None
                 continue
             predicted = pose.copy()
-            every = tracker.config.limb_grid_every      # after every k-th frame of the run (its start pose is given)
-            res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity,
-                                      limb_grid=every > 0 and (f - frames.start) // frames.step % every == every - 1)
+            every = tracker.config.limb_grid_every      # after every k-th frame, and each of the first k after a found start
+            k = (f - frames.start) // frames.step
+            grid = every > 0 and (k % every == every - 1 or (found and k < every))
+            res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity, limb_grid=grid)
             velocity = None if last is None else res.pose - pose
             last, pose, previous = res.pose, res.pose, res.particles
             rec = frame_record(tracker, seq, images, f, res, predicted, gt_poses, t0)
