@@ -199,3 +199,11 @@ def test_a_held_limb_comes_back_only_where_the_energy_is_lower():
     others = [c for c in range(25) if c not in [DOF_INDEX[d] for g in ("larm", "rleg") for d in DOF_GROUPS[g]]]
     assert np.array_equal(out[others], pose[others])
     assert energy(out)[0] < energy(pose)[0]
+
+
+def test_the_limb_grid_runs_on_the_first_frames_after_a_found_start():
+    from track.run import limb_grid_frame
+
+    assert [k for k in range(12) if limb_grid_frame(k, 5, False)] == [4, 9]         # a given start: every 5th
+    assert [k for k in range(12) if limb_grid_frame(k, 5, True)] == [0, 1, 2, 3, 4, 9]
+    assert not any(limb_grid_frame(k, 0, True) for k in range(12))                 # 0: never

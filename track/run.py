@@ -43,6 +43,13 @@ from .sequence import Sequence
 AUTO_INITS = ("auto", "tpose")
 
 
+def limb_grid_frame(k: int, every: int, found: bool) -> bool:
+    """Whether the run's ``k``-th frame (0: its first) gets the limb grid (``limb_grid_every``):
+    after every ``every``-th frame, and on each of the first ``every`` when the start pose was
+    ``found`` from the frame itself (a start can put an arm in the wrong basin)."""
+    return every > 0 and (k % every == every - 1 or (found and k < every))
+
+
 def initial_pose(seq: Sequence, template: Template, init: str | None, start: int = 0) -> np.ndarray | None:
     """The pose of frame ``start``, where tracking begins: from a poses CSV (``init``: its row for
     that frame, else its first row), else fitted to the sequence's ground-truth joints there;
@@ -213,9 +220,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
                 last, velocity, previous = None, None, None
                 continue
             predicted = pose.copy()
-            every = tracker.config.limb_grid_every      # after every k-th frame, and each of the first k after a found start
-            k = (f - frames.start) // frames.step
-            grid = every > 0 and (k % every == every - 1 or (found and k < every))
+            grid = limb_grid_frame((f - frames.start) // frames.step, tracker.config.limb_grid_every, found)
             res = tracker.track_frame(images, pose, rng, previous=previous, velocity=velocity, limb_grid=grid)
             velocity = None if last is None else res.pose - pose
             last, pose, previous = res.pose, res.pose, res.particles
