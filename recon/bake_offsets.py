@@ -24,6 +24,7 @@ import scipy.sparse as sp
 
 from .bake import bilinear_samples
 from .camera import camera_pixels
+from .mesh import vertex_adjacency
 
 
 def colour_spread(points: np.ndarray, normals: np.ndarray, weights: np.ndarray, cameras: Sequence, images: Sequence[np.ndarray],
@@ -55,14 +56,6 @@ def colour_spread(points: np.ndarray, normals: np.ndarray, weights: np.ndarray, 
     return out
 
 
-def vertex_graph(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
-    """(V, V) sparse: 1 between vertices that share an edge, and on the diagonal."""
-    F = np.asarray(faces, np.int64)
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n_vertices, n_vertices)).tocsr()
-    return (((A + A.T) > 0).astype(np.float64) + sp.identity(n_vertices, format="csr")).tocsr()
-
-
 def texel_offsets(vertices: np.ndarray, faces: np.ndarray, texel_faces: np.ndarray, texel_bary: np.ndarray,
                   spread: np.ndarray, compared: np.ndarray, offsets_mm: np.ndarray, *, smooth_mm: float = 100.0,
                   tie_break: float = 0.02) -> np.ndarray:
@@ -80,7 +73,7 @@ def texel_offsets(vertices: np.ndarray, faces: np.ndarray, texel_faces: np.ndarr
     votes = np.stack([np.bincount(corners.ravel(), (b * s[:, None]).ravel(), minlength=len(V)) for s in spread])
     edges = np.linalg.norm(V[F[:, [1, 2, 0]]] - V[F], axis=-1)
     rings = int(round(smooth_mm / max(float(edges.mean()), 1e-9))) if smooth_mm > 0 else 0
-    A = vertex_graph(len(V), F)
+    A = (vertex_adjacency(len(V), F) + sp.identity(len(V), format="csr")).tocsr()   # a vertex and its ring
     for _ in range(rings):
         votes, weight = (A @ votes.T).T, A @ weight
         scale = max(float(weight.max()), 1e-300)          # the ratio is what counts: keep the sums finite

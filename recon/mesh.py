@@ -25,3 +25,16 @@ def surface_barycentrics(vertices: np.ndarray, faces: np.ndarray, tri: np.ndarra
     V, F = np.asarray(vertices, np.float64), np.asarray(faces)
     b = np.clip(trimesh.triangles.points_to_barycentric(V[F[tri]], np.asarray(points, np.float64)), 0, None)
     return b / np.maximum(b.sum(1, keepdims=True), 1e-12)
+
+
+def vertex_adjacency(n_vertices: int, faces: np.ndarray):
+    """(V, V) scipy CSR, float: 1 between two vertices that share an edge of ``faces``, 0 elsewhere
+    (the diagonal too)."""
+    import scipy.sparse as sp
+
+    F = np.asarray(faces, np.int64)
+    e = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.vstack([e, e[:, ::-1]])
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices)).tocsr()
+    A.data[:] = 1.0
+    return A

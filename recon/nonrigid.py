@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .mesh import vertex_normals
+from .mesh import vertex_adjacency, vertex_normals
 from .silhouette import signed_distance_maps
 from .silhouette_fit import outline_vertices, sample
 from .skinning import skinning_matrices
@@ -22,10 +22,7 @@ def laplacian(n: int, faces: np.ndarray):
     """(n, n) sparse uniform graph Laplacian of a triangle mesh: I - D^-1 A."""
     import scipy.sparse as sp
 
-    e = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.vstack([e, e[:, ::-1]])
-    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    A.data[:] = 1.0
+    A = vertex_adjacency(n, faces)
     deg = np.asarray(A.sum(1)).ravel()
     return sp.diags(np.ones(n)) - sp.diags(1.0 / np.maximum(deg, 1)) @ A
 

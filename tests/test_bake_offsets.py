@@ -8,6 +8,8 @@ from recon.camera import look_at
 from recon.raster import rasterize
 from recon.texture import bake_texture, make_atlas, sample_texture, surface_samples
 
+from test_texture import _plane   # a square facing +z
+
 PERIOD = 40.0      # mm, the stripes' period along x
 LIFT = 6.0         # mm, how far the template lies above the true floor
 
@@ -34,20 +36,9 @@ def _views(uniform=False):
     return cams, images
 
 
-def _floor_mesh(z, n=24, size=480.0):
-    g = np.linspace(-size / 2, size / 2, n + 1)
-    X, Y = np.meshgrid(g, g)
-    v = np.c_[X.ravel(), Y.ravel(), np.full(X.size, z)]
-    i = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]).ravel()
-    f = np.r_[np.c_[i, i + 1, i + n + 2], np.c_[i, i + n + 2, i + n + 1]]
-    if np.cross(v[f[0, 1]] - v[f[0, 0]], v[f[0, 2]] - v[f[0, 0]])[2] < 0:
-        f = f[:, ::-1]
-    return v, f
-
-
 @pytest.fixture(scope="module")
 def floor():
-    V, F = _floor_mesh(LIFT)
+    V, F = _plane(LIFT, n=24, size=480.0)
     uvs, uv_faces = make_atlas(V, F, size=256)
     return V, F, uvs, uv_faces
 
@@ -108,7 +99,6 @@ def test_uniform_colour_and_single_views_keep_offset_zero(floor):
 
 def test_colour_spread_is_the_weighted_variance_of_the_views():
     cams, images = _views()
-    V, F = _floor_mesh(0.0)
     pts = np.array([[0.0, 0.0, 0.0], [13.0, 5.0, 0.0]])
     nrm = np.tile([0.0, 0.0, 1.0], (2, 1))
     W = np.array([[1.0, 1.0], [0.25, 0.0]])
@@ -131,7 +121,7 @@ def test_colour_spread_is_the_weighted_variance_of_the_views():
 def test_texel_offsets_smooth_votes_and_tie_break():
     """Crafted votes on a strip of faces: the minimum moves with the votes, and the smoothing
     carries a vote to texels whose own spread is flat."""
-    V, F = _floor_mesh(0.0, n=8, size=160.0)
+    V, F = _plane(0.0, n=8, size=160.0)
     d = np.array([-2.0, 0.0, 2.0])
     n = len(F)
     tf = np.arange(n)
