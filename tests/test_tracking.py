@@ -540,6 +540,27 @@ def test_group_means_kernel_equals_numpy():
         group_means(rgb, mask, np.r_[0, 0, first[1:]])
 
 
+def test_touched_to_lab_kernels_equal_boolean_indexing():
+    from recon.colour import rgb_to_lab
+    from track.energy import touched_to_lab, touched_to_lab_reference
+
+    rng = np.random.default_rng(4)
+    n, K = 5, 700
+    rgb = rng.uniform(0, 255, (n, K, 3)).astype(np.float32)
+    untouched = rgb_to_lab(rng.uniform(0, 255, (K, 3)).astype(np.float32))
+    runs = np.zeros((n, K), bool)                   # a body's footprint: runs of pixels, as in a view
+    for p in range(n):
+        a = rng.integers(0, K - 200)
+        runs[p, a:a + rng.integers(1, 200)] = True
+    for touched in (rng.random((n, K)) < 0.3, runs, np.zeros((n, K), bool), np.ones((n, K), bool)):
+        got = touched_to_lab(rgb, touched, untouched)
+        assert np.array_equal(got, touched_to_lab_reference(rgb, touched, untouched))
+        assert np.array_equal(got[~touched], np.broadcast_to(untouched, (n, K, 3))[~touched])
+        assert np.array_equal(got[touched], rgb_to_lab(rgb[touched]))
+    with pytest.raises(ValueError):
+        touched_to_lab(rgb, runs[:, :-1], untouched)
+
+
 def test_lab_distance_sums_kernel_equals_numpy():
     from track.energy import lab_distance_sums
 

@@ -189,10 +189,46 @@ def untouched_colours(targets, members, colour_space: str) -> list[np.ndarray]:
     return out
 
 
+@nb.njit(parallel=True, cache=True)
+def _gather_touched(rgb, touched, first, out):
+    for p in nb.prange(rgb.shape[0]):
+        m = first[p]
+        for k in range(rgb.shape[1]):
+            if touched[p, k]:
+                out[m, 0], out[m, 1], out[m, 2] = rgb[p, k, 0], rgb[p, k, 1], rgb[p, k, 2]
+                m += 1
+
+
+@nb.njit(parallel=True, cache=True)
+def _scatter_touched(lab, touched, first, untouched, out):
+    for p in nb.prange(out.shape[0]):
+        m = first[p]
+        for k in range(out.shape[1]):
+            src, i = (lab, m) if touched[p, k] else (untouched, k)
+            out[p, k, 0], out[p, k, 1], out[p, k, 2] = src[i, 0], src[i, 1], src[i, 2]
+            m += touched[p, k]
+
+
 def touched_to_lab(rgb: np.ndarray, touched: np.ndarray, untouched_lab: np.ndarray) -> np.ndarray:
     """``rgb (n, K, 3)`` in CIELab, converting only where ``touched (n, K)``; elsewhere the colour
     is the background's, whose CIELab ``untouched_lab (K, 3)`` is known (the same values:
-    the conversion is per pixel)."""
+    the conversion is per pixel). The touched pixels are gathered, converted and scattered back
+    by two parallel kernels (NumPy's boolean indexing took 85 % of the time;
+    ``touched_to_lab_reference`` is that form, the tests' reference)."""
+    dims: dict = {}
+    rgb = checked("rgb", rgb, ("n", "K", 3), dtype=np.float32, contiguous=True, sizes=dims)
+    touched = checked("touched", touched, ("n", "K"), dtype=np.bool_, contiguous=True, sizes=dims)
+    untouched_lab = checked("untouched_lab", untouched_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
+    first = np.r_[0, np.cumsum(touched.sum(1))].astype(np.int64)
+    picked = np.empty((int(first[-1]), 3), np.float32)
+    _gather_touched(rgb, touched, first, picked)
+    lab = np.empty_like(rgb)
+    _scatter_touched(rgb_to_lab(picked), touched, first, untouched_lab, lab)
+    return lab
+
+
+def touched_to_lab_reference(rgb: np.ndarray, touched: np.ndarray, untouched_lab: np.ndarray) -> np.ndarray:
+    """``touched_to_lab`` by NumPy's boolean indexing (slow; tests)."""
     lab = np.empty_like(rgb)
     lab[:] = untouched_lab
     lab[touched] = rgb_to_lab(rgb[touched])
