@@ -179,6 +179,8 @@ def test_a_run_without_ground_truth_finds_its_own_first_pose(stripped, built, sy
     J0 = template.skeleton.joint_centres(np.array(start["pose"])[None])[0]
     first = np.linalg.norm(J0 - ref.gt_joints[0], axis=1).mean()
     assert first < 30.0, first
+    fin = start["finalists"]           # the best few candidates finished; the lowest energy won, then improved
+    assert 1 <= len(fin) <= 3 and start["local_search"]["energy"] <= min(f["energy"] for f in fin)
     rec = json.loads((tmp_path / "auto" / "frames" / "000001.json").read_text())
     auto_err = np.linalg.norm(np.array(rec["joints"]) - ref.gt_joints[1], axis=1).mean()
     assert min(rec["silhouette_iou"]) > 0.8            # the quality signal without ground truth

@@ -207,3 +207,34 @@ def test_the_limb_grid_runs_on_the_first_frames_after_a_found_start():
     assert [k for k in range(12) if limb_grid_frame(k, 5, False)] == [4, 9]         # a given start: every 5th
     assert [k for k in range(12) if limb_grid_frame(k, 5, True)] == [0, 1, 2, 3, 4, 9]
     assert not any(limb_grid_frame(k, 0, True) for k in range(12))                 # 0: never
+
+
+def test_a_limb_grid_point_that_lost_before_the_search_wins_in_the_next_round():
+    """The automatic start's last rounds (``track.autostart._more_rounds``): a grid configuration of
+    the right arm is best only once the root has moved; the compass search moves the root but
+    cannot reach the arm across a flat plateau, so only the grid tried again finds it."""
+    from recon.register import limb_grids, limb_search
+    from recon.skeleton import DOF_INDEX
+    from track.autostart import _more_rounds
+
+    arm = [DOF_INDEX[n] for n in ("r_shoulder_ry", "r_shoulder_rz", "r_shoulder_rx", "r_elbow")]
+    g = limb_grids()[tuple(arm)][54]
+
+    def energy(x):
+        x = np.atleast_2d(x)
+        near = np.linalg.norm(x[:, arm] - g, axis=1)
+        well = near < 0.3                     # a narrow well at the grid point, a plateau elsewhere
+        return (x[:, 0] - 50.0) ** 2 / 100.0 + np.where(well, near ** 2, 1.0) + well * 0.05 * np.abs(x[:, 0] - 50.0)
+
+    x0 = np.zeros(25)
+    x0[arm] = limb_grids()[tuple(arm)][0]     # another grid configuration: on the plateau
+    start = limb_search(x0, energy)
+    assert np.array_equal(start, x0)          # with the root at 0 the grid point is worse (2.5 > 1.0)
+    step = np.zeros(25)
+    step[0], step[arm] = 8.0, 0.2
+    ref = pattern_search(energy, start, step, 20)
+    assert abs(ref.pose[0] - 50.0) < 1.0 and np.allclose(ref.pose[arm], x0[arm])   # root found, arm stuck
+    assert _more_rounds(energy, ref, energy, 20, 0) is ref
+    more = _more_rounds(energy, ref, energy, 20, 2)
+    assert more.energy < ref.energy - 0.9 and np.abs(more.pose[arm] - g).max() < 0.05
+    assert more.evaluations > ref.evaluations and more.start_energy == ref.start_energy
