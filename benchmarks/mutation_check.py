@@ -186,6 +186,12 @@ MUTATIONS = [
      '    return {"template_to_hull_mean_mm": to_surface(a, hull_vertices, hull_faces),',
      '    return {"template_to_hull_mean_mm": to_surface(a, hull_vertices, hull_faces) + 3.0,', 1,
      ["tests/test_recon_build.py", "-k", "hull_distance"]),
+    ("touched-lab-background-everywhere", "track/energy.py",
+     "            src, i = (lab, m) if touched[p, k] else (untouched, k)",
+     "            src, i = (untouched, k) if touched[p, k] else (untouched, k)", 1,
+     ["tests/test_tracking.py", "-k", "touched_to_lab"]),
+    ("start-grid-not-repeated", "track/autostart.py", "        again = limb_search(ref.pose, score)",
+     "        again = ref.pose", 1, ["tests/test_refine.py", "-k", "grid_point"]),
 ]
 
 
