@@ -234,7 +234,8 @@ def test_a_limb_grid_point_that_lost_before_the_search_wins_in_the_next_round():
     step[0], step[arm] = 8.0, 0.2
     ref = pattern_search(energy, start, step, 20)
     assert abs(ref.pose[0] - 50.0) < 1.0 and np.allclose(ref.pose[arm], x0[arm])   # root found, arm stuck
-    assert _more_rounds(energy, ref, energy, 20, 0) is ref
-    more = _more_rounds(energy, ref, energy, 20, 2)
+    assert _more_rounds(energy, ref, energy, 20, 0) == (ref, 0)
+    more, done = _more_rounds(energy, ref, energy, 20, 2)
+    assert done == 1                          # the second round finds nothing more
     assert more.energy < ref.energy - 0.9 and np.abs(more.pose[arm] - g).max() < 0.05
     assert more.evaluations > ref.evaluations and more.start_energy == ref.start_energy

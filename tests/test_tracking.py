@@ -557,6 +557,10 @@ def test_touched_to_lab_kernels_equal_boolean_indexing():
         assert np.array_equal(got, touched_to_lab_reference(rgb, touched, untouched))
         assert np.array_equal(got[~touched], np.broadcast_to(untouched, (n, K, 3))[~touched])
         assert np.array_equal(got[touched], rgb_to_lab(rgb[touched]))
+    wide = np.stack([rgb, rgb[::-1]], 1)                    # one view of several: strided, as the tracker passes it
+    got = touched_to_lab(wide[:, 1], runs, untouched)
+    assert not wide[:, 1].flags.c_contiguous and np.array_equal(got, touched_to_lab_reference(rgb[::-1], runs, untouched))
+    assert touched_to_lab(rgb[:0], runs[:0], untouched).shape == (0, K, 3)
     with pytest.raises(ValueError):
         touched_to_lab(rgb, runs[:, :-1], untouched)
 

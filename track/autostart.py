@@ -117,12 +117,12 @@ def find_start_pose(template: Template, cameras, images, backgrounds, *, energy=
     tried_finals = [{"arms_deg": f[0]["arms_deg"], "heading_deg": f[0]["heading_deg"], "iou": round(f[2], 4),
                      **({"energy": f[3]["energy"]} if f[3] else {})} for f in finals]
     if ref is not None and rounds > 1:      # the winner: the limb grid again from where the compass search stopped
-        more = _more_rounds(lambda P: np.asarray(energy(P), float), ref, _scorer(template, cameras, masks, energy, keep),
-                            refine_iterations, rounds - 1)
-        if more.energy < ref.energy:
-            refined = {**refined, "energy": round(more.energy, 6), "evaluations": more.evaluations, "rounds": rounds}
+        more, done = _more_rounds(lambda P: np.asarray(energy(P), float), ref,
+                                  _scorer(template, cameras, masks, energy, keep), refine_iterations, rounds - 1)
+        if done:
+            refined = {**refined, "energy": round(more.energy, 6), "evaluations": more.evaluations, "rounds": 1 + done}
             pose, iou = more.pose, float(np.mean(_ious(template, more.pose, cameras, masks)))
-            say(f"after {rounds} rounds of the limb grid and the local search: energy {more.energy:.4f}, IoU {iou:.3f}")
+            say(f"after {1 + done} rounds of the limb grid and the local search: energy {more.energy:.4f}, IoU {iou:.3f}")
     record = {"method": "silhouettes", "iou": round(iou, 4), "picked": {k: v for k, v in pick.items() if k != "pose"},
               **({"local_search": refined} if refined else {}),
               "finalists": tried_finals,
@@ -183,9 +183,11 @@ def _finish(template: Template, pick: dict, cameras, masks, energy, seed: int, r
 def _more_rounds(E, ref, score, iterations: int, rounds: int):
     """Up to ``rounds`` more of the limb grid (``score``) then the compass search from ``ref``'s pose
     (a limb whose grid point lost to the body as it was before the search may win now), while the
-    energy falls: the best ``RefineResult``, its evaluations counting every round's."""
+    energy falls: (the best ``RefineResult``, the rounds that lowered it). Its ``evaluations`` add
+    the compass searches' of the rounds kept (not the grid's)."""
     from .refine import pattern_search
 
+    done = 0
     for _ in range(rounds):
         again = limb_search(ref.pose, score)
         if np.array_equal(again, ref.pose):
@@ -195,4 +197,5 @@ def _more_rounds(E, ref, score, iterations: int, rounds: int):
             break
         ref = more._replace(start_energy=ref.start_energy, evaluations=ref.evaluations + more.evaluations,
                             accepted=ref.accepted + more.accepted)
-    return ref
+        done += 1
+    return ref, done

@@ -216,13 +216,13 @@ def touched_to_lab(rgb: np.ndarray, touched: np.ndarray, untouched_lab: np.ndarr
     by two parallel kernels (NumPy's boolean indexing took 85 % of the time;
     ``touched_to_lab_reference`` is that form, the tests' reference)."""
     dims: dict = {}
-    rgb = checked("rgb", rgb, ("n", "K", 3), dtype=np.float32, contiguous=True, sizes=dims)
-    touched = checked("touched", touched, ("n", "K"), dtype=np.bool_, contiguous=True, sizes=dims)
+    rgb = checked("rgb", rgb, ("n", "K", 3), dtype=np.float32, sizes=dims)         # strided views welcome:
+    touched = checked("touched", touched, ("n", "K"), dtype=np.bool_, sizes=dims)  # the kernels index them
     untouched_lab = checked("untouched_lab", untouched_lab, ("K", 3), dtype=np.float32, contiguous=True, sizes=dims)
     first = np.r_[0, np.cumsum(touched.sum(1))].astype(np.int64)
     picked = np.empty((int(first[-1]), 3), np.float32)
     _gather_touched(rgb, touched, first, picked)
-    lab = np.empty_like(rgb)
+    lab = np.empty(rgb.shape, np.float32)
     _scatter_touched(rgb_to_lab(picked), touched, first, untouched_lab, lab)
     return lab
 
