@@ -536,6 +536,9 @@ def test_group_means_kernel_equals_numpy():
     ref = np.add.reduceat(rgb, first[:-1], axis=1) / cnt[None, :, None]
     cov = np.add.reduceat(mask.astype(float), first[:-1], axis=1) / cnt[None]
     assert np.allclose(col, ref, atol=1e-3) and np.array_equal(m, cov >= 0.5)
+    wide, wmask = np.stack([rgb[::-1], rgb], 1), np.stack([mask[::-1], mask], 1)     # strided, as a batch's view
+    col2, m2 = group_means(wide[:, 1], wmask[:, 1], first)
+    assert not wide[:, 1].flags.c_contiguous and np.array_equal(col2, col) and np.array_equal(m2, m)
     with pytest.raises(ValueError):
         group_means(rgb, mask, np.r_[0, 0, first[1:]])
 

@@ -85,8 +85,8 @@ def group_means(rgb: np.ndarray, mask: np.ndarray, first: np.ndarray, *, touched
     ``(n, K, 3)`` float32 and whether at least half of each group is covered ``(n, K)``; with
     ``touched``, also whether any of it is ``(n, K)`` (a group nothing covers is the background's
     mean, the same for every pose)."""
-    rgb = np.ascontiguousarray(rgb, np.float32)
-    mask = np.ascontiguousarray(mask, np.bool_)
+    rgb = np.asarray(rgb, np.float32)          # a view's strided slice of a batch is read in place
+    mask = np.asarray(mask, np.bool_)
     first = np.ascontiguousarray(first, np.int64)
     if np.any(np.diff(first) < 1) or first[0] != 0 or first[-1] != rgb.shape[1]:
         raise ValueError("groups must be non-empty and cover the pixels in order")
