@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def main() -> int:
     from recon.template import load
     from track.apf import APFConfig, Tracker
-    from track.autostart import find_start_pose
     from track.likelihood import make_likelihood
+    from track.run import auto_start
     from track.sequence import open_sequence
 
     ap = argparse.ArgumentParser()
@@ -47,14 +47,11 @@ def main() -> int:
     template = load(a.template)
     cams = list(range(len(seq.cameras)))
     tracker = Tracker(template, seq.cameras, [seq.background(i) for i in cams], make_likelihood("mi"), APFConfig())
-    images = [seq.image(i, a.frame) for i in cams]
-    level = tracker.energy.level(images)
     errors = []
-    for seed in a.seeds:
+    for seed in a.seeds:      # the start as `track run` finds it, with the search settings given
         t0 = time.perf_counter()
-        pose, rec = find_start_pose(template, seq.cameras, images, [seq.background(i) for i in cams],
-                                    energy=lambda P: tracker.energy.full(P, level).energies, seed=seed,
-                                    finalists=a.finalists, rounds=a.rounds, iou_margin=a.iou_margin)
+        pose, rec = auto_start(tracker, seq, cams, template, a.frame, tpose=False, seed=seed, progress=False,
+                               finalists=a.finalists, rounds=a.rounds, iou_margin=a.iou_margin)
         err = np.linalg.norm(template.skeleton.joint_centres(pose[None])[0] - gt[a.frame], axis=1)
         errors.append(float(err.mean()))
         print(json.dumps({"seed": seed, "mean_mm": round(float(err.mean()), 1), "worst_joint_mm": round(float(err.max()), 1),

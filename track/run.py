@@ -79,8 +79,9 @@ def initial_pose(seq: Sequence, template: Template, init: str | None, start: int
 
 
 def auto_start(tracker: Tracker, seq: Sequence, cam_idx: list[int], template: Template, frame: int, *,
-               tpose: bool, seed: int, progress: bool) -> tuple[np.ndarray, dict]:
-    """The first frame's pose found from its silhouettes and the tracker's energy (``track.autostart``)."""
+               tpose: bool, seed: int, progress: bool, **search) -> tuple[np.ndarray, dict]:
+    """The first frame's pose found from its silhouettes and the tracker's energy (``track.autostart``;
+    ``search``: more of ``find_start_pose``'s settings, for the benchmarks)."""
     from .autostart import ARMS_DEG, find_start_pose
 
     images = [seq.image(i, frame) for i in cam_idx]           # each camera's own size
@@ -89,7 +90,7 @@ def auto_start(tracker: Tracker, seq: Sequence, cam_idx: list[int], template: Te
     pose, record = find_start_pose(template, [seq.cameras[i] for i in cam_idx], images,
                                    [seq.background(i) for i in cam_idx],
                                    energy=lambda P: tracker.energy.full(P, level).energies,
-                                   arms=(0.0,) if tpose else ARMS_DEG, seed=seed, say=say)
+                                   arms=(0.0,) if tpose else ARMS_DEG, seed=seed, say=say, **search)
     return pose, {"frame": frame, **record}
 
 
