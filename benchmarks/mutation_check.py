@@ -192,6 +192,38 @@ MUTATIONS = [
      ["tests/test_tracking.py", "-k", "touched_to_lab"]),
     ("start-grid-not-repeated", "track/autostart.py", "        again = limb_search(ref.pose, score)",
      "        again = ref.pose", 1, ["tests/test_refine.py", "-k", "grid_point"]),
+    ("spread-not-annealed", "track/apf.py",
+     "        std = np.maximum(cfg.spread_factor * weighted_std(x, w), cfg.spread_floor * sig0)",
+     "        std = sig0", 1, ["tests/test_annealing.py", "-k", "perturbation"]),
+    ("schedule-not-annealed", "track/apf.py", "        std = sig0 * np.sqrt(cfg.alpha ** layer)", "        std = sig0", 1,
+     ["tests/test_annealing.py", "-k", "perturbation"]),
+    ("no-distance-decay", "track/sampling.py",
+     "    return np.where(d < s, 1.0, np.exp(-(d * d - s * s) / (2 * s * s)))", "    return np.ones_like(d)", 1,
+     ["tests/test_sampling.py"]),
+    ("kernel-for-another-grid", "track/mi.py", "    s = np.asarray(sigma, float) / np.asarray(h, float)",
+     "    s = np.asarray(sigma, float) / (8 * np.asarray(h, float))", 1,
+     ["tests/test_tracking.py::test_binned_parzen_mi_agrees_with_the_exact_parzen_estimate"]),
+    ("bake-no-visibility", "recon/bake.py", "        ok = vis & (cos > min_cos)", "        ok = (cos > min_cos)", 1,
+     ["tests/test_texture.py"]),
+    ("nonrigid-raises", "recon/nonrigid.py",
+     "    before = self_intersections(template.posed_vertices(pose)[0], template.faces)",
+     "    raise RuntimeError(\"the non-rigid step broke\")", 1, ["tests/test_body_fit.py", "-k", "nonrigid"]),
+    ("articulated-icp-skipped", "recon/register.py",
+     "    pose = articulated_icp(t, pose, hull_pts, hull_normals, seed=seed, prior_pose=prior)", "    pass", 1,
+     ["tests/test_recon_build.py", "-k", "meets_the_targets"]),
+    ("articulated-icp-idle", "recon/register.py", "    for _, cols in _GROUPS:", "    for _, cols in _GROUPS[:0]:", 1,
+     ["tests/test_body_fit.py", "-k", "articulated_icp"]),
+    ("compare-first-metric-only", "recon/quality.py", "    for key, (better, t) in tol.items():",
+     "    for key, (better, t) in list(tol.items())[:1]:", 1, ["tests/test_recon_build.py", "-k", "compare_flags or gate_cannot_pass"]),
+    ("easymocap-R-before-Rot", "recon/easymocap.py",
+     '            Rot = _mat(fe, f"Rot_{n}", extri, (3, 3), required=False)',
+     '            Rot = None if not fe.getNode(f"R_{n}").empty() else _mat(fe, f"Rot_{n}", extri, (3, 3), required=False)', 1,
+     ["tests/test_calibration.py"]),
+    ("easymocap-folder-in-mm", "recon/calibration.py",
+     'root / "extri.yml", units=units or "m", image_size', 'root / "extri.yml", units=units or "mm", image_size', 1,
+     ["tests/test_calibration.py"]),
+    ("bvh-x-rotation-flipped", "track/bvh.py", "                    rot_vals.append(vals[:, c])",
+     "                    rot_vals.append(-vals[:, c] if axis == \"X\" else vals[:, c])", 1, ["tests/test_bvh_motion.py"]),
 ]
 
 
@@ -233,6 +265,8 @@ def main() -> int:
                                cwd=work, env=env, capture_output=True, text=True)
         finally:
             target.write_text(original)
+        if r.returncode == 5:      # pytest selected no test: that proves nothing either way
+            raise SystemExit(f"{mid}: no test was selected by {tests}")
         dead = r.returncode != 0
         killed += dead
         last = (r.stdout.strip().splitlines() or [""])[-1]

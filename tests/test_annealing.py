@@ -85,3 +85,31 @@ def test_one_layer_gives_the_weighted_mean_of_the_first_particles(rng):
     assert np.array_equal(x, x0)
     assert np.allclose(last.weights, anneal(E, 0.5).weights)
     assert survival_rate(last.weights) == pytest.approx(0.5, abs=1e-6)
+
+
+def test_the_tracker_perturbation_noise_anneals_by_the_schedule_and_by_the_survivors_spread():
+    """``track.apf.perturb_particles``: with ``covariance="schedule"`` the noise of layer m has
+    std sigma0 sqrt(alpha^m) (the paper's P_m = P_{m-1} alpha); with ``"spread"`` it is
+    ``spread_factor`` times the survivors' weighted std (above the floor), so particles spread
+    by s leave with std s sqrt(1 + factor^2). Measured per DOF over 4000 particles, on DOFs whose
+    joint range is wide enough for the folding into the limits not to matter."""
+    from recon.skeleton import LOWER, UPPER
+    from track.apf import APFConfig, perturb_particles
+
+    rng = np.random.default_rng(5)
+    n = 4000
+    centre = np.where(np.isfinite(LOWER + UPPER), 0.5 * (LOWER + UPPER), 0.0)
+    for layer in (1, 3):
+        cfg = APFConfig(covariance="schedule", alpha=0.5)
+        sig0 = cfg.sigma_vector()
+        wide = (UPPER - LOWER) > 12 * sig0
+        out = perturb_particles(np.tile(centre, (n, 1)), np.ones(n), rng, cfg, sig0, [], layer=layer)
+        ratio = out.std(0)[wide] / sig0[wide]
+        assert np.abs(ratio - np.sqrt(0.5 ** layer)).max() < 0.06, (layer, ratio)
+    cfg = APFConfig(covariance="spread")
+    sig0 = cfg.sigma_vector()
+    wide = (UPPER - LOWER) > 12 * sig0
+    x = centre + rng.normal(0, 1, (n, 25)) * 0.2 * sig0
+    out = perturb_particles(x, np.ones(n), rng, cfg, sig0, [], layer=2)
+    ratio = out.std(0)[wide] / sig0[wide]
+    assert np.abs(ratio - 0.2 * np.sqrt(1 + cfg.spread_factor ** 2)).max() < 0.03, ratio

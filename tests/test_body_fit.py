@@ -158,3 +158,25 @@ def test_thick_straight_arms_keep_the_elbow_where_it_is(template):
         split[tie] = abs(np.exp((q[arm[0]] - q[arm[1]]) - (q_true[arm[0]] - q_true[arm[1]])) - 1)
     assert split[600.0] < 0.03 and errs[600.0].max() < 0.08, (split, errs)
     assert split[0.0] > 0.2, (split, errs)          # the free split is what goes wrong
+
+
+def test_articulated_icp_brings_the_limbs_onto_the_hull(template):
+    """Stage one's articulated ICP (``recon.register.articulated_icp``) on a hull that is the
+    template itself posed with the arms 35 degrees down, a knee bent and the root moved 30 mm:
+    started from the T-pose, the joint centres come from about 90 mm off (mean) to under a tenth
+    of that (1.5 mm measured)."""
+    import trimesh
+
+    from recon.register import arms_down, articulated_icp
+    from recon.skeleton import DOF_INDEX
+
+    truth = arms_down(template, 35.0)
+    truth[DOF_INDEX["l_knee"]] = 0.5
+    truth[DOF_INDEX["root_tx"]] += 30.0
+    mesh = trimesh.Trimesh(template.posed_vertices(truth)[0], template.faces, process=False)
+    start = template.skeleton.rest_pose()
+    J = template.skeleton.joint_centres
+    err = lambda p: float(np.linalg.norm(J(p[None])[0] - J(truth[None])[0], axis=1).mean())
+    fitted = articulated_icp(template, start, np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals), prior_pose=start)
+    assert err(start) > 40.0
+    assert err(fitted) < 0.1 * err(start), (err(start), err(fitted))

@@ -51,6 +51,44 @@ def test_bvh_round_trip(skeleton, tmp_path):
     assert np.abs(ends[:, names.index("head")] - ours[:, JOINT_INDEX["head"]]).max() < 1e-4
 
 
+def test_bvh_rotation_channels_turn_the_way_the_file_says_without_shared_data(tmp_path):
+    """A two-joint BVH written by hand: the child 10 units up (+y, BVH's up) from the root. A root
+    turned +90 degrees about BVH's x puts it at +z (BVH), which is -y in our Z-up world; about z,
+    at -x; about y (the child on the axis) it stays up (+z world). Worked out on paper, so a sign
+    flip of any rotation channel on reading fails here even without ../shared/data."""
+    text = """HIERARCHY
+ROOT hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT chest
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 5 0
+    }
+  }
+}
+MOTION
+Frames: 4
+Frame Time: 0.0333333
+0 0 0 0 0 0 0 0 0
+0 0 0 0 90 0 0 0 0
+0 0 0 90 0 0 0 0 0
+1 2 3 0 0 90 0 0 0
+"""
+    (tmp_path / "two.bvh").write_text(text)
+    pos, ends = bvh.read(tmp_path / "two.bvh").global_positions(1.0)
+    chest = pos[:, 1]
+    assert np.allclose(chest[0], [0, 0, 10], atol=1e-9)         # up
+    assert np.allclose(chest[1], [0, -10, 0], atol=1e-9)        # +90 about x: BVH +z, world -y
+    assert np.allclose(chest[2], [-10, 0, 0], atol=1e-9)        # +90 about z: BVH -x, world -x
+    assert np.allclose(chest[3], [1, -3, 12], atol=1e-9)        # about y: on the axis; the root moved (1, 2, 3) BVH
+    assert np.allclose(ends[1, 1], [0, -15, 0], atol=1e-9)
+
+
 def test_own_bvh_walk_round_trip_without_shared_data(skeleton, tmp_path):
     poses = walk(skeleton, 30)
     bvh_poses.write_poses(tmp_path / "w.bvh", skeleton, poses, fps=60)

@@ -86,6 +86,26 @@ def test_bad_rotation_names_the_file(cams, tmp_path):
         read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")
 
 
+def test_easymocap_rot_matrix_wins_over_a_disagreeing_rodrigues_and_a_folder_reads_metres(cams, tmp_path):
+    """EasyMocap writes both R_ (Rodrigues) and Rot_ (the matrix): where they disagree the matrix
+    is taken. A calibration folder given to ``read_any`` holds T in metres (EasyMocap's unit)."""
+    write_easymocap(cams, tmp_path)
+    for a, b in zip(cams, read_any(tmp_path)):
+        assert np.allclose(a.centre, b.centre, atol=1e-6)             # mm, from metres in the file
+    fs = cv2.FileStorage(str(tmp_path / "extri.yml"), cv2.FILE_STORAGE_WRITE)
+    fs.startWriteStruct("names", cv2.FileNode_SEQ)
+    for c in cams:
+        fs.write("", c.name)
+    fs.endWriteStruct()
+    for c in cams:
+        fs.write(f"R_{c.name}", np.array([[0.0], [0.4], [0.1]]))      # another rotation
+        fs.write(f"Rot_{c.name}", c.R)
+        fs.write(f"T_{c.name}", c.t.reshape(3, 1) / 1000)
+    fs.release()
+    for a, b in zip(cams, read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")):
+        assert np.allclose(a.R, b.R, atol=1e-9)
+
+
 def test_missing_and_mismatched_files(cams, tmp_path):
     with pytest.raises(InputError, match="missing"):
         read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")

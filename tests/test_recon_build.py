@@ -64,6 +64,10 @@ def test_build_meets_the_targets_and_writes_everything(capture, built, tmp_path)
         assert Path(str(out.with_suffix("")) + suffix).is_file(), suffix
     report = json.loads(Path(str(out.with_suffix("")) + "_build.json").read_text())
     assert t.n_vertices == 4002 and len(report["registration"]) >= 3
+    # the build runs articulated ICP and it lowers the distance to the hull (here the T-pose start is
+    # already close: 35.018 -> 35.007 mm two-sided; its accuracy is tested in test_body_fit.py)
+    steps = [(s["step"], s["two_sided_mean_mm"]) for s in report["registration"]]
+    assert [n for n, _ in steps[:2]] == ["scale + rigid ICP", "articulated ICP"] and steps[1][1] < steps[0][1], steps
     # its reconstruction of the capture against the true mesh (pymeshlab Hausdorff)
     metrics_path = tmp_path / "m.json"
     assert recon_main(["check", str(out), "--reference", str(root / "gt" / "subject_tpose.ply"),
@@ -248,3 +252,21 @@ def test_hull_distance_is_a_surface_distance():
     big = trimesh.creation.icosphere(subdivisions=5, radius=310.0)
     d = hull_distance(s.vertices, s.faces, big.vertices, big.faces, samples=20_000)
     assert all(9.5 < v < 10.5 for v in d.values()), d
+
+
+def test_compare_flags_each_metric_just_beyond_its_tolerance_and_none_within():
+    """``recon.quality.compare`` judges every metric of its tolerance table: each one moved just
+    past its tolerance in the worse direction is reported (by name, and alone), moved just inside
+    it or in the better direction is not."""
+    from recon.quality import DEFAULT_TOLERANCES
+
+    base = {k: (1.0 if k == "watertight" else 10.0) for k in DEFAULT_TOLERANCES}
+    assert compare(dict(base), {"metrics": base}) == []
+    for key, (better, tol) in DEFAULT_TOLERANCES.items():
+        sign = 1.0 if better == "lower" else -1.0
+        worse = {**base, key: base[key] + sign * (tol + 0.5)}
+        problems = compare(worse, {"metrics": base})
+        assert len(problems) == 1 and problems[0].startswith(f"{key}:"), (key, problems)
+        if tol > 0:
+            assert compare({**base, key: base[key] + sign * 0.9 * tol}, {"metrics": base}) == [], key
+        assert compare({**base, key: base[key] - sign * (tol + 5.0)}, {"metrics": base}) == [], key
