@@ -10,7 +10,13 @@ template's pose fitted to the true joints), the relative gap, and the views wher
 scores worse. A likelihood whose gap is a fraction of a per cent on a frame with a joint 300 mm
 off cannot steer any search to the truth. ``--limbs``: also the energy of the estimate with one
 limb's DOFs set to the truth's, per limb: lower than the estimate's, the search (not the
-likelihood) left that limb where it is, whatever the whole poses' energies say.
+likelihood) left that limb where it is, whatever the whole poses' energies say. ``--failures``:
+the run's search-failure frames (its estimate's energy above the truth's). ``--polish N``: also
+N more iterations of the tracker's polish (the compass search on the full-image energy, first
+step half the refinement's) from the estimate, and how many frames it takes below the truth.
+
+The true pose is fitted to the true joints in order from frame 0, as `track run` fits it, so
+its energies are the run's.
 """
 from __future__ import annotations
 
@@ -30,15 +36,19 @@ def main() -> int:
     ap.add_argument("--frames", help="comma-separated (default: the five worst frames of the run)")
     ap.add_argument("--likelihoods", nargs="+", default=["mi", "silhouette", "mi+silhouette"])
     ap.add_argument("--limbs", action="store_true", help="also the estimate with each limb set to the truth's")
+    ap.add_argument("--failures", action="store_true", help="the run's search-failure frames")
+    ap.add_argument("--polish", type=int, default=0, help="also this many more polish iterations from the estimate")
     a = ap.parse_args()
     import numpy as np
 
     from recon.errors import InputError
     from recon.skeleton import DOF_GROUPS, DOF_INDEX, JOINTS
     from recon.template import load
+    from track.apf import APFConfig
     from track.energy import ParticleEnergy
     from track.likelihood import make_likelihood
     from track.records import load_frames
+    from track.refine import pattern_search
     from track.run import ground_truth_poses
     from track.sequence import open_sequence
 
@@ -65,11 +75,17 @@ def main() -> int:
         if missing:
             print(f"energy_gap: error: {a.run}: frames {missing} were not tracked there", file=sys.stderr)
             return 2
+    elif a.failures:
+        frames = sorted(f for f, r in recs.items() if r.get("diagnostics", {}).get("search_failure"))
+        print(f"{a.run}: {len(frames)} search failures in {len(recs)} frames: {frames}")
     else:
         err = {f: float(np.linalg.norm(template.skeleton.joint_centres(np.array(r["pose"])[None])[0] - gt_joints[f],
                                        axis=1).mean()) for f, r in recs.items()}
         frames = sorted(sorted(err, key=err.get)[-5:])
-    truth = ground_truth_poses(seq, template, frames)
+    truth = ground_truth_poses(seq, template, range(max(frames) + 1)) if frames else {}
+    cfg = APFConfig()
+    step = 0.5 * cfg.refine_step * cfg.sigma_vector() * cfg.p0_scale     # the polish's first step
+    below = {n: 0 for n in a.likelihoods}
     bgs = np.stack([seq.background(i) for i in range(len(seq.cameras))])
     energies = {n: ParticleEnergy(template, seq.cameras, bgs, make_likelihood(n)) for n in a.likelihoods}
     for f in frames:
@@ -84,12 +100,21 @@ def main() -> int:
             poses.append(est.copy())
             poses[-1][cols] = truth[f][cols]
         for name, en in energies.items():
-            r = en.full(np.stack(poses), en.level(images))
+            level = en.level(images)
+            r = en.full(np.stack(poses), level)
             worse = [seq.camera_names[c] for c in range(r.per_view.shape[1]) if r.per_view[1, c] > r.per_view[0, c]]
             line.append(f"{name}: estimate {r.energies[0]:.4f}, truth {r.energies[1]:.4f} "
                         f"({100 * (r.energies[0] / r.energies[1] - 1):+.1f} %){', truth worse in ' + ' '.join(worse) if worse else ''}")
             line += [f"true {limb} {r.energies[2 + k] - r.energies[0]:+.4f}" for k, limb in enumerate(limbs)]
+            if a.polish:
+                ref = pattern_search(lambda P, en=en, level=level: en.full(P, level).energies, est, step, a.polish)
+                below[name] += ref.energy < r.energies[1]
+                line.append(f"{a.polish} more polish iterations: {ref.energy:.4f} ({ref.energy - r.energies[1]:+.4f} "
+                            f"from the truth's)")
         print(" | ".join(line), flush=True)
+    if a.polish:
+        print("; ".join(f"{n}: {below[n]} of {len(frames)} frames below the truth's energy after {a.polish} more "
+                        f"polish iterations" for n in a.likelihoods))
     return 0
 
 

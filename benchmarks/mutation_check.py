@@ -228,7 +228,7 @@ MUTATIONS = [
 
 
 def copy_repo(dest: Path) -> None:
-    skip = {".git", ".venv", "demo-out", "out", ".pytest_cache", "__pycache__"}
+    skip = {".git", ".venv", ".venv-blender", "demo-out", "out", ".pytest_cache", "__pycache__"}
     shutil.copytree(ROOT, dest, ignore=lambda d, names: [n for n in names if n in skip or n.endswith(".egg-info")])
 
 

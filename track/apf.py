@@ -94,7 +94,7 @@ class APFConfig:
     limb_grid_every: int = 5           # after every k-th frame each limb tried at its grid on the full-image energy (0: never)
     limb_grid_iterations: int = 6      # the compass search from the grid's best configuration
     limb_hold: bool = True             # then each limb's DOFs from the last frame's estimate kept where the full-image energy is lower
-    polish_iterations: int = 6         # last, a compass search on the full-image energy for this many iterations (0: none)
+    polish_iterations: int = 12        # last, a compass search on the full-image energy for this many iterations (0: none)
     sigma0: dict = field(default_factory=lambda: dict(DEFAULT_SIGMA0))
 
     def check(self) -> None:
