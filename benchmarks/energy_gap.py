@@ -11,7 +11,9 @@ scores worse. A likelihood whose gap is a fraction of a per cent on a frame with
 off cannot steer any search to the truth. ``--limbs``: also the energy of the estimate with one
 limb's DOFs set to the truth's, per limb: lower than the estimate's, the search (not the
 likelihood) left that limb where it is, whatever the whole poses' energies say. ``--failures``:
-the run's search-failure frames (its estimate's energy above the truth's). ``--polish N``: also
+the run's search-failure frames; ``--frames all`` every tracked frame; ``--truth-pull`` the true
+pose fitted with another pull towards the last frame's (what the joint centres leave free, a
+straight arm's twist, then differs: the spread of the failure count with the fit) (its estimate's energy above the truth's). ``--polish N``: also
 N more iterations of the tracker's polish (the compass search on the full-image energy, first
 step half the refinement's) from the estimate, and how many frames it takes below the truth.
 
@@ -33,10 +35,12 @@ def main() -> int:
     ap.add_argument("run", help="a track run folder whose sequence has ground truth")
     ap.add_argument("--sequence", required=True)
     ap.add_argument("--template", required=True)
-    ap.add_argument("--frames", help="comma-separated (default: the five worst frames of the run)")
+    ap.add_argument("--frames", help="comma-separated, or all (default: the five worst frames of the run)")
     ap.add_argument("--likelihoods", nargs="+", default=["mi", "silhouette", "mi+silhouette"])
     ap.add_argument("--limbs", action="store_true", help="also the estimate with each limb set to the truth's")
     ap.add_argument("--failures", action="store_true", help="the run's search-failure frames")
+    ap.add_argument("--truth-pull", type=float, default=None,
+                    help="fit the true pose with this pull to the last frame's (mm a radian; track run's is 30)")
     ap.add_argument("--polish", type=int, default=0, help="also this many more polish iterations from the estimate")
     a = ap.parse_args()
     import numpy as np
@@ -65,7 +69,9 @@ def main() -> int:
     if gt_joints is None:
         print(f"energy_gap: error: {a.sequence}: has no ground truth (gt/joints.csv)", file=sys.stderr)
         return 2
-    if a.frames:
+    if a.frames == "all":
+        frames = sorted(recs)
+    elif a.frames:
         try:
             frames = [int(f) for f in a.frames.split(",")]
         except ValueError:
@@ -82,7 +88,15 @@ def main() -> int:
         err = {f: float(np.linalg.norm(template.skeleton.joint_centres(np.array(r["pose"])[None])[0] - gt_joints[f],
                                        axis=1).mean()) for f, r in recs.items()}
         frames = sorted(sorted(err, key=err.get)[-5:])
-    truth = ground_truth_poses(seq, template, range(max(frames) + 1)) if frames else {}
+    if a.truth_pull is None:
+        truth = ground_truth_poses(seq, template, range(max(frames) + 1)) if frames else {}
+    else:
+        from track.motion import fit_poses
+
+        fitted = fit_poses(template.skeleton, gt_joints[:max(frames) + 1], smooth_mm_per_rad=a.truth_pull)[0]
+        truth = {f: fitted[f] for f in frames}
+    above = {n: 0 for n in a.likelihoods}
+    truth_mm = []
     cfg = APFConfig()
     step = 0.5 * cfg.refine_step * cfg.sigma_vector() * cfg.p0_scale     # the polish's first step
     below = {n: 0 for n in a.likelihoods}
@@ -91,6 +105,7 @@ def main() -> int:
     for f in frames:
         est = np.array(recs[f]["pose"])
         J = np.linalg.norm(template.skeleton.joint_centres(est[None])[0] - gt_joints[f], axis=1)
+        truth_mm.append(np.linalg.norm(template.skeleton.joint_centres(truth[f][None])[0] - gt_joints[f], axis=1).mean())
         line = [f"frame {f}: {J.mean():.1f} mm (worst {JOINTS[int(J.argmax())]} {J.max():.0f} mm)"]
         images = seq.frame(f)
         limbs = ("larm", "rarm", "lleg", "rleg") if a.limbs else ()
@@ -102,6 +117,7 @@ def main() -> int:
         for name, en in energies.items():
             level = en.level(images)
             r = en.full(np.stack(poses), level)
+            above[name] += r.energies[0] > r.energies[1]
             worse = [seq.camera_names[c] for c in range(r.per_view.shape[1]) if r.per_view[1, c] > r.per_view[0, c]]
             line.append(f"{name}: estimate {r.energies[0]:.4f}, truth {r.energies[1]:.4f} "
                         f"({100 * (r.energies[0] / r.energies[1] - 1):+.1f} %){', truth worse in ' + ' '.join(worse) if worse else ''}")
@@ -112,6 +128,8 @@ def main() -> int:
                 line.append(f"{a.polish} more polish iterations: {ref.energy:.4f} ({ref.energy - r.energies[1]:+.4f} "
                             f"from the truth's)")
         print(" | ".join(line), flush=True)
+    print("; ".join(f"{n}: the estimate above the truth in {above[n]} of {len(frames)} frames" for n in a.likelihoods)
+          + (f" (the truth's joints {np.mean(truth_mm):.2f} mm from the true ones, mean)" if frames else ""))
     if a.polish:
         print("; ".join(f"{n}: {below[n]} of {len(frames)} frames below the truth's energy after {a.polish} more "
                         f"polish iterations" for n in a.likelihoods))
