@@ -75,7 +75,8 @@ def test_build_meets_the_targets_and_writes_everything(capture, built, tmp_path)
     m = json.loads(metrics_path.read_text())["metrics"]
     assert m["surface_mean_mm"] <= 15.0          # the target for 4 cameras
     assert m["watertight"] and m["silhouette_iou_min"] > 0.85
-    assert m["colour_delta_e"] < 20.0
+    assert m["colour_delta_e"] < 20.0 and m["colour_vertices"] == t.n_vertices     # every vertex, the fill too
+    assert m["colour_seen_vertices"] < t.n_vertices and m["colour_delta_e_seen"] < 20.0
     # the mesh-quality regression test: no regression against the stored baseline
     assert compare(m, json.loads(BASELINE.read_text())) == []
     assert recon_main(["check", str(out), "--reference", str(root / "gt" / "subject_tpose.ply"),
