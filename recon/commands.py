@@ -193,9 +193,7 @@ def cmd_check(a) -> int:
         if ref.visual.kind == "vertex":
             seen = np.zeros(t.n_vertices, bool)
             seen[t.meta.get("seen", list(range(t.n_vertices)))] = True
-            metrics.update(quality.colour_error(V, t.colors, ref))     # every vertex: the nearest-seen fill is judged too
-            by_seen = quality.colour_error(V, t.colors, ref, seen)
-            metrics.update({"colour_delta_e_seen": by_seen["colour_delta_e"], "colour_seen_vertices": by_seen["colour_vertices"]})
+            metrics.update(quality.colour_errors(V, t.colors, ref, seen))   # every vertex: the nearest-seen fill is judged too
             if t.texture is not None:
                 from .texture import surface_samples
 

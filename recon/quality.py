@@ -97,17 +97,32 @@ def _reference_colours(ref_mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndar
     return np.einsum("vk,vkc->vc", np.clip(bary, 0, 1), cols[ref_mesh.faces[tri]])
 
 
-def colour_error(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray | None = None) -> dict:
-    """Mean CIELab Delta E between vertex colours and the reference's at the closest points."""
-    V = np.asarray(vertices, np.float64)
-    sel = np.ones(len(V), bool) if seen is None else np.asarray(seen, bool)
-    ref_rgb = _reference_colours(ref_mesh, V[sel])
-    ours = np.asarray(colors, float)[sel]
+def _colour_figures(ours: np.ndarray, ref_rgb: np.ndarray) -> dict:
+    """Mean CIELab Delta E between colours ``ours`` and ``ref_rgb`` (N, 3), raw and after one
+    least-squares gain per channel."""
     raw = np.linalg.norm(_lab(ours) - _lab(ref_rgb), axis=1)
     gain = (ours * ref_rgb).sum(0) / np.maximum((ours * ours).sum(0), 1e-9)   # least-squares gain per channel
     corr = np.linalg.norm(_lab(np.clip(ours * gain, 0, 255)) - _lab(ref_rgb), axis=1)
     return {"colour_delta_e_raw": float(raw.mean()), "colour_delta_e": float(corr.mean()),
-            "colour_gain": gain.round(4).tolist(), "colour_vertices": int(sel.sum())}
+            "colour_gain": gain.round(4).tolist(), "colour_vertices": len(ours)}
+
+
+def colour_error(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray | None = None) -> dict:
+    """Mean CIELab Delta E between vertex colours and the reference's at the closest points
+    (of the ``seen`` vertices only, when given)."""
+    V = np.asarray(vertices, np.float64)
+    sel = np.ones(len(V), bool) if seen is None else np.asarray(seen, bool)
+    return _colour_figures(np.asarray(colors, float)[sel], _reference_colours(ref_mesh, V[sel]))
+
+
+def colour_errors(vertices, colors, ref_mesh: trimesh.Trimesh, seen: np.ndarray) -> dict:
+    """``colour_error`` over every vertex, and over the ``seen`` ones as ``colour_delta_e_seen`` and
+    ``colour_seen_vertices``, from one closest-point lookup."""
+    ref_rgb = _reference_colours(ref_mesh, np.asarray(vertices, np.float64))
+    ours, sel = np.asarray(colors, float), np.asarray(seen, bool)
+    by_seen = _colour_figures(ours[sel], ref_rgb[sel])
+    return {**_colour_figures(ours, ref_rgb), "colour_delta_e_seen": by_seen["colour_delta_e"],
+            "colour_seen_vertices": by_seen["colour_vertices"]}
 
 
 def silhouette_ious(vertices, faces, cameras, masks) -> dict:
