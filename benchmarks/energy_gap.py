@@ -11,9 +11,11 @@ scores worse. A likelihood whose gap is a fraction of a per cent on a frame with
 off cannot steer any search to the truth. ``--limbs``: also the energy of the estimate with one
 limb's DOFs set to the truth's, per limb: lower than the estimate's, the search (not the
 likelihood) left that limb where it is, whatever the whole poses' energies say. ``--failures``:
-the run's search-failure frames; ``--frames all`` every tracked frame; ``--truth-pull`` the true
-pose fitted with another pull towards the last frame's (what the joint centres leave free, a
-straight arm's twist, then differs: the spread of the failure count with the fit) (its estimate's energy above the truth's). ``--polish N``: also
+the run's search-failure frames (its estimate's energy above the truth's); ``--frames all`` every
+tracked frame; ``--truth-pull`` the true pose fitted with another pull towards the last frame's
+(what the joint centres leave free, a straight arm's twist, then differs: the spread of the
+failure count with the fit). Printed last: in how many frames the estimate's energy is above the
+truth's. ``--polish N``: also
 N more iterations of the tracker's polish (the compass search on the full-image energy, first
 step half the refinement's) from the estimate, and how many frames it takes below the truth.
 
@@ -88,18 +90,11 @@ def main() -> int:
         err = {f: float(np.linalg.norm(template.skeleton.joint_centres(np.array(r["pose"])[None])[0] - gt_joints[f],
                                        axis=1).mean()) for f, r in recs.items()}
         frames = sorted(sorted(err, key=err.get)[-5:])
-    if a.truth_pull is None:
-        truth = ground_truth_poses(seq, template, range(max(frames) + 1)) if frames else {}
-    else:
-        from track.motion import fit_poses
-
-        fitted = fit_poses(template.skeleton, gt_joints[:max(frames) + 1], smooth_mm_per_rad=a.truth_pull)[0]
-        truth = {f: fitted[f] for f in frames}
-    above = {n: 0 for n in a.likelihoods}
-    truth_mm = []
+    pull = {} if a.truth_pull is None else {"smooth_mm_per_rad": a.truth_pull}
+    truth = ground_truth_poses(seq, template, range(max(frames) + 1), **pull) if frames else {}
     cfg = APFConfig()
     step = 0.5 * cfg.refine_step * cfg.sigma_vector() * cfg.p0_scale     # the polish's first step
-    below = {n: 0 for n in a.likelihoods}
+    above, below, truth_mm = {n: 0 for n in a.likelihoods}, {n: 0 for n in a.likelihoods}, []
     bgs = np.stack([seq.background(i) for i in range(len(seq.cameras))])
     energies = {n: ParticleEnergy(template, seq.cameras, bgs, make_likelihood(n)) for n in a.likelihoods}
     for f in frames:

@@ -113,9 +113,9 @@ def silhouette_quality(tracker: Tracker, images, pose: np.ndarray) -> list[float
     return out
 
 
-def ground_truth_poses(seq: Sequence, template: Template, frames: range | None = None) -> dict[int, np.ndarray] | None:
-    """{frame: (25,) pose}: the template's poses that best fit the sequence's ground-truth joints
-    in ``frames`` (default all), fitted in order with a warm start; None without ground truth."""
+def ground_truth_poses(seq: Sequence, template: Template, frames: range | None = None, **fit) -> dict[int, np.ndarray] | None:
+    """{frame: (25,) pose}: the template's poses that best fit the sequence's ground-truth joints in
+    ``frames`` (default all), fitted in order with a warm start (``fit``: ``fit_poses``'s settings); None without ground truth."""
     from .motion import fit_poses
 
     if seq.gt_joints is None:
@@ -123,7 +123,7 @@ def ground_truth_poses(seq: Sequence, template: Template, frames: range | None =
     frames = [f for f in (range(seq.n_frames) if frames is None else frames) if 0 <= f < len(seq.gt_joints)]
     if not frames:
         return {}
-    return dict(zip(frames, fit_poses(template.skeleton, seq.gt_joints[frames])[0], strict=True))
+    return dict(zip(frames, fit_poses(template.skeleton, seq.gt_joints[frames], **fit)[0], strict=True))
 
 
 def diagnose(tracker: Tracker, images: np.ndarray, poses: dict[str, np.ndarray], gt_joints: np.ndarray | None,
