@@ -71,17 +71,23 @@ T_01: !!opencv-matrix
     assert c.dist[0] == 0.1
 
 
-def test_bad_rotation_names_the_file(cams, tmp_path):
-    write_easymocap(cams, tmp_path)
-    fs = cv2.FileStorage(str(tmp_path / "extri.yml"), cv2.FILE_STORAGE_WRITE)
+def _write_extri(path, cams, entries):
+    """An extri.yml of the cameras' names and, for each camera ``c``, ``entries(c)``: {key: matrix}
+    written as ``key_<name>`` (with T in metres, as EasyMocap writes it)."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     fs.startWriteStruct("names", cv2.FileNode_SEQ)
     for c in cams:
         fs.write("", c.name)
     fs.endWriteStruct()
     for c in cams:
-        fs.write(f"Rot_{c.name}", c.R * 1.5)  # scaled: not a rotation
-        fs.write(f"T_{c.name}", c.t.reshape(3, 1) / 1000)
+        for key, value in {**entries(c), "T": c.t.reshape(3, 1) / 1000}.items():
+            fs.write(f"{key}_{c.name}", value)
     fs.release()
+
+
+def test_bad_rotation_names_the_file(cams, tmp_path):
+    write_easymocap(cams, tmp_path)
+    _write_extri(tmp_path / "extri.yml", cams, lambda c: {"Rot": c.R * 1.5})   # scaled: not a rotation
     with pytest.raises(InputError, match=r"extri\.yml.*not a rotation"):
         read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")
 
@@ -92,16 +98,7 @@ def test_easymocap_rot_matrix_wins_over_a_disagreeing_rodrigues_and_a_folder_rea
     write_easymocap(cams, tmp_path)
     for a, b in zip(cams, read_any(tmp_path)):
         assert np.allclose(a.centre, b.centre, atol=1e-6)             # mm, from metres in the file
-    fs = cv2.FileStorage(str(tmp_path / "extri.yml"), cv2.FILE_STORAGE_WRITE)
-    fs.startWriteStruct("names", cv2.FileNode_SEQ)
-    for c in cams:
-        fs.write("", c.name)
-    fs.endWriteStruct()
-    for c in cams:
-        fs.write(f"R_{c.name}", np.array([[0.0], [0.4], [0.1]]))      # another rotation
-        fs.write(f"Rot_{c.name}", c.R)
-        fs.write(f"T_{c.name}", c.t.reshape(3, 1) / 1000)
-    fs.release()
+    _write_extri(tmp_path / "extri.yml", cams, lambda c: {"R": np.array([[0.0], [0.4], [0.1]]), "Rot": c.R})  # R_ another rotation
     for a, b in zip(cams, read_easymocap(tmp_path / "intri.yml", tmp_path / "extri.yml")):
         assert np.allclose(a.R, b.R, atol=1e-9)
 
