@@ -43,6 +43,7 @@ from recon.template import Template
 
 from .clock import StageClock
 from .levels import FrameLevels, Level, group_means, working_images
+from .moved import moved_energies
 from .padding import own_pixels, padded_shape, restore, sizes_of
 from .views import ViewSynthesiser, covered_views, whole_image_views
 
@@ -87,10 +88,11 @@ class ParticleEnergy:
 
     def __init__(self, template: Template, cameras: Sequence[Camera], backgrounds, likelihood, *,
                  scale: float = 0.5, chunk: int = 25, backend: str = "numba", path: str = "sampled",
-                 appearance: str = "auto", colour_space: str = "rgb"):
+                 appearance: str = "auto", colour_space: str = "rgb", moved: bool = True):
         if not (0 < scale <= 1 and chunk >= 1):
             raise ValueError(f"scale must be in (0, 1] and chunk >= 1, got scale {scale}, chunk {chunk}")
         self.scale, self.chunk, self.path, self.colour_space = scale, chunk, path, colour_space
+        self.moved = moved      # full-image energies of one-limb moves from their moved faces (track.moved)
         self.clock = StageClock()
         working, sizes = working_backgrounds(cameras, backgrounds, scale)
         self.views = ViewSynthesiser(template, [c.scaled(scale) for c in cameras], working, backend=backend,
@@ -237,16 +239,26 @@ def touched_to_lab_reference(rgb: np.ndarray, touched: np.ndarray, untouched_lab
 
 def full_energies(energy: ParticleEnergy, poses: np.ndarray, level: Level) -> EnergyResult:
     """``energy.full``: on the sampled path at the working level, from the pixels each pose
-    covers (``track.mi_covered``; the cost follows the body, not the image), else as
-    ``energy(poses, level, every pixel)`` (its reference). No pixel errors (zeros)."""
+    covers (``track.mi_covered``; the cost follows the body, not the image), the poses that turn a
+    few limbs of the batch's common pose drawn by their moved faces only (``track.moved``, when
+    ``energy.moved``), else as ``energy(poses, level, every pixel)`` (its reference). No pixel
+    errors (zeros)."""
     if energy.path != "sampled" or level.factor != 1.0 or not hasattr(level.likelihood, "view_energy_covered"):
         return energy(poses, level, energy.all_pixels())
     poses = np.atleast_2d(np.asarray(poses, float))
     C, H, W = energy.shape
-    per_view = np.zeros((len(poses), C))
+    per_view = moved_energies(energy, poses, level, covered_energies) if energy.moved else None
+    if per_view is None:
+        per_view = covered_energies(energy, poses, level)
+    return EnergyResult(per_view.mean(1), per_view, [np.zeros(H * W) for _ in range(C)])
+
+
+def covered_energies(energy: ParticleEnergy, poses: np.ndarray, level: Level) -> np.ndarray:
+    """(P, C) whole-view energies of ``poses`` from the pixels each covers, every face drawn."""
+    per_view = np.zeros((len(poses), energy.shape[0]))
     for s in range(0, len(poses), energy.chunk):
         for c, cov in enumerate(covered_views(energy.views, poses[s:s + energy.chunk])):
             with energy.clock("likelihood"):
                 lab = rgb_to_lab(cov.colour) if energy.colour_space == "rgb" else cov.colour
                 per_view[s:s + len(cov.count), c] = level.likelihood.view_energy_covered(c, cov._replace(colour=lab))
-    return EnergyResult(per_view.mean(1), per_view, [np.zeros(H * W) for _ in range(C)])
+    return per_view

@@ -33,7 +33,7 @@ import numpy as np
 from recon.colour import rgb_to_lab
 
 from .mi import make_grid, mutual_information
-from .mi_covered import full_image, mutual_information_covered
+from .mi_covered import full_image, mutual_information_covered, mutual_information_moved
 from .padding import per_view, valid_masks
 
 
@@ -104,14 +104,26 @@ class _MIFrame:
                 lo, hi = np.minimum(lo, mi.template_lab.min(0)), np.maximum(hi, mi.template_lab.max(0))
             self.grid_syn.append(make_grid(lo, hi, mi.sigma_lab, max_points=mi.max_points))
 
-    def view_energy_covered(self, c: int, covered) -> np.ndarray:
-        """(P,) the energy of view ``c`` over all its pixels, from what each particle covers
-        (``recon.raster_points.Covered`` with CIELab colours; the background elsewhere)."""
+    def _full_image(self, c: int):
         if c not in self._full:
             self._full[c] = full_image(self.obs.lab[c], self.obs.background_lab[c], grid_obs=self.grid_obs[c],
                                        grid_syn=self.grid_syn[c], valid=self._own[c])
-        mi = mutual_information_covered(self._full[c], covered.count, covered.start, covered.pixel, covered.colour,
-                                        sigma_lab=self.mi.sigma_lab, grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
+        return self._full[c]
+
+    def view_energy_covered(self, c: int, covered) -> np.ndarray:
+        """(P,) the energy of view ``c`` over all its pixels, from what each particle covers
+        (``recon.raster_points.Covered`` with CIELab colours; the background elsewhere)."""
+        mi = mutual_information_covered(self._full_image(c), covered.count, covered.start, covered.pixel,
+                                        covered.colour, sigma_lab=self.mi.sigma_lab, grid_obs=self.grid_obs[c],
+                                        grid_syn=self.grid_syn[c])
+        return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)
+
+    def view_energy_moved(self, c: int, base_pixel: np.ndarray, base_lab: np.ndarray, changes) -> np.ndarray:
+        """(P,) ``view_energy_covered`` of candidates given as ``changes`` (``recon.raster_moved.Changes``
+        with CIELab colours) to a base that covers ``base_pixel`` with ``base_lab``."""
+        mi = mutual_information_moved(self._full_image(c), base_pixel, base_lab, changes.count, changes.start,
+                                      changes.pixel, changes.hit, changes.colour, sigma_lab=self.mi.sigma_lab,
+                                      grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
         return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)
 
     def view_mi(self, c: int, syn_lab: np.ndarray, pixels: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 
 from recon.arrays import checked
 
-from .mi import Grid, _add_sample, _kernels, _observed_cells, _shared_histograms, _smoothed_mi
+from .mi import Grid, _add_sample, _kernels, _observed_cells, _shared_histograms, _smoothed_mi, _spread
 
 
 class FullImage(NamedTuple):
@@ -119,3 +119,94 @@ def _mi_covered_kernel(cell, frac, bg_cell, bg_frac, base, base_rows, count, sta
                 hst[i + 1, j + 1] -= fi * fj
                 _add_sample(hst, i, fi, lab[q, ch], lo_s[ch], h_s[ch], b)
             out[p, ch] = _smoothed_mi(hst, tmp, rows, pa, pb, a, b, k_o[ch], R_o[ch], Co, k_s[ch], R_s[ch], Cs)
+
+
+@nb.njit(cache=True)
+def _swap(hst, i, fi, j, fj, sign):
+    """Add (``sign`` 1) or take out (-1) one sample: observed cell ``i`` + ``fi``, synthesised ``j`` + ``fj``."""
+    hst[i, j] += sign * (1.0 - fi) * (1.0 - fj)
+    hst[i + 1, j] += sign * fi * (1.0 - fj)
+    hst[i, j + 1] += sign * (1.0 - fi) * fj
+    hst[i + 1, j + 1] += sign * fi * fj
+
+
+@nb.njit(cache=True)
+def _base_histogram(cell, frac, bg_cell, bg_frac, base, pixel, lab, lo_s, h_s, n_s, out):
+    """``base`` (the bare background's histogram) with the base pose's covered ``pixel`` swapped to ``lab``."""
+    out[:] = base
+    for ch in range(3):
+        for q in range(pixel.shape[0]):
+            k = pixel[q]
+            _swap(out[ch], cell[k, ch], frac[k, ch], bg_cell[k, ch], bg_frac[k, ch], -1.0)
+            j, fj = _spread(lab[q, ch], lo_s[ch], h_s[ch], n_s[ch])
+            _swap(out[ch], cell[k, ch], frac[k, ch], j, fj, 1.0)
+
+
+@nb.njit(parallel=True, cache=True)
+def _mi_changes_kernel(cell, frac, bg_cell, bg_frac, hist, rows0, base_hit, base_lab, valid, count, start, pixel, hit,
+                       lab, lo_s, h_s, n_o, n_s, k_o, R_o, k_s, R_s, out):
+    P = count.shape[0]
+    G0, G1 = n_o.max(), n_s.max()
+    Co, Cs = (k_o.shape[1] - 1) // 2, (k_s.shape[1] - 1) // 2
+    for p in nb.prange(P):
+        hst, tmp = np.zeros((G0, G1)), np.zeros((G0, G1))
+        rows, pa, pb = np.zeros(G0, np.bool_), np.zeros(G0), np.zeros(G1)
+        for ch in range(3):
+            a, b = n_o[ch], n_s[ch]
+            hst[:a, :b] = hist[ch, :a, :b]
+            rows[:a] = rows0[ch, :a]
+            for q in range(start[p], start[p] + count[p]):
+                k = pixel[q]
+                if not valid[k]:
+                    continue
+                i, fi = cell[k, ch], frac[k, ch]
+                if base_hit[k]:             # the base's sample out
+                    j, fj = _spread(base_lab[k, ch], lo_s[ch], h_s[ch], b)
+                else:
+                    j, fj = bg_cell[k, ch], bg_frac[k, ch]
+                _swap(hst, i, fi, j, fj, -1.0)
+                if hit[q]:                  # the candidate's in
+                    j, fj = _spread(lab[q, ch], lo_s[ch], h_s[ch], b)
+                else:
+                    j, fj = bg_cell[k, ch], bg_frac[k, ch]
+                _swap(hst, i, fi, j, fj, 1.0)
+            out[p, ch] = _smoothed_mi(hst, tmp, rows, pa, pb, a, b, k_o[ch], R_o[ch], Co, k_s[ch], R_s[ch], Cs)
+
+
+def mutual_information_moved(full: FullImage, base_pixel: np.ndarray, base_lab: np.ndarray, count: np.ndarray,
+                             start: np.ndarray, pixel: np.ndarray, hit: np.ndarray, lab: np.ndarray, *, sigma_lab,
+                             grid_obs: Grid, grid_syn: Grid) -> np.ndarray:
+    """``mutual_information_covered`` of ``P`` candidates given as changes to a base pose that
+    covers ``base_pixel (n,)`` (flat, distinct) with CIELab ``base_lab (n, 3)``: candidate ``p``
+    differs at ``pixel[start[p]:start[p] + count[p]]`` (distinct), covered there where ``hit``,
+    with CIELab ``lab`` (``recon.raster_moved.Changes``) -> ``(P, 3)``. The base's histogram is made
+    once; each candidate swaps only its changed pixels (the same sums in another order: equal to
+    ``mutual_information_covered`` of the candidates' covered lists to rounding). Padding pixels
+    (``full.valid`` False) are left out."""
+    K = len(full.cell)
+    base_pixel = np.ascontiguousarray(base_pixel, np.int64)
+    pixel = np.ascontiguousarray(pixel, np.int64)
+    for name, px in (("base pixels", base_pixel), ("changed pixels", pixel)):
+        if len(px) and (px.min() < 0 or px.max() >= K):
+            raise ValueError(f"{name} must index the view's {K} pixels")
+    base_lab = checked("base_lab", base_lab, (len(base_pixel), 3), dtype=np.float32, contiguous=True)
+    lab = checked("lab", lab, (len(pixel), 3), dtype=np.float32, contiguous=True)
+    if not (np.isfinite(base_lab).all() and np.isfinite(lab).all()):
+        raise ValueError("Lab values must be finite")
+    valid = np.ones(K, np.bool_) if full.valid is None else full.valid
+    keep = valid[base_pixel]
+    hist = np.empty_like(full.base)
+    _base_histogram(full.cell, full.frac, full.bg_cell, full.bg_frac, full.base, base_pixel[keep], base_lab[keep],
+                    grid_syn.lo, grid_syn.h, grid_syn.n, hist)
+    base_hit, dense = np.zeros(K, np.bool_), np.zeros((K, 3), np.float32)
+    base_hit[base_pixel[keep]], dense[base_pixel[keep]] = True, base_lab[keep]
+    sig = np.asarray(sigma_lab, float)
+    k_o, R_o = _kernels(sig, grid_obs.h)
+    k_s, R_s = _kernels(sig, grid_syn.h)
+    out = np.zeros((len(count), 3))
+    if len(count):
+        _mi_changes_kernel(full.cell, full.frac, full.bg_cell, full.bg_frac, hist, full.base_rows, base_hit, dense,
+                           valid, np.ascontiguousarray(count, np.int64), np.ascontiguousarray(start, np.int64), pixel,
+                           np.ascontiguousarray(hit, np.bool_), lab, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n,
+                           k_o, R_o, k_s, R_s, out)
+    return out
