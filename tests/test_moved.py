@@ -180,3 +180,19 @@ def test_full_image_energies_of_a_search_step_from_the_moved_faces_equal_drawing
         got = E.full(poses, level)
         assert sum(drawn) == 4 * n_moved
         assert np.allclose(got.per_view, ref.per_view, rtol=1e-12, atol=0) and ref.energies.std() > 1e-4
+    # the refinement's form: the same batch on the pixels near the body only (errors off)
+    from track.sampling import block_grid, body_region
+
+    uv = E.project(pose)[0]
+    region = [body_region(block_grid(E.shape[1], E.shape[2], 16), uv[c], 8.0) for c in range(4)]
+    E.moved = False
+    ref = E(search, level, region, errors=False)
+    E.moved = True
+    drawn.clear()
+    got = E(search, level, region, errors=False)
+    if name == "mi":
+        assert sum(drawn) == 4 * 38
+        assert np.allclose(got.per_view, ref.per_view, rtol=1e-12, atol=0) and ref.energies.std() > 1e-4
+    else:                                              # no changes form for the sum: every face drawn
+        assert sum(drawn) == 0 and np.array_equal(got.per_view, ref.per_view)
+    assert 1000 < min(map(len, region)) < 0.5 * E.shape[1] * E.shape[2]

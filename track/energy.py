@@ -112,9 +112,19 @@ class ParticleEnergy:
         return [np.arange(H * W) for _ in range(C)] if self.view_sizes is None else list(map(np.flatnonzero, self.levels.valid))
 
     def __call__(self, poses: np.ndarray, level: Level, pixels: list[np.ndarray], *, errors: bool = True) -> EnergyResult:
-        """``errors=False`` skips the per-pixel errors (``pixel_errors`` then all zero). Padded pixels
-        in ``pixels`` (views of different sizes) are dropped: not scored, their errors zero."""
+        """``errors=False`` skips the per-pixel errors (``pixel_errors`` then all zero; a batch that
+        turns a few limbs of one pose is then scored from its moved faces, ``track.moved``, when
+        ``moved``). Padded pixels in ``pixels`` (views of different sizes) are dropped: not scored,
+        their errors zero."""
         poses = np.atleast_2d(np.asarray(poses, float))
+        if not errors and self.moved and self.path == "sampled" and level.factor == 1.0 and len(pixels) == self.shape[0]:
+            per_view = moved_energies(self, poses, level, lambda e, p, lv: e._sampled(p, lv, pixels, False).per_view,
+                                      pixels=pixels)
+            if per_view is not None:
+                return EnergyResult(per_view.mean(1), per_view, [np.zeros(len(px)) for px in pixels])
+        return self._sampled(poses, level, pixels, errors)
+
+    def _sampled(self, poses: np.ndarray, level: Level, pixels: list[np.ndarray], errors: bool) -> EnergyResult:
         C, H, W = self.shape
         if len(pixels) != C:
             raise ValueError(f"need a pixel set per view ({C}), got {len(pixels)}")

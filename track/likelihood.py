@@ -118,10 +118,16 @@ class _MIFrame:
                                         grid_syn=self.grid_syn[c])
         return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)
 
-    def view_energy_moved(self, c: int, base_pixel: np.ndarray, base_lab: np.ndarray, changes) -> np.ndarray:
+    def view_energy_moved(self, c: int, base_pixel: np.ndarray, base_lab: np.ndarray, changes, *,
+                          pixels: np.ndarray | None = None) -> np.ndarray:
         """(P,) ``view_energy_covered`` of candidates given as ``changes`` (``recon.raster_moved.Changes``
-        with CIELab colours) to a base that covers ``base_pixel`` with ``base_lab``."""
-        mi = mutual_information_moved(self._full_image(c), base_pixel, base_lab, changes.count, changes.start,
+        with CIELab colours) to a base that covers ``base_pixel`` with ``base_lab``; with ``pixels``
+        (flat, of a view of the frame's size), ``view_energy`` on those pixels only, ``base_pixel``
+        and the changes' pixels then indices into ``pixels``."""
+        full = self._full_image(c) if pixels is None else full_image(
+            self.obs.lab[c][pixels], self.obs.background_lab[c][pixels], grid_obs=self.grid_obs[c],
+            grid_syn=self.grid_syn[c])
+        mi = mutual_information_moved(full, base_pixel, base_lab, changes.count, changes.start,
                                       changes.pixel, changes.hit, changes.colour, sigma_lab=self.mi.sigma_lab,
                                       grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
         return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)

@@ -43,15 +43,19 @@ def moved_segments(moved_dofs: np.ndarray) -> tuple[int, ...] | None:
     return tuple(sorted(turned))
 
 
-def moved_energies(energy, poses: np.ndarray, level, whole, *, max_moving: float = 0.5,
-                   min_moved: int = 4) -> np.ndarray | None:
+def moved_energies(energy, poses: np.ndarray, level, whole, *, pixels: list[np.ndarray] | None = None,
+                   max_moving: float = 0.5, min_moved: int = 4) -> np.ndarray | None:
     """(P, C) per-view whole-image energies of ``poses (P, 25)`` (``energy`` a
     ``track.energy.ParticleEnergy`` on its sampled path, ``level`` at the working level): the
     candidates that keep the root drawn by their moved faces only, the others by ``whole(energy,
     poses, level) -> (n, C)`` (every face drawn); None when fewer than ``min_moved`` candidates
     keep the root (the common pose's drawing, about three whole ones, would not pay).
-    ``max_moving``: the largest fraction of faces a group may move."""
+    ``pixels`` (one flat array per view): the energies on those working-level pixels only (as
+    ``ParticleEnergy.__call__`` computes them), for a likelihood with ``view_energy_moved`` and
+    views of one size (else None). ``max_moving``: the largest fraction of faces a group may move."""
     poses = np.atleast_2d(np.asarray(poses, float))
+    if pixels is not None and (energy.view_sizes is not None or not hasattr(level.likelihood, "view_energy_moved")):
+        return None
     views, template = energy.views, energy.template
     base = np.median(poses, axis=0)
     faces, F = template.faces, len(template.faces)
@@ -90,8 +94,15 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, max_moving: float
     valid = None if sizes is None else valid_masks(sizes, (H, W))
     lab_of = (lambda rgb: rgb_to_lab(rgb)) if energy.colour_space == "rgb" else (lambda col: col)    # noqa: E731
     by_changes = hasattr(level.likelihood, "view_energy_moved")      # else the covered lists, rebuilt
-    base_pixels = [frags.covered.of(c)[0] for c in range(C)]
+    base_pixels = [frags.covered.of(c)[0].astype(np.int64) for c in range(C)]
     base_lab = [lab_of(frags.covered.of(c)[1]) for c in range(C)]
+    if pixels is not None:                                  # flat pixels -> their index in each view's set
+        lookup = [np.full(H * W, -1, np.int64) for _ in range(C)]
+        for c, px in enumerate(pixels):
+            lookup[c][np.asarray(px, np.int64)] = np.arange(len(px))
+        for c in range(C):
+            sub = lookup[c][base_pixels[c]]
+            base_pixels[c], base_lab[c] = sub[sub >= 0], base_lab[c][sub >= 0]
     for s in range(0, len(order), energy.chunk):
         idx, grp = order[s:s + energy.chunk], member[s:s + energy.chunk]
         n = len(idx)
@@ -115,7 +126,10 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, max_moving: float
                 if by_changes:
                     a, e = ch.start[c * n], ch.start[(c + 1) * n] if c + 1 < C else len(ch.pixel)
                     part = Changes(ch.count[its], ch.start[its] - a, ch.pixel[a:e], ch.hit[a:e], lab_of(ch.colour[a:e]))
-                    per_view[idx, c] = level.likelihood.view_energy_moved(c, base_pixels[c], base_lab[c], part)
+                    if pixels is not None:
+                        part = _in_set(part, lookup[c])
+                    per_view[idx, c] = level.likelihood.view_energy_moved(c, base_pixels[c], base_lab[c], part,
+                                                                          pixels=None if pixels is None else pixels[c])
                     continue
                 a, e = cov.start[c * n], cov.start[(c + 1) * n] if c + 1 < C else len(cov.pixel)
                 part = Covered(cov.count[its], cov.start[its] - a, cov.pixel[a:e], cov.colour[a:e])
@@ -123,3 +137,16 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, max_moving: float
                     part = keep_covered(part.items(slice(None)), valid[c])
                 per_view[idx, c] = level.likelihood.view_energy_covered(c, part._replace(colour=lab_of(part.colour)))
     return per_view
+
+
+def _in_set(changes: Changes, lookup: np.ndarray) -> Changes:
+    """``changes`` packed and kept to the pixels of a set, as indices into it (``lookup``: flat
+    pixel -> index, -1 outside)."""
+    item = np.repeat(np.arange(len(changes.count)), changes.count)
+    slot = np.repeat(changes.start, changes.count) + np.arange(len(item)) - np.repeat(
+        np.r_[0, np.cumsum(changes.count)][:-1], changes.count)
+    sub = lookup[changes.pixel[slot]]
+    keep = sub >= 0
+    count = np.bincount(item[keep], minlength=len(changes.count)).astype(np.int64)
+    return Changes(count, np.r_[0, np.cumsum(count)][:-1].astype(np.int64), sub[keep], changes.hit[slot][keep],
+                   changes.colour[slot][keep])
