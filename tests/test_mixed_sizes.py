@@ -256,3 +256,28 @@ def test_cameras_of_one_size_give_the_energies_of_before_padding_bit_for_bit(syn
     want = json.loads(EQUAL_SIZE_BASELINE.read_text())["figures"]
     assert set(got) == set(want)
     assert {k: v for k, v in got.items() if v != want[k]} == {}
+
+
+@pytest.mark.parametrize("name", ["mi", "silhouette"])
+def test_a_limb_moved_across_a_padded_view_s_edge_scores_as_drawing_everything(mixed_seq, built, name):
+    """The moved-faces path (``track.moved``) on the padded stack: the body half out of view 0's own
+    image, its right arm swung through the padding, scores as with every face drawn (the padding
+    left out of the changes, or of the rebuilt covered lists)."""
+    seq = open_sequence(mixed_seq)
+    template, _ = built
+    tr = _tracker(seq, template, name, appearance="vertex")
+    images = [seq.image(i, 1) for i in range(4)]
+    level = tr.energy.level(images)
+    edge = _across_the_right_edge(tr.energy, _true_pose(seq, template, 1))
+    P = np.repeat(edge[None], 8, 0)
+    P[:, DOF_INDEX["r_shoulder_rz"]] += np.linspace(-1.0, 1.0, 8)
+    P[:, DOF_INDEX["r_elbow"]] += np.linspace(0.0, 0.9, 8)
+    tr.energy.moved = False
+    ref = tr.energy.full(P, level)
+    tr.energy.moved = True
+    got = tr.energy.full(P, level)
+    assert np.allclose(got.per_view, ref.per_view, rtol=1e-12, atol=0) and ref.per_view.std(0).max() > 1e-4
+    if name == "mi":                                  # the padded view's own energy moves with the arm
+        assert ref.per_view[:, 0].std() > 1e-5
+    else:                                             # the same covered lists: the same numbers
+        assert np.array_equal(got.per_view, ref.per_view)

@@ -73,6 +73,7 @@ class APFConfig:
     min_view_pixels: int = 600         # floor per view
     scale: float = 0.5                 # working image level (0.5: 328x245 for HumanEva's 656x490)
     chunk: int = 25                    # particles rendered at once (bounds memory)
+    moved_faces: bool = True           # a batch turning a few limbs of one pose drawn from its moved faces (track.moved)
     render_faces: int = 0              # decimate the template to this many faces for rendering, texture re-sampled (0: as is)
     appearance: str = "auto"           # "auto" (the texture if the template has one), "texture" or "vertex" colours
     colour_space: str = "rgb"          # views synthesised and levels averaged in "rgb" and converted, or in "lab"
@@ -215,7 +216,7 @@ class Tracker:
         self.template = template
         self.energy = ParticleEnergy(template, cameras, backgrounds, likelihood, scale=self.config.scale,
                                      chunk=self.config.chunk, backend=backend, appearance=self.config.appearance,
-                                     colour_space=self.config.colour_space,
+                                     colour_space=self.config.colour_space, moved=self.config.moved_faces,
                                      path="sampled" if self.config.resolution == "pyramid" else "images")
         C, H, W = self.energy.shape
         self.sampler = GradualSampler(self.config.sampling(), H, W, C, self.energy.view_sizes)
