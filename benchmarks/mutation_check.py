@@ -224,6 +224,17 @@ MUTATIONS = [
      ["tests/test_calibration.py"]),
     ("bvh-x-rotation-flipped", "track/bvh.py", "                    rot_vals.append(vals[:, c])",
      "                    rot_vals.append(-vals[:, c] if axis == \"X\" else vals[:, c])", 1, ["tests/test_bvh_motion.py"]),
+    ("moved-keeps-stale-fragments", "recon/raster_moved.py",
+     "        while fixed_only and a < hi and is_moving[g, bface[a]]:",
+     "        while False and a < hi and is_moving[g, bface[a]]:", 1,
+     ["tests/test_moved.py::test_drawing_only_the_moved_faces_gives_the_whole_raster_bit_for_bit"]),
+    ("moved-mi-keeps-the-base-sample", "track/mi_covered.py",
+     "                _swap(hst, i, fi, j, fj, -1.0)", "                pass", 1,
+     ["tests/test_moved.py::test_swapping_the_changed_pixels_into_the_base_histogram_gives_the_whole_view_mi"]),
+    ("moved-segments-without-children", "track/moved.py",
+     "        more = {s for s, seg in enumerate(SEGMENTS) if seg.parent in turned} - turned",
+     "        more = set()", 1,
+     ["tests/test_moved.py"]),
 ]
 
 

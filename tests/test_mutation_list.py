@@ -15,4 +15,4 @@ def test_every_mutation_snippet_still_applies():
     stale = {m[0]: (ROOT / m[1]).read_text().count(m[2]) for m in mutation_check.MUTATIONS
              if (ROOT / m[1]).read_text().count(m[2]) != m[4]}
     assert stale == {}, stale
-    assert len(mutation_check.MUTATIONS) >= 65
+    assert len(mutation_check.MUTATIONS) >= 68
