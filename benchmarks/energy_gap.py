@@ -93,7 +93,7 @@ def main() -> int:
     pull = {} if a.truth_pull is None else {"smooth_mm_per_rad": a.truth_pull}
     truth = ground_truth_poses(seq, template, range(max(frames) + 1), **pull) if frames else {}
     cfg = APFConfig()
-    step = 0.5 * cfg.refine_step * cfg.sigma_vector() * cfg.p0_scale     # the polish's first step
+    step = 0.5 * cfg.refine_steps()                                    # the polish's first step
     above, below, truth_mm = {n: 0 for n in a.likelihoods}, {n: 0 for n in a.likelihoods}, []
     bgs = np.stack([seq.background(i) for i in range(len(seq.cameras))])
     energies = {n: ParticleEnergy(template, seq.cameras, bgs, make_likelihood(n)) for n in a.likelihoods}

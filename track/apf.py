@@ -46,7 +46,7 @@ from .recovery import recover
 from .refine import polish
 from .sampling import GradualSampler, SamplingConfig
 from .temporal import DEFAULT_SIGMA0, ParticleSet, TemporalConfig, predict, reflect, sigma_vector
-from .views import APPEARANCES, COLOUR_SPACES
+from .views import APPEARANCES, COLOUR_SPACES, appearance_problem
 
 
 # settings that take one of a few values
@@ -122,18 +122,15 @@ class APFConfig:
         beta, blur = self.sampling().schedule(m, self.layers)
         return beta, (blur if self.gradual else 0.0)
 
+    def refine_steps(self) -> np.ndarray:
+        """(25,) the refinement's first step per DOF (the polish starts at half of it)."""
+        return self.refine_step * self.sigma_vector() * self.p0_scale
+
     def level_of(self, blur: float) -> tuple[float, float]:
         """(factor, blur) of the image level a layer with schedule ``blur`` is compared at."""
         if self.resolution == "blur":
             return 1.0, blur
         return level_factor(blur), 0.0
-
-
-def appearance_problem(template: Template, config: APFConfig) -> str | None:
-    """Why ``template`` cannot be drawn as ``config`` asks, or None."""
-    if template.texture is None and config.appearance == "texture":
-        return "appearance 'texture' needs a textured template (recon build --texture-size)"
-    return None
 
 
 def level_factor(blur: float) -> float:
@@ -208,7 +205,7 @@ class Tracker:
                  config: APFConfig | None = None, *, backend: str = "numba"):
         self.config = config or APFConfig()
         self.config.check()
-        problem = appearance_problem(template, self.config)
+        problem = appearance_problem(template, self.config.appearance)
         if problem:
             raise ValueError(problem)
         if self.config.render_faces and len(template.faces) > self.config.render_faces:
@@ -267,7 +264,7 @@ class Tracker:
             d.update({"lambda": layer.lam, "survival": layer.survival})
         est = reflect(weighted_mean(x, last.weights))
         est, x, refined = polish(self.energy, self.sampler.grid, levels, images, est, x, cfg,
-                                 cfg.refine_step * self._sigma0 * cfg.p0_scale, limb_grid=limb_grid, held=estimate)
+                                 cfg.refine_steps(), limb_grid=limb_grid, held=estimate)
         recovered = None
         if cfg.limb_recovery:
             est, x, recovered = recover(self.energy, images, est, x, levels)

@@ -178,7 +178,8 @@ def cmd_run(a) -> int:
     as JSON (``--profile``: the stage times on stderr); returns 0."""
     from recon.template import load
 
-    from .apf import APFConfig, appearance_problem
+    from .apf import APFConfig
+    from .views import appearance_problem
     from .run import run
     from .sequence import open_sequence
 
@@ -221,7 +222,7 @@ def cmd_run(a) -> int:
                                    f"but the sequence has {seq.n_frames} (0..{seq.n_frames - 1}): give --frames "
                                    f"{seq.n_frames - a.start} or less, or leave it out to track to the end")
     template = load(a.template)
-    problem = appearance_problem(template, cfg)
+    problem = appearance_problem(template, cfg.appearance)
     if problem:
         raise InputError(a.template if template.texture is None else (a.config or a.template), problem)
     stop = seq.n_frames if a.frames is None else a.start + a.frames

@@ -150,26 +150,27 @@ class ParticleEnergy:
                 touched = mask
                 if members is not None:     # area means over each level pixel's working pixels
                     lab, mask, touched = group_means(lab, mask, members[c][1], touched=True)
-                per_view[s:s + len(lab), c], e = self._score(level, c, lab, mask, lpix[c], errors,
+                per_view[s:s + len(lab), c], e = _score(self, level, c, lab, mask, lpix[c], errors,
                                                              None if empty[c] is None else (touched, empty[c]))
                 err[c] += e
         return EnergyResult(per_view.mean(1), per_view, restore([e[i] / P for e, i in zip(err, inverse, strict=True)], kept))
 
-    def _score(self, level: Level, c: int, lab: np.ndarray, mask: np.ndarray, px: np.ndarray,
-               errors: bool = True, untouched=None) -> tuple[np.ndarray, np.ndarray | float]:
-        """(n,) energies and (K,) summed Lab errors (0 when not ``errors``) of view ``c`` from
-        synthesised colours ``(n, K, 3)`` (CIELab, or RGB in the "rgb" colour space); ``untouched``
-        (touched (n, K), Lab (K, 3)): where each pose's surface falls, and the colour elsewhere."""
-        touched = None if untouched is None else untouched[0]
-        with self.clock("likelihood"):
-            if self.colour_space == "rgb":
-                lab = rgb_to_lab(lab) if untouched is None else touched_to_lab(lab, *untouched)
-            e = level.likelihood.view_energy(c, lab, mask, px, touched=touched)
-            return e, (lab_distance_sums(lab, level.obs.lab[c][px]) if errors else 0.0)
-
     def full(self, poses: np.ndarray, level: Level) -> EnergyResult:
         """Energies on every pixel of every view (no sampling; no pixel errors): ``full_energies``."""
         return full_energies(self, poses, level)
+
+
+def _score(energy: ParticleEnergy, level: Level, c: int, lab: np.ndarray, mask: np.ndarray, px: np.ndarray,
+           errors: bool = True, untouched=None) -> tuple[np.ndarray, np.ndarray | float]:
+    """(n,) energies and (K,) summed Lab errors (0 when not ``errors``) of view ``c`` from
+    synthesised colours ``(n, K, 3)`` (CIELab, or RGB in the "rgb" colour space); ``untouched``
+    (touched (n, K), Lab (K, 3)): where each pose's surface falls, and the colour elsewhere."""
+    touched = None if untouched is None else untouched[0]
+    with energy.clock("likelihood"):
+        if energy.colour_space == "rgb":
+            lab = rgb_to_lab(lab) if untouched is None else touched_to_lab(lab, *untouched)
+        e = level.likelihood.view_energy(c, lab, mask, px, touched=touched)
+        return e, (lab_distance_sums(lab, level.obs.lab[c][px]) if errors else 0.0)
 
 
 def working_backgrounds(cameras: Sequence[Camera], backgrounds, scale: float) -> tuple[np.ndarray, np.ndarray | None]:

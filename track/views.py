@@ -61,6 +61,13 @@ def surface_texture(template: Template, cameras: Sequence[Camera], appearance: s
     return (tex.uvs[tex.uv_faces], mip_image(tex.image, level, charts)), level
 
 
+def appearance_problem(template: Template, appearance: str) -> str | None:
+    """Why ``template`` cannot be drawn with ``appearance``, or None."""
+    if template.texture is None and appearance == "texture":
+        return "appearance 'texture' needs a textured template (recon build --texture-size)"
+    return None
+
+
 def in_colour_space(colour_space: str, colors: np.ndarray, texture, backgrounds: np.ndarray):
     """(vertex colours (V, 3), texture (corner UVs, image) or None, backgrounds (C, H, W, 3)) in
     ``colour_space``: the RGB inputs themselves for "rgb", CIELab copies for "lab"."""
