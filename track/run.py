@@ -32,6 +32,7 @@ from recon.progress import teller
 from recon.template import Template
 
 from . import posefile
+from .advice import warn_blind_views, warn_low_contrast
 from .apf import APFConfig, Tracker
 from .likelihood import make_likelihood
 from .outputs import append_outputs, write_outputs
@@ -227,8 +228,10 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             last, pose, previous = res.pose, res.pose, res.particles
             rec = frame_record(tracker, seq, images, f, res, predicted, gt_poses, t0)
             failures += bool(rec.get("diagnostics", {}).get("search_failure"))
-            if done == 0:      # once a run: a view that does not see the tracked body is worth a word
+            if done == 0:      # once a run: a view that does not see the body, or a part MI cannot see, is worth a word
                 warn_blind_views(rec, [seq.camera_names[i] for i in cam_idx])
+                warn_low_contrast(template, [seq.cameras[i] for i in cam_idx], [seq.background(i) for i in cam_idx],
+                                  res.pose, likelihood)
             rec["stages"]["output"] = round(pending_output, 4)   # writing since the last record (the stage clock's "output")
             t1 = time.perf_counter()
             write_record(out, rec, res.particles)
@@ -288,12 +291,3 @@ def check_resumable(out: Path, digest: str, resume: bool) -> None:
     for f in recorded_frames(out):
         read_record(record_path(out, f))
         read_particles(out, f)
-
-
-def warn_blind_views(rec: dict, names: list[str]) -> None:
-    """A warning naming the cameras (``names``, in the record's order) whose silhouette IoU in the
-    frame record ``rec`` is under 0.05: the body is tracked where that view does not see it."""
-    blind = [n for n, v in zip(names, rec["silhouette_iou"], strict=True) if v < 0.05]
-    if blind:
-        warnings.warn(f"frame {rec['frame']}: the tracked body and the observed silhouette hardly overlap in camera(s) "
-                      f"{blind} (IoU < 0.05): is their calibration right?")
