@@ -21,6 +21,14 @@ from recon.skeleton import SEGMENT_NAMES
 LOW_CONTRAST_DELTA_E = 12.0    # a part's median Delta E from the background, over the views, below which MI is warned of
 
 
+def first_frame_advice(rec: dict, seq, cam_idx: list[int], template, pose: np.ndarray, likelihood: str) -> None:
+    """Both warnings for a run's first tracked frame (record ``rec``, estimate ``pose``) of ``seq``'s
+    cameras ``cam_idx``."""
+    warn_blind_views(rec, [seq.camera_names[i] for i in cam_idx])
+    warn_low_contrast(template, [seq.cameras[i] for i in cam_idx], [seq.background(i) for i in cam_idx], pose,
+                      likelihood)
+
+
 def warn_blind_views(rec: dict, names: list[str]) -> None:
     """A warning naming the cameras (``names``, in the record's order) whose silhouette IoU in the
     frame record ``rec`` is under 0.05: the body is tracked where that view does not see it."""

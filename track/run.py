@@ -32,7 +32,7 @@ from recon.progress import teller
 from recon.template import Template
 
 from . import posefile
-from .advice import warn_blind_views, warn_low_contrast
+from .advice import first_frame_advice
 from .apf import APFConfig, Tracker
 from .likelihood import make_likelihood
 from .outputs import append_outputs, write_outputs
@@ -229,9 +229,7 @@ def run(seq: Sequence, template: Template, out: str | Path, *, config: APFConfig
             rec = frame_record(tracker, seq, images, f, res, predicted, gt_poses, t0)
             failures += bool(rec.get("diagnostics", {}).get("search_failure"))
             if done == 0:      # once a run: a view that does not see the body, or a part MI cannot see, is worth a word
-                warn_blind_views(rec, [seq.camera_names[i] for i in cam_idx])
-                warn_low_contrast(template, [seq.cameras[i] for i in cam_idx], [seq.background(i) for i in cam_idx],
-                                  res.pose, likelihood)
+                first_frame_advice(rec, seq, cam_idx, template, res.pose, likelihood)
             rec["stages"]["output"] = round(pending_output, 4)   # writing since the last record (the stage clock's "output")
             t1 = time.perf_counter()
             write_record(out, rec, res.particles)
