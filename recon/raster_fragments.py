@@ -47,7 +47,7 @@ def _count_fragments(uv, z, faces, boxes, qoff, H, W, cull, count):
             for py in range(max(ymin, by0), min(ymax, by1) + 1):
                 for px in range(max(xmin, bx0), min(xmax, bx1) + 1):
                     w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                    if w0 >= 0.0 and w1 >= 0.0 and w2 >= 0.0:
+                    if not (w0 < 0.0 or w1 < 0.0 or w2 < 0.0):     # the fill's own test (NaN counts)
                         count[qoff[b] + (py - by0) * bw + px - bx0] += 1
 
 

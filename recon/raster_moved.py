@@ -48,7 +48,7 @@ def _count_moved(uv, z, faces, g_first, g_faces, group, H, W, cull, counts):
             for py in range(ymin, ymax + 1):
                 for px in range(xmin, xmax + 1):
                     w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                    if w0 >= 0.0 and w1 >= 0.0 and w2 >= 0.0:
+                    if not (w0 < 0.0 or w1 < 0.0 or w2 < 0.0):     # the fill's own test (NaN counts)
                         n += 1
         counts[b] = n
 

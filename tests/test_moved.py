@@ -65,6 +65,11 @@ def test_drawing_only_the_moved_faces_gives_the_whole_raster_bit_for_bit(templat
     assert min(lost[:n - 1]) >= 0 and max(lost) > 100                 # the limbs leave pixels and take others
     assert np.all(ch.count[np.arange(C) * n + n - 1] == 0)            # the base pose itself changes nothing
     assert np.all(ch.count[[b for b in range(C * n) if b % n != n - 1]] > 20)
+    bad_uv, bad_z = uvb[0].copy(), zb[0].copy()       # a vertex at infinity in front of the camera: NaN weights
+    bad_uv[0, 5] = np.inf
+    bad = base_fragments(bad_uv, bad_z, template.faces, cols, 120, 160, cull_back_faces=cull, texture=texture)
+    bad_ref = rasterize_covered(bad_uv, bad_z, template.faces, cols, 120, 160, cull_back_faces=cull, texture=texture)
+    assert np.array_equal(bad.covered.of(0)[0], bad_ref.of(0)[0]) and np.array_equal(bad.covered.of(0)[1], bad_ref.of(0)[1])
     with pytest.raises(ValueError, match="moving"):
         rasterize_moved(frags, uv, z, template.faces, cols, np.ones(10, bool), 120, 160, view=view)
     with pytest.raises(ValueError, match="view"):
@@ -144,9 +149,9 @@ def test_moved_segments_follow_the_skeleton():
     assert moved() == set()
 
 
-@pytest.mark.parametrize("name", ["mi", "mi+silhouette:0.5"])
+@pytest.mark.parametrize("name,space", [("mi", "rgb"), ("mi+silhouette:0.5", "rgb"), ("mi", "lab")])
 def test_full_image_energies_of_a_search_step_from_the_moved_faces_equal_drawing_everything(synth_seq, built, name,
-                                                                                            monkeypatch):
+                                                                                            space, monkeypatch):
     """A compass search's batch (every DOF one step up and down) and a limb's grid: the energies
     with the moved path equal those with every face drawn (to rounding), and the moved path did
     draw every candidate that keeps the root (the others went whole)."""
@@ -162,7 +167,7 @@ def test_full_image_energies_of_a_search_step_from_the_moved_faces_equal_drawing
     template, _ = built
     pose = fit_poses(template.skeleton, seq.gt_joints[:1])[0][0]
     bgs = np.stack([seq.background(i) for i in range(4)])
-    E = ParticleEnergy(template, seq.cameras, bgs, make_likelihood(name), chunk=7)
+    E = ParticleEnergy(template, seq.cameras, bgs, make_likelihood(name), chunk=7, colour_space=space)
     level = E.level(seq.frame(0))
     step = np.r_[np.full(3, 15.0), np.full(22, 0.12)]
     search = reflect(np.concatenate([pose + np.diag(step), pose - np.diag(step)]))
@@ -172,7 +177,10 @@ def test_full_image_energies_of_a_search_step_from_the_moved_faces_equal_drawing
     drawn = []
     real = moved.rasterize_moved
     monkeypatch.setattr(moved, "rasterize_moved", lambda *a, **k: drawn.append(len(a[1])) or real(*a, **k))
-    for poses, n_moved in ((search, 38), (reflect(grid), 9)):
+    limbs = np.repeat(pose[None], 5, 0)                # every whole limb at once: most faces move, drawn whole
+    for k, dof in enumerate(("l_shoulder_rz", "r_shoulder_rz", "l_hip_rx", "r_hip_rx")):
+        limbs[:, DOF_INDEX[dof]] += 0.05 * (k + 1) * np.arange(5)
+    for poses, n_moved in ((search, 38), (reflect(grid), 9), (reflect(limbs), 0)):
         E.moved = False
         ref = E.full(poses, level)
         E.moved = True
@@ -196,3 +204,9 @@ def test_full_image_energies_of_a_search_step_from_the_moved_faces_equal_drawing
     else:                                              # no changes form for the sum: every face drawn
         assert sum(drawn) == 0 and np.array_equal(got.per_view, ref.per_view)
     assert 1000 < min(map(len, region)) < 0.5 * E.shape[1] * E.shape[2]
+    if name == "mi":                                   # a view with no pixel near the body scores 0, as the reference
+        region[0] = region[0][:0]
+        got, ref = E(search, level, region, errors=False), E._sampled(search, level, region, False)
+        assert not got.per_view[:, 0].any() and np.allclose(got.per_view, ref.per_view, rtol=1e-12, atol=0)
+        with pytest.raises(ValueError, match="distinct"):  # not a set: the reference's own refusal
+            E(search, level, [np.r_[region[1], region[1][:3]]] * 4, errors=False)

@@ -42,7 +42,8 @@ def part_contrast(template, cameras, backgrounds, pose: np.ndarray) -> dict[str,
     """Per segment (by name), per camera ``(C,)``: the median CIELab distance (Delta E 76) between
     the template's vertex colours at ``pose`` (25,) and the background ``(H, W, 3)`` RGB of that
     camera at the pixels the segment's vertices project to (NaN where none falls in the image);
-    each vertex counts for the segment it is weighted to most."""
+    each vertex counts for the segment it is weighted to most. A heuristic: the baked vertex
+    colours stand for a textured template's, and hidden vertices count as seen."""
     V = template.posed_vertices(np.asarray(pose, float)[None])[0]
     seg = np.argmax(template.weights, axis=1)
     lab = rgb_to_lab(np.asarray(template.colors, np.float32))

@@ -186,6 +186,10 @@ def mutual_information_moved(full: FullImage, base_pixel: np.ndarray, base_lab: 
     K = len(full.cell)
     base_pixel = np.ascontiguousarray(base_pixel, np.int64)
     pixel = np.ascontiguousarray(pixel, np.int64)
+    count, start = np.ascontiguousarray(count, np.int64), np.ascontiguousarray(start, np.int64)
+    if count.shape != start.shape or (len(count) and (np.any(count < 0) or np.any(start < 0)
+                                                      or np.any(start + count > len(pixel)))):
+        raise ValueError("count and start must give each candidate a range of the changed pixels")
     for name, px in (("base pixels", base_pixel), ("changed pixels", pixel)):
         if len(px) and (px.min() < 0 or px.max() >= K):
             raise ValueError(f"{name} must index the view's {K} pixels")
@@ -206,7 +210,7 @@ def mutual_information_moved(full: FullImage, base_pixel: np.ndarray, base_lab: 
     out = np.zeros((len(count), 3))
     if len(count):
         _mi_changes_kernel(full.cell, full.frac, full.bg_cell, full.bg_frac, hist, full.base_rows, base_hit, dense,
-                           valid, np.ascontiguousarray(count, np.int64), np.ascontiguousarray(start, np.int64), pixel,
+                           valid, count, start, pixel,
                            np.ascontiguousarray(hit, np.bool_), lab, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n,
                            k_o, R_o, k_s, R_s, out)
     return out

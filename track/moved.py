@@ -54,8 +54,9 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, pixels: list[np.n
     ``ParticleEnergy.__call__`` computes them), for a likelihood with ``view_energy_moved`` and
     views of one size (else None). ``max_moving``: the largest fraction of faces a group may move."""
     poses = np.atleast_2d(np.asarray(poses, float))
-    if pixels is not None and (energy.view_sizes is not None or not hasattr(level.likelihood, "view_energy_moved")):
-        return None
+    if pixels is not None and (energy.view_sizes is not None or not hasattr(level.likelihood, "view_energy_moved")
+                               or not all(_a_set(px, energy.shape[1] * energy.shape[2]) for px in pixels)):
+        return None                  # (a pixel list that is not a set of the image's pixels: the reference says why)
     views, template = energy.views, energy.template
     base = np.median(poses, axis=0)
     faces, F = template.faces, len(template.faces)
@@ -122,6 +123,8 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, pixels: list[np.n
             cov = None if by_changes else covered_lists(frags, ch, item_view)
         for c in range(C):
             its = slice(c * n, (c + 1) * n)
+            if pixels is not None and len(pixels[c]) == 0:    # a view with no pixel to score: 0, as the reference
+                continue
             with energy.clock("likelihood"):
                 if by_changes:
                     a, e = ch.start[c * n], ch.start[(c + 1) * n] if c + 1 < C else len(ch.pixel)
@@ -150,3 +153,9 @@ def _in_set(changes: Changes, lookup: np.ndarray) -> Changes:
     count = np.bincount(item[keep], minlength=len(changes.count)).astype(np.int64)
     return Changes(count, np.r_[0, np.cumsum(count)][:-1].astype(np.int64), sub[keep], changes.hit[slot][keep],
                    changes.colour[slot][keep])
+
+
+def _a_set(pixels, n: int) -> bool:
+    """Whether ``pixels`` are distinct flat indices into an image of ``n`` pixels."""
+    px = np.asarray(pixels)
+    return px.ndim == 1 and (len(px) == 0 or (px.min() >= 0 and px.max() < n and len(np.unique(px)) == len(px)))
