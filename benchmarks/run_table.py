@@ -52,7 +52,7 @@ def row(run: Path, frames: int | None) -> dict:
         changed["not yet settings then"] = ", ".join(unknown)
     fail = sum(bool(r.get("diagnostics", {}).get("search_failure")) for r in recs)
     lw, rw = JOINTS.index("l_wrist"), JOINTS.index("r_wrist")
-    return {"run": run.name, "likelihood": settings.get("likelihood", "mi"), "changed": changed,
+    return {"run": f"{Path(settings['sequence']).parent.name}/{run.name}", "likelihood": settings.get("likelihood", "mi"), "changed": changed,
             "seed": settings.get("seed"), "frames": len(recs), "mean_mm": float(per_frame.mean()),
             "worst_mm": float(per_frame.max()), "wrists_mm": (float(err[:, lw].mean()), float(err[:, rw].mean())),
             "failures": fail, "swaps": swapped_frames(J, gt),
