@@ -81,7 +81,7 @@ def test_swapping_the_changed_pixels_into_the_base_histogram_gives_the_whole_vie
     ``mutual_information_covered`` of their covered lists, on skewed colours, also with a
     padded view whose padding must be left out."""
     from track.mi import make_grid
-    from track.mi_covered import full_image, mutual_information_covered, mutual_information_moved
+    from track.mi_covered import full_image, moved_base, mutual_information_covered, mutual_information_moved
 
     K = 3000
     obs = np.c_[rng.gamma(2.0, 15.0, K), rng.normal(5, 20, K), rng.normal(-10, 8, K)].astype(np.float32)
@@ -116,10 +116,10 @@ def test_swapping_the_changed_pixels_into_the_base_histogram_gives_the_whole_vie
             lab_c += [after.get(p, (0.0, 0.0, 0.0)) for p in changed]
             own = px if valid is None else px[valid[px]]
             cov.append((own, lab[np.isin(px, own)]))
-        got = mutual_information_moved(full, base_px if valid is None else base_px[valid[base_px]],
-                                       base_lab if valid is None else base_lab[valid[base_px]], np.array(count),
-                                       np.array(start), np.array(pixel), np.array(hit), np.array(lab_c, np.float32),
-                                       sigma_lab=sigma, grid_obs=go, grid_syn=gs)
+        base = moved_base(full, base_px if valid is None else base_px[valid[base_px]],
+                          base_lab if valid is None else base_lab[valid[base_px]], grid_syn=gs)
+        got = mutual_information_moved(base, np.array(count), np.array(start), np.array(pixel), np.array(hit),
+                                       np.array(lab_c, np.float32), sigma_lab=sigma, grid_obs=go, grid_syn=gs)
         c_count = np.array([len(p) for p, _ in cov])
         c_start = np.r_[0, np.cumsum(c_count)][:-1]
         ref = mutual_information_covered(full, c_count, c_start, np.concatenate([p for p, _ in cov]),
@@ -127,9 +127,11 @@ def test_swapping_the_changed_pixels_into_the_base_histogram_gives_the_whole_vie
                                          grid_syn=gs)
         assert np.allclose(got, ref, rtol=1e-11, atol=0) and ref.std(0).min() > 1e-4
     with pytest.raises(ValueError, match="index"):
-        mutual_information_moved(full, base_px, base_lab, np.array([1]), np.array([0]), np.array([K]),
-                                 np.array([True]), np.zeros((1, 3), np.float32), sigma_lab=sigma, grid_obs=go,
+        mutual_information_moved(moved_base(full, base_px, base_lab, grid_syn=gs), np.array([1]), np.array([0]),
+                                 np.array([K]), np.array([True]), np.zeros((1, 3), np.float32), sigma_lab=sigma, grid_obs=go,
                                  grid_syn=gs)
+    with pytest.raises(ValueError, match="index"):
+        moved_base(full, np.array([K]), np.zeros((1, 3), np.float32), grid_syn=gs)
 
 
 def test_moved_segments_follow_the_skeleton():

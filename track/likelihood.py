@@ -33,7 +33,7 @@ import numpy as np
 from recon.colour import rgb_to_lab
 
 from .mi import make_grid, mutual_information
-from .mi_covered import full_image, mutual_information_covered, mutual_information_moved
+from .mi_covered import full_image, moved_base, mutual_information_covered, mutual_information_moved
 from .padding import per_view, valid_masks
 
 
@@ -118,18 +118,21 @@ class _MIFrame:
                                         grid_syn=self.grid_syn[c])
         return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)
 
-    def view_energy_moved(self, c: int, base_pixel: np.ndarray, base_lab: np.ndarray, changes, *,
-                          pixels: np.ndarray | None = None) -> np.ndarray:
-        """(P,) ``view_energy_covered`` of candidates given as ``changes`` (``recon.raster_moved.Changes``
-        with CIELab colours) to a base that covers ``base_pixel`` with ``base_lab``; with ``pixels``
-        (flat, of a view of the frame's size), ``view_energy`` on those pixels only, ``base_pixel``
-        and the changes' pixels then indices into ``pixels``."""
+    def moved_base(self, c: int, base_pixel: np.ndarray, base_lab: np.ndarray, *, pixels: np.ndarray | None = None):
+        """View ``c`` with a base pose that covers ``base_pixel`` with CIELab ``base_lab``, prepared
+        once for ``view_energy_moved`` (``track.mi_covered.moved_base``); with ``pixels`` (flat, of
+        a view of the frame's size) only those pixels, ``base_pixel`` then indices into them."""
         full = self._full_image(c) if pixels is None else full_image(
             self.obs.lab[c][pixels], self.obs.background_lab[c][pixels], grid_obs=self.grid_obs[c],
             grid_syn=self.grid_syn[c])
-        mi = mutual_information_moved(full, base_pixel, base_lab, changes.count, changes.start,
-                                      changes.pixel, changes.hit, changes.colour, sigma_lab=self.mi.sigma_lab,
-                                      grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
+        return moved_base(full, base_pixel, base_lab, grid_syn=self.grid_syn[c])
+
+    def view_energy_moved(self, c: int, base, changes) -> np.ndarray:
+        """(P,) ``view_energy_covered`` (or ``view_energy`` on the base's pixels) of candidates given
+        as ``changes`` (``recon.raster_moved.Changes`` with CIELab colours, pixels as in ``base``) to
+        the base ``moved_base`` prepared."""
+        mi = mutual_information_moved(base, changes.count, changes.start, changes.pixel, changes.hit, changes.colour,
+                                      sigma_lab=self.mi.sigma_lab, grid_obs=self.grid_obs[c], grid_syn=self.grid_syn[c])
         return 1.0 / np.maximum(mi @ self.mi.k, 1e-6)
 
     def view_mi(self, c: int, syn_lab: np.ndarray, pixels: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:

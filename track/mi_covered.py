@@ -173,44 +173,64 @@ def _mi_changes_kernel(cell, frac, bg_cell, bg_frac, hist, rows0, base_hit, base
             out[p, ch] = _smoothed_mi(hst, tmp, rows, pa, pb, a, b, k_o[ch], R_o[ch], Co, k_s[ch], R_s[ch], Cs)
 
 
-def mutual_information_moved(full: FullImage, base_pixel: np.ndarray, base_lab: np.ndarray, count: np.ndarray,
-                             start: np.ndarray, pixel: np.ndarray, hit: np.ndarray, lab: np.ndarray, *, sigma_lab,
-                             grid_obs: Grid, grid_syn: Grid) -> np.ndarray:
-    """``mutual_information_covered`` of ``P`` candidates given as changes to a base pose that
-    covers ``base_pixel (n,)`` (flat, distinct) with CIELab ``base_lab (n, 3)``: candidate ``p``
-    differs at ``pixel[start[p]:start[p] + count[p]]`` (distinct), covered there where ``hit``,
-    with CIELab ``lab`` (``recon.raster_moved.Changes``) -> ``(P, 3)``. The base's histogram is made
-    once; each candidate swaps only its changed pixels (the same sums in another order: equal to
-    ``mutual_information_covered`` of the candidates' covered lists to rounding). Padding pixels
-    (``full.valid`` False) are left out."""
+class MovedBase(NamedTuple):
+    """A base pose's view prepared once for ``mutual_information_moved`` (``moved_base``): the
+    view (``full``), the base's joint histograms ``hist (3, G0, G1)``, where it covers ``hit (K,)``
+    and with what CIELab ``lab (K, 3)``, and the view's own pixels ``valid (K,)``."""
+    full: FullImage
+    hist: np.ndarray
+    hit: np.ndarray
+    lab: np.ndarray
+    valid: np.ndarray
+
+
+def moved_base(full: FullImage, base_pixel: np.ndarray, base_lab: np.ndarray, *, grid_syn: Grid) -> MovedBase:
+    """The ``MovedBase`` of a base pose that covers ``base_pixel (n,)`` (flat, distinct) of the view
+    ``full`` with CIELab ``base_lab (n, 3)``; padding pixels (``full.valid`` False) are left out."""
     K = len(full.cell)
     base_pixel = np.ascontiguousarray(base_pixel, np.int64)
-    pixel = np.ascontiguousarray(pixel, np.int64)
-    count, start = np.ascontiguousarray(count, np.int64), np.ascontiguousarray(start, np.int64)
-    if count.shape != start.shape or (len(count) and (np.any(count < 0) or np.any(start < 0)
-                                                      or np.any(start + count > len(pixel)))):
-        raise ValueError("count and start must give each candidate a range of the changed pixels")
-    for name, px in (("base pixels", base_pixel), ("changed pixels", pixel)):
-        if len(px) and (px.min() < 0 or px.max() >= K):
-            raise ValueError(f"{name} must index the view's {K} pixels")
+    if len(base_pixel) and (base_pixel.min() < 0 or base_pixel.max() >= K):
+        raise ValueError(f"base pixels must index the view's {K} pixels")
     base_lab = checked("base_lab", base_lab, (len(base_pixel), 3), dtype=np.float32, contiguous=True)
-    lab = checked("lab", lab, (len(pixel), 3), dtype=np.float32, contiguous=True)
-    if not (np.isfinite(base_lab).all() and np.isfinite(lab).all()):
+    if not np.isfinite(base_lab).all():
         raise ValueError("Lab values must be finite")
     valid = np.ones(K, np.bool_) if full.valid is None else full.valid
     keep = valid[base_pixel]
     hist = np.empty_like(full.base)
     _base_histogram(full.cell, full.frac, full.bg_cell, full.bg_frac, full.base, base_pixel[keep], base_lab[keep],
                     grid_syn.lo, grid_syn.h, grid_syn.n, hist)
-    base_hit, dense = np.zeros(K, np.bool_), np.zeros((K, 3), np.float32)
-    base_hit[base_pixel[keep]], dense[base_pixel[keep]] = True, base_lab[keep]
+    hit, dense = np.zeros(K, np.bool_), np.zeros((K, 3), np.float32)
+    hit[base_pixel[keep]], dense[base_pixel[keep]] = True, base_lab[keep]
+    return MovedBase(full, hist, hit, dense, valid)
+
+
+def mutual_information_moved(base: MovedBase, count: np.ndarray, start: np.ndarray, pixel: np.ndarray, hit: np.ndarray,
+                             lab: np.ndarray, *, sigma_lab, grid_obs: Grid, grid_syn: Grid) -> np.ndarray:
+    """``mutual_information_covered`` of ``P`` candidates given as changes to a base pose
+    (``base``, from ``moved_base``, made once for any number of calls): candidate ``p`` differs at
+    ``pixel[start[p]:start[p] + count[p]]`` (distinct), covered there where ``hit``, with CIELab
+    ``lab`` (``recon.raster_moved.Changes``) -> ``(P, 3)``. Each candidate swaps only its changed
+    pixels into the base's histograms (the same sums in another order: equal to
+    ``mutual_information_covered`` of the candidates' covered lists to rounding). Padding pixels
+    are left out."""
+    full = base.full
+    K = len(full.cell)
+    pixel = np.ascontiguousarray(pixel, np.int64)
+    count, start = np.ascontiguousarray(count, np.int64), np.ascontiguousarray(start, np.int64)
+    if count.shape != start.shape or (len(count) and (np.any(count < 0) or np.any(start < 0)
+                                                      or np.any(start + count > len(pixel)))):
+        raise ValueError("count and start must give each candidate a range of the changed pixels")
+    if len(pixel) and (pixel.min() < 0 or pixel.max() >= K):
+        raise ValueError(f"changed pixels must index the view's {K} pixels")
+    lab = checked("lab", lab, (len(pixel), 3), dtype=np.float32, contiguous=True)
+    if not np.isfinite(lab).all():
+        raise ValueError("Lab values must be finite")
     sig = np.asarray(sigma_lab, float)
     k_o, R_o = _kernels(sig, grid_obs.h)
     k_s, R_s = _kernels(sig, grid_syn.h)
     out = np.zeros((len(count), 3))
     if len(count):
-        _mi_changes_kernel(full.cell, full.frac, full.bg_cell, full.bg_frac, hist, full.base_rows, base_hit, dense,
-                           valid, count, start, pixel,
-                           np.ascontiguousarray(hit, np.bool_), lab, grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n,
-                           k_o, R_o, k_s, R_s, out)
+        _mi_changes_kernel(full.cell, full.frac, full.bg_cell, full.bg_frac, base.hist, full.base_rows, base.hit,
+                           base.lab, base.valid, count, start, pixel, np.ascontiguousarray(hit, np.bool_), lab,
+                           grid_syn.lo, grid_syn.h, grid_obs.n, grid_syn.n, k_o, R_o, k_s, R_s, out)
     return out

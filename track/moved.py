@@ -21,7 +21,7 @@ from recon.camera import project_all
 from recon.colour import rgb_to_lab
 from recon.raster_fragments import base_fragments
 from recon.raster_moved import Changes, covered_lists, rasterize_moved
-from recon.raster_points import Covered
+from recon.raster_points import Covered, point_targets
 from recon.skeleton import ROT_COLUMNS, SEGMENTS
 
 from .padding import keep_covered, sizes_of, valid_masks
@@ -54,28 +54,20 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, pixels: list[np.n
     ``ParticleEnergy.__call__`` computes them), for a likelihood with ``view_energy_moved`` and
     views of one size (else None). ``max_moving``: the largest fraction of faces a group may move."""
     poses = np.atleast_2d(np.asarray(poses, float))
-    if pixels is not None and (energy.view_sizes is not None or not hasattr(level.likelihood, "view_energy_moved")
-                               or not all(_a_set(px, energy.shape[1] * energy.shape[2]) for px in pixels)):
-        return None                  # (a pixel list that is not a set of the image's pixels: the reference says why)
-    views, template = energy.views, energy.template
+    C, H, W = energy.shape
+    lookup = None
+    if pixels is not None:                                  # flat pixels -> their index in each view's set
+        if energy.view_sizes is not None or not hasattr(level.likelihood, "view_energy_moved"):
+            return None
+        try:
+            lookup = point_targets(pixels, H, W).lookup.reshape(C, -1)
+        except ValueError:           # not a set of the image's pixels: the reference says why
+            return None
+    views, template, faces = energy.views, energy.template, energy.template.faces
     base = np.median(poses, axis=0)
-    faces, F = template.faces, len(template.faces)
-    groups: dict = {}
-    rest = []
-    for p, row in enumerate(poses):
-        segs = moved_segments(row != base)
-        (rest if segs is None else groups.setdefault(segs, [])).append(p)
-    masks = {}
-    for segs in list(groups):
-        verts = (template.weights[:, list(segs)] > 0).any(1)
-        moving = verts[faces].any(1)
-        if moving.sum() > max_moving * F:
-            rest += groups.pop(segs)
-        else:
-            masks[segs] = (verts, moving)
+    groups, masks, rest = _groups(template, poses, base, max_moving)
     if sum(map(len, groups.values())) < min_moved:     # the base's drawing would cost more than it saves
         return None
-    C, H, W = energy.shape
     per_view = np.zeros((len(poses), C))
     if rest:
         rest = sorted(rest)
@@ -95,15 +87,15 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, pixels: list[np.n
     valid = None if sizes is None else valid_masks(sizes, (H, W))
     lab_of = (lambda rgb: rgb_to_lab(rgb)) if energy.colour_space == "rgb" else (lambda col: col)    # noqa: E731
     by_changes = hasattr(level.likelihood, "view_energy_moved")      # else the covered lists, rebuilt
-    base_pixels = [frags.covered.of(c)[0].astype(np.int64) for c in range(C)]
-    base_lab = [lab_of(frags.covered.of(c)[1]) for c in range(C)]
-    if pixels is not None:                                  # flat pixels -> their index in each view's set
-        lookup = [np.full(H * W, -1, np.int64) for _ in range(C)]
-        for c, px in enumerate(pixels):
-            lookup[c][np.asarray(px, np.int64)] = np.arange(len(px))
-        for c in range(C):
-            sub = lookup[c][base_pixels[c]]
-            base_pixels[c], base_lab[c] = sub[sub >= 0], base_lab[c][sub >= 0]
+    scored = [c for c in range(C) if pixels is None or len(pixels[c])]    # a view with no pixel to score: 0, as the reference
+    state = {}
+    for c in scored if by_changes else ():                 # each view's base prepared once for every chunk
+        px, lab = frags.covered.of(c)
+        px, lab = px.astype(np.int64), lab_of(lab)
+        if lookup is not None:
+            sub = lookup[c][px]
+            px, lab = sub[sub >= 0].astype(np.int64), lab[sub >= 0]
+        state[c] = level.likelihood.moved_base(c, px, lab, pixels=None if pixels is None else pixels[c])
     for s in range(0, len(order), energy.chunk):
         idx, grp = order[s:s + energy.chunk], member[s:s + energy.chunk]
         n = len(idx)
@@ -121,18 +113,15 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, pixels: list[np.n
                                  moving, H, W, view=item_view, group=np.tile(grp, C), cull_back_faces=views.cull,
                                  texture=views.synth_texture)
             cov = None if by_changes else covered_lists(frags, ch, item_view)
-        for c in range(C):
+        for c in scored:
             its = slice(c * n, (c + 1) * n)
-            if pixels is not None and len(pixels[c]) == 0:    # a view with no pixel to score: 0, as the reference
-                continue
             with energy.clock("likelihood"):
                 if by_changes:
                     a, e = ch.start[c * n], ch.start[(c + 1) * n] if c + 1 < C else len(ch.pixel)
                     part = Changes(ch.count[its], ch.start[its] - a, ch.pixel[a:e], ch.hit[a:e], lab_of(ch.colour[a:e]))
-                    if pixels is not None:
+                    if lookup is not None:
                         part = _in_set(part, lookup[c])
-                    per_view[idx, c] = level.likelihood.view_energy_moved(c, base_pixels[c], base_lab[c], part,
-                                                                          pixels=None if pixels is None else pixels[c])
+                    per_view[idx, c] = level.likelihood.view_energy_moved(c, state[c], part)
                     continue
                 a, e = cov.start[c * n], cov.start[(c + 1) * n] if c + 1 < C else len(cov.pixel)
                 part = Covered(cov.count[its], cov.start[its] - a, cov.pixel[a:e], cov.colour[a:e])
@@ -140,6 +129,26 @@ def moved_energies(energy, poses: np.ndarray, level, whole, *, pixels: list[np.n
                     part = keep_covered(part.items(slice(None)), valid[c])
                 per_view[idx, c] = level.likelihood.view_energy_covered(c, part._replace(colour=lab_of(part.colour)))
     return per_view
+
+
+def _groups(template, poses: np.ndarray, base: np.ndarray, max_moving: float) -> tuple[dict, dict, list]:
+    """The poses that keep the root, by the segments they move from ``base`` ({segments: [pose
+    index]}), each group's (moving vertices, moving faces) masks, and the other poses' indices (the
+    root moved, or more than ``max_moving`` of the faces)."""
+    groups: dict = {}
+    rest = []
+    for p, row in enumerate(poses):
+        segs = moved_segments(row != base)
+        (rest if segs is None else groups.setdefault(segs, [])).append(p)
+    masks = {}
+    for segs in list(groups):
+        verts = (template.weights[:, list(segs)] > 0).any(1)
+        moving = verts[template.faces].any(1)
+        if moving.sum() > max_moving * len(template.faces):
+            rest += groups.pop(segs)
+        else:
+            masks[segs] = (verts, moving)
+    return groups, masks, rest
 
 
 def _in_set(changes: Changes, lookup: np.ndarray) -> Changes:
@@ -154,8 +163,3 @@ def _in_set(changes: Changes, lookup: np.ndarray) -> Changes:
     return Changes(count, np.r_[0, np.cumsum(count)][:-1].astype(np.int64), sub[keep], changes.hit[slot][keep],
                    changes.colour[slot][keep])
 
-
-def _a_set(pixels, n: int) -> bool:
-    """Whether ``pixels`` are distinct flat indices into an image of ``n`` pixels."""
-    px = np.asarray(pixels)
-    return px.ndim == 1 and (len(px) == 0 or (px.min() >= 0 and px.max() < n and len(np.unique(px)) == len(px)))
