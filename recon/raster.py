@@ -74,6 +74,14 @@ def _weights(px, py, x0, y0, x1, y1, x2, y2, inv):
 
 
 @nb.njit(cache=True, inline="always")
+def _covers(w0, w1, w2):
+    """Whether barycentric weights put the pixel centre in the triangle (no weight below 0: an edge
+    counts, and so do NaN weights, as every kernel has always drawn them); the one test every
+    kernel's pixel loop uses, so that a counting pass and its filling pass cannot disagree."""
+    return not (w0 < 0.0 or w1 < 0.0 or w2 < 0.0)
+
+
+@nb.njit(cache=True, inline="always")
 def _bilinear(tex, u, v):
     """Bilinear sample (r, g, b) of ``tex`` (Ht, Wt, 3) at texture coordinates (u, v) in [0, 1] (v down)."""
     Ht, Wt = tex.shape[0], tex.shape[1]
@@ -134,7 +142,7 @@ def _kernel():
                 for py in range(ymin, ymax + 1):
                     for px in range(xmin, xmax + 1):
                         w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                        if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                        if not _covers(w0, w1, w2):
                             continue
                         izp = w0 * iz0 + w1 * iz1 + w2 * iz2
                         d = 1.0 / izp

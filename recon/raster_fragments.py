@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .raster import _shade, _texture_args, _triangle, _weights, checked_mesh
+from .raster import _covers, _shade, _texture_args, _triangle, _weights, checked_mesh
 from .raster_points import Covered, _boxes
 
 
@@ -47,7 +47,7 @@ def _count_fragments(uv, z, faces, boxes, qoff, H, W, cull, count):
             for py in range(max(ymin, by0), min(ymax, by1) + 1):
                 for px in range(max(xmin, bx0), min(xmax, bx1) + 1):
                     w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                    if not (w0 < 0.0 or w1 < 0.0 or w2 < 0.0):     # the fill's own test (NaN counts)
+                    if _covers(w0, w1, w2):
                         count[qoff[b] + (py - by0) * bw + px - bx0] += 1
 
 
@@ -68,7 +68,7 @@ def _fill_fragments(uv, z, faces, colors, corner_uv, tex, textured, boxes, qoff,
             for py in range(max(ymin, by0), min(ymax, by1) + 1):
                 for px in range(max(xmin, bx0), min(xmax, bx1) + 1):
                     w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                    if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                    if not _covers(w0, w1, w2):
                         continue
                     q = (py - by0) * bw + px - bx0
                     d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)

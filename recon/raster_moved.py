@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .raster import _shade, _texture_args, _triangle, _weights, checked_mesh
+from .raster import _covers, _shade, _texture_args, _triangle, _weights, checked_mesh
 from .raster_fragments import Fragments, touched_pixels
 from .raster_points import Covered
 
@@ -48,7 +48,7 @@ def _count_moved(uv, z, faces, g_first, g_faces, group, H, W, cull, counts):
             for py in range(ymin, ymax + 1):
                 for px in range(xmin, xmax + 1):
                     w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                    if not (w0 < 0.0 or w1 < 0.0 or w2 < 0.0):     # the fill's own test (NaN counts)
+                    if _covers(w0, w1, w2):
                         n += 1
         counts[b] = n
 
@@ -96,7 +96,7 @@ def _changes_kernel(uv, z, faces, colors, corner_uv, tex, textured, g_first, g_f
             for py in range(ymin, ymax + 1):
                 for px in range(xmin, xmax + 1):
                     w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                    if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                    if not _covers(w0, w1, w2):
                         continue
                     d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
                     mp[m], mf[m], md[m] = py * W + px, f, d

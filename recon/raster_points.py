@@ -15,7 +15,7 @@ import numba as nb
 import numpy as np
 
 from .arrays import checked
-from .raster import _shade, _texture_args, _triangle, _weights, checked_mesh
+from .raster import _covers, _shade, _texture_args, _triangle, _weights, checked_mesh
 
 
 class PointRaster(NamedTuple):
@@ -87,7 +87,7 @@ def _points_kernel():
                         if k < 0:
                             continue
                         w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                        if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                        if not _covers(w0, w1, w2):
                             continue
                         d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
                         if d < depth[b, k]:
@@ -222,7 +222,7 @@ def _covered_kernel():
                         q0 = (py - by0) * bw - bx0
                         for px in range(max(xmin, bx0), min(xmax, bx1) + 1):
                             w0, w1, w2 = _weights(px, py, x0, y0, x1, y1, x2, y2, inv)
-                            if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                            if not _covers(w0, w1, w2):
                                 continue
                             d = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
                             q = q0 + px
